@@ -1,0 +1,192 @@
+"""Run COLMAP's incremental or global (GLOMAP) mapper on a database with a chosen intrinsics refinement.
+
+refine = "none": intrinsics stay exactly as stored in the database (BA and absolute-pose registration
+         refine nothing of the camera);
+refine = "focal": bundle adjustment refines the focal length(s) only;
+refine = "all":   focal length(s), principal point and extra (distortion) parameters.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+from typing import Any, Dict
+
+import numpy as np
+import pycolmap
+
+from .errors import ScrewcalError
+
+pycolmap.logging.logtostderr = True
+pycolmap.logging.minloglevel = 2
+
+MAPPERS = ("incremental", "global")
+REFINES = ("none", "focal", "all")
+_REFINE_FLAGS = {  # (focal, principal point, extra params)
+    "none": (False, False, False),
+    "focal": (True, False, False),
+    "all": (True, True, True),
+}
+
+
+def _incremental_options(refine: str, num_threads: int, seed: int) -> "pycolmap.IncrementalPipelineOptions":
+    focal, pp, extra = _REFINE_FLAGS[refine]
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.num_threads = num_threads
+    opts.random_seed = seed
+    opts.min_model_size = 3
+    opts.ba_refine_focal_length = focal
+    opts.ba_refine_principal_point = pp
+    opts.ba_refine_extra_params = extra
+    # Registration of new images (absolute pose) has its own intrinsics refinement switches.
+    opts.mapper.abs_pose_refine_focal_length = focal
+    opts.mapper.abs_pose_refine_extra_params = extra
+    opts.mapper.num_threads = num_threads
+    opts.mapper.random_seed = seed
+    opts.triangulation.random_seed = seed
+    return opts
+
+
+def _global_options(refine: str, num_threads: int, seed: int) -> "pycolmap.GlobalPipelineOptions":
+    focal, pp, extra = _REFINE_FLAGS[refine]
+    opts = pycolmap.GlobalPipelineOptions()
+    opts.num_threads = num_threads
+    opts.random_seed = seed
+    opts.min_model_size = 3
+    m = opts.mapper
+    m.num_threads = num_threads
+    m.random_seed = seed
+    m.rotation_averaging.random_seed = seed
+    m.global_positioning.random_seed = seed
+    m.global_positioning.use_gpu = False
+    m.retriangulation.random_seed = seed
+    ba = m.bundle_adjustment
+    ba.refine_focal_length = focal
+    ba.refine_principal_point = pp
+    ba.refine_extra_params = extra
+    ba.ceres.use_gpu = False
+    ba.ceres.solver_options.num_threads = num_threads
+    return opts
+
+
+def mapper_options(mapper: str = "incremental", refine: str = "focal", *, num_threads: int = 2, seed: int = 0) -> Any:
+    """The pycolmap pipeline options run_mapping uses (IncrementalPipelineOptions or GlobalPipelineOptions)."""
+    if mapper not in MAPPERS:
+        raise ScrewcalError(f"unknown mapper {mapper!r}; expected one of {', '.join(MAPPERS)}")
+    if refine not in REFINES:
+        raise ScrewcalError(f"unknown refine {refine!r}; expected one of {', '.join(REFINES)}")
+    if not isinstance(num_threads, (int, np.integer)) or num_threads == 0 or num_threads < -1:
+        raise ScrewcalError(f"num_threads must be a positive integer or -1, got {num_threads!r}")
+    if not isinstance(seed, (int, np.integer)) or seed < -1:
+        raise ScrewcalError(f"seed must be a non-negative integer (or -1 for random), got {seed!r}")
+    if mapper == "incremental":
+        return _incremental_options(refine, int(num_threads), int(seed))
+    return _global_options(refine, int(num_threads), int(seed))
+
+
+def run_mapping(
+    database_path: str | os.PathLike,
+    image_dir: str | os.PathLike,
+    output_dir: str | os.PathLike,
+    *,
+    mapper: str = "incremental",
+    refine: str = "focal",
+    num_threads: int = 2,
+    seed: int = 0,
+) -> "pycolmap.Reconstruction":
+    """Map a database and return the largest model, also written to ``output_dir/sparse/0``.
+
+    Intrinsics start from the cameras stored in the database; `refine` chooses what bundle adjustment
+    may change (see the module docstring). Raises ScrewcalError when no image registers.
+    """
+    database_path = Path(database_path)
+    if not database_path.is_file():
+        raise ScrewcalError(f"database {database_path} does not exist")
+    image_dir = Path(image_dir)
+    if not image_dir.is_dir():
+        raise ScrewcalError(f"image directory {image_dir} does not exist")
+    opts = mapper_options(mapper, refine, num_threads=num_threads, seed=seed)
+    output_dir = Path(output_dir)
+    work = output_dir / "_models"
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    if mapper == "incremental":
+        models = pycolmap.incremental_mapping(database_path, image_dir, work, options=opts)
+    else:
+        opts.image_path = str(image_dir)
+        opts.mapper.image_path = str(image_dir)
+        models = pycolmap.global_mapping(database_path, image_dir, work, options=opts)
+    shutil.rmtree(work, ignore_errors=True)
+    models = {k: r for k, r in (models or {}).items() if r.num_reg_images() > 0}
+    if not models:
+        raise ScrewcalError(f"no image registered when mapping {database_path.name} ({mapper} mapper)")
+    best = max(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()))
+    sparse = output_dir / "sparse" / "0"
+    if sparse.exists():
+        shutil.rmtree(sparse)
+    sparse.mkdir(parents=True)
+    best.write(sparse)
+    return best
+
+
+def _colors_ok(path: Path) -> bool:
+    try:
+        import trimesh
+
+        cloud = trimesh.load(str(path), process=False)
+        colors = getattr(getattr(cloud, "visual", None), "vertex_colors", None)
+        if colors is None:
+            colors = getattr(cloud, "colors", None)
+        return colors is not None and len(colors) == len(cloud.vertices) and len(cloud.vertices) > 0
+    except Exception:
+        return False
+
+
+def export_ply(reconstruction: "pycolmap.Reconstruction", path: str | os.PathLike) -> Path:
+    """Write the 3D points of a reconstruction as a coloured PLY point cloud; returns the path."""
+    if not isinstance(reconstruction, pycolmap.Reconstruction):
+        raise ScrewcalError(f"export_ply needs a pycolmap.Reconstruction, got {type(reconstruction).__name__}")
+    if reconstruction.num_points3D() == 0:
+        raise ScrewcalError("the reconstruction has no 3D points to export")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    reconstruction.export_PLY(str(path))
+    if not _colors_ok(path):  # fall back to trimesh
+        import trimesh
+
+        pts = reconstruction.points3D
+        xyz = np.array([p.xyz for p in pts.values()], dtype=float)
+        rgb = np.array([p.color for p in pts.values()], dtype=np.uint8)
+        rgba = np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], axis=1)
+        trimesh.PointCloud(xyz, colors=rgba).export(str(path))
+    return path
+
+
+def camera_K(camera: "pycolmap.Camera") -> np.ndarray:
+    """3x3 K of a pycolmap camera (pinhole part; distortion parameters are not part of K)."""
+    return np.asarray(camera.calibration_matrix(), dtype=float)
+
+
+def reconstruction_summary(rec: "pycolmap.Reconstruction") -> Dict[str, Any]:
+    """Registered images, 3D points, mean reprojection error and per-camera K/model of a reconstruction."""
+    if not isinstance(rec, pycolmap.Reconstruction):
+        raise ScrewcalError(f"reconstruction_summary needs a pycolmap.Reconstruction, got {type(rec).__name__}")
+    cams = {}
+    for cam_id, cam in rec.cameras.items():
+        cams[int(cam_id)] = {
+            "model": cam.model.name,
+            "width": int(cam.width),
+            "height": int(cam.height),
+            "params": [float(v) for v in cam.params],
+            "K": camera_K(cam).tolist(),
+        }
+    return {
+        "num_images": int(rec.num_images()),
+        "num_registered_images": int(rec.num_reg_images()),
+        "num_points3D": int(rec.num_points3D()),
+        "mean_reprojection_error": float(rec.compute_mean_reprojection_error()),
+        "mean_track_length": float(rec.compute_mean_track_length()) if rec.num_points3D() else 0.0,
+        "cameras": cams,
+    }
