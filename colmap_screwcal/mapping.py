@@ -3,7 +3,8 @@
 refine = "none": intrinsics stay exactly as stored in the database (BA and absolute-pose registration
          refine nothing of the camera);
 refine = "focal": bundle adjustment refines the focal length(s) only;
-refine = "all":   focal length(s), principal point and extra (distortion) parameters.
+refine = "all":   focal length(s), principal point and extra (distortion) parameters;
+refine = "default": COLMAP's own default, focal length(s) and extra parameters, principal point fixed.
 """
 
 from __future__ import annotations
@@ -22,11 +23,12 @@ pycolmap.logging.logtostderr = True
 pycolmap.logging.minloglevel = 2
 
 MAPPERS = ("incremental", "global")
-REFINES = ("none", "focal", "all")
+REFINES = ("none", "focal", "all", "default")
 _REFINE_FLAGS = {  # (focal, principal point, extra params)
     "none": (False, False, False),
     "focal": (True, False, False),
     "all": (True, True, True),
+    "default": (True, False, True),
 }
 
 
