@@ -138,8 +138,6 @@ def calibrate_mendonca_cipolla(
     if fix_principal_point:
         free[3:] = False
     n_free = int(free.sum())
-    if F.shape[0] < 1:
-        raise ScrewcalError("need at least one fundamental matrix")
 
     def full(q):
         p = p0.copy()

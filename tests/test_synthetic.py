@@ -177,3 +177,24 @@ def test_bad_inputs():
     with pytest.raises(ScrewcalError):
         ml_floor(sc, np.zeros((3, 9, 2)))
     assert issubclass(ScrewcalError, ValueError)
+
+
+def test_bench_script_smoke(tmp_path, capsys):
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "bench_synthetic.py"
+    spec = importlib.util.spec_from_file_location("bench_synthetic", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "b.json"
+    md = tmp_path / "b.md"
+    rc = mod.main(["--methods", "mc,ml", "--trials", "2", "--points", "100", "--noise", "1",
+                   "--no-fig4", "--workers", "1", "--json", str(out), "--markdown", str(md)])
+    assert rc == 0
+    data = json.loads(out.read_text())
+    row = data["fig3"][0]
+    assert row["points"] == 100 and row["paper"] == 0.0172
+    assert 0 < row["methods"]["ml"]["median_error"] < 0.05
+    assert "| 100 | 1 |" in md.read_text()
