@@ -508,7 +508,8 @@ def write_intrinsics(
             )
         Ks[cid] = K
 
-    directory = path.resolve().parent
+    target = path.resolve()  # through symlinks: replace the real file, keep the link
+    directory = target.parent
     if not os.access(directory, os.W_OK | os.X_OK):
         raise ScrewcalError(f"cannot write to directory {directory}: permission denied")
     wal = Path(str(path) + "-wal")
@@ -517,7 +518,7 @@ def write_intrinsics(
     backup_path = Path(str(path) + BACKUP_SUFFIX)
 
     try:
-        tmp = _copy_to_temp(path, directory, "screwcal")
+        tmp = _copy_to_temp(target, directory, "screwcal")
     except OSError as exc:
         raise ScrewcalError(f"cannot write to directory {directory}: {_one_line(exc)}") from None
 
@@ -567,7 +568,7 @@ def write_intrinsics(
         if changed:
             with open(tmp, "rb+") as f:
                 os.fsync(f.fileno())
-            os.replace(tmp, path)
+            os.replace(tmp, target)
             _fsync_dir(directory)
             log.info("wrote PINHOLE intrinsics of %d camera(s) to %s", len(new_cams), path)
         else:

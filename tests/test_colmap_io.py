@@ -434,6 +434,16 @@ def test_write_without_backup(synthetic_database):
     assert _cameras(path)[1][0] == "PINHOLE"
 
 
+def test_write_through_symlink_keeps_link(synthetic_database, tmp_path):
+    link = tmp_path / "link.db"
+    link.symlink_to(synthetic_database.database_path)
+    original = database_fingerprint(synthetic_database.database_path)
+    backup = write_intrinsics(link, {1: synthetic_database.K[1]})
+    assert link.is_symlink()
+    assert _cameras(synthetic_database.database_path)[1][0] == "PINHOLE"
+    assert backup == tmp_path / ("link.db" + BACKUP_SUFFIX) and database_fingerprint(backup) == original
+
+
 def test_skew_warning(synthetic_database):
     K = synthetic_database.K[1].copy()
     K[0, 1] = 5.0
@@ -456,7 +466,7 @@ def test_interrupted_write_leaves_original_intact(synthetic_database, monkeypatc
         real_replace = os.replace
 
         def boom(src, dst, *a, **k):
-            if str(dst) == str(path):
+            if os.path.realpath(dst) == os.path.realpath(path):
                 raise KeyboardInterrupt
             return real_replace(src, dst, *a, **k)
 
