@@ -225,24 +225,25 @@ def markdown(report: dict) -> str:
         f"Python {report['versions']['python']}; SIFT max_image_size {report['max_image_size']}, "
         f"{report['num_threads']} threads, seed {report['seed']}.",
         "",
-        "| scene | crop | method | mapper/refine | fx | fy | cx | cy | f err % | pp err px | reg | "
+        "| scene | crop | method | mapper/refine | f calib | fx | fy | cx | cy | f err % | pp err px | reg | "
         "centre err mm | centre rel % | rot err ° | reproj px | t feat s | t match s | t calib s | t map s |",
-        "|" + "---|" * 19,
+        "|" + "---|" * 20,
     ]
     for r in report["runs"]:
         head = f"| {r['scene']} | {r['crop']} | {r['method']} "
         if "skipped" in r:
-            lines.append(head + f"| skipped: {r['skipped']} |" + " |" * 15)
+            lines.append(head + f"| skipped: {r['skipped']} |" + " |" * 16)
             continue
         t = r.get("time", {})
         if "error" in r:
-            lines.append(head + f"| {r.get('mapper')}/{r.get('refine')} | failed: {r['error']} |" + " |" * 9
+            lines.append(head + f"| {r.get('mapper')}/{r.get('refine')} | failed: {r['error']} |" + " |" * 10
                          + f" {_f(t.get('features'), '.1f')} | {_f(t.get('matching'), '.1f')} | "
                          f"{_f(t.get('calibration'), '.1f')} | {_f(t.get('mapping'), '.1f')} |")
             continue
         K, ke, pe = np.array(r["K"]), r["k_errors"], r["pose"]
+        fcal = f"{r['K_calibrated'][0][0]:.1f}" if r.get("K_calibrated") else "–"
         lines.append(
-            head + f"| {r['mapper']}/{r['refine']} | {K[0, 0]:.1f} | {K[1, 1]:.1f} | {K[0, 2]:.1f} | {K[1, 2]:.1f} "
+            head + f"| {r['mapper']}/{r['refine']} | {fcal} | {K[0, 0]:.1f} | {K[1, 1]:.1f} | {K[0, 2]:.1f} | {K[1, 2]:.1f} "
             f"| {100 * ke['focal_rel']:.2f} | {ke['pp_px']:.1f} | {r['num_registered']}/{r['num_images']} "
             f"| {_f(1000 * pe['median_center_error'], '.1f')} | {_f(100 * pe['median_center_error_rel'], '.3f')} "
             f"| {_f(pe['median_rotation_error_deg'], '.3f')} | {r['mean_reprojection_error']:.3f} "
@@ -255,6 +256,7 @@ def markdown(report: dict) -> str:
         lines.append(f"- {key}: fx {K[0, 0]:.2f}, fy {K[1, 1]:.2f}, cx {K[0, 2]:.2f}, cy {K[1, 2]:.2f}")
     lines += [
         "",
+        "f calib: focal length written by the calibration stage (before mapping); fx..cy: K after mapping. "
         "f err: max(|fx-fx_gt|/fx_gt, |fy-fy_gt|/fy_gt); pp err: principal point distance; centre err: median "
         "camera-centre error after a similarity (Umeyama) alignment to the GT centres, and relative to the median "
         "distance of the GT centres to their centroid; rot err: median relative-rotation error over all registered "
@@ -278,7 +280,15 @@ def main(argv=None) -> int:
                     help="added to the GT principal point (0.5 if K.txt uses integer pixel centres, COLMAP not)")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--markdown", type=Path)
+    ap.add_argument("--from-json", type=Path, help="only re-render the table of an earlier --json report")
     args = ap.parse_args(argv)
+
+    if args.from_json:
+        md = markdown(json.loads(args.from_json.read_text()))
+        print(md)
+        if args.markdown:
+            args.markdown.write_text(md)
+        return 0
 
     try:
         args.cache.resolve().relative_to(ROOT)

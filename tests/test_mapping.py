@@ -277,3 +277,24 @@ def test_crop_strecha_real_scene(tmp_path):
     crop = cv2.imread(str(out / "0003.jpg"))
     diff = np.abs(full[640:1408, 1024:2048].astype(float) - crop.astype(float)).mean()
     assert diff < 3.0  # JPEG re-encoding only
+
+
+def test_mapper_options_refine_flags():
+    from colmap_screwcal.mapping import mapper_options
+
+    o = mapper_options("incremental", "none")
+    assert not (o.ba_refine_focal_length or o.ba_refine_principal_point or o.ba_refine_extra_params)
+    assert not (o.mapper.abs_pose_refine_focal_length or o.mapper.abs_pose_refine_extra_params)
+    o = mapper_options("incremental", "focal")
+    assert o.ba_refine_focal_length and not o.ba_refine_principal_point and not o.ba_refine_extra_params
+    o = mapper_options("incremental", "all", num_threads=1, seed=3)
+    assert o.ba_refine_focal_length and o.ba_refine_principal_point and o.ba_refine_extra_params
+    assert o.num_threads == 1 and o.random_seed == 3
+    g = mapper_options("global", "all").mapper.bundle_adjustment
+    assert g.refine_focal_length and g.refine_principal_point and g.refine_extra_params
+    g = mapper_options("global", "none").mapper.bundle_adjustment
+    assert not (g.refine_focal_length or g.refine_principal_point or g.refine_extra_params)
+    with pytest.raises(ScrewcalError):
+        mapper_options("incremental", "focal", num_threads=0)
+    with pytest.raises(ScrewcalError):
+        mapper_options("incremental", "focal", seed=-5)
