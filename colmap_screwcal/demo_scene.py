@@ -69,8 +69,8 @@ _AZIMUTH_RANGE = (18.0, 72.0)  # around the world z axis, measured from +x
 _ELEVATION_LEVELS = (22.0, 56.0, 39.0)  # above the floor, cycled over the views
 _ROLL_MAX = 15.0
 _DISTANCE = 1.75
-_LOOK_AT_CENTRE = (0.36, 0.36, 0.30)
-_LOOK_AT_JITTER = 0.12
+_SCENE_CENTRE = (0.36, 0.36, 0.30)
+_AIM_OFFSET = 0.2  # look-at points leave the scene centre sideways by ~this much
 
 
 # --------------------------------------------------------------------------------------------
@@ -289,8 +289,15 @@ def demo_intrinsics(image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE) -> np.ndar
     )
 
 
-def _look_at_rotation(center: np.ndarray, target: np.ndarray, roll_deg: float) -> np.ndarray:
-    """World-to-camera rotation of a camera at ``center`` looking at ``target`` (z up, then roll)."""
+def _look_at_rotation(
+    center: np.ndarray, target: np.ndarray, roll_deg: float, aim: np.ndarray | None = None
+) -> np.ndarray:
+    """World-to-camera rotation of a camera at ``center`` looking at ``target`` (z up, then roll).
+
+    With ``aim`` (a camera-frame direction), the camera is turned so that ``target`` is seen
+    along ``aim`` instead of along the optical axis (used to frame the target at the image
+    centre rather than at the principal point).
+    """
     f = target - center
     f = f / np.linalg.norm(f)
     right = np.cross(f, np.array([0.0, 0.0, 1.0]))
@@ -299,7 +306,16 @@ def _look_at_rotation(center: np.ndarray, target: np.ndarray, roll_deg: float) -
     R = np.stack([right, down, f])
     c, s = np.cos(np.radians(roll_deg)), np.sin(np.radians(roll_deg))
     roll = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return roll @ R
+    R = roll @ R
+    if aim is not None:
+        m = np.asarray(aim, dtype=float) / np.linalg.norm(aim)
+        axis = np.cross([0.0, 0.0, 1.0], m)
+        sin_a, cos_a = np.linalg.norm(axis), m[2]
+        if sin_a > 1e-12:
+            k = axis / sin_a
+            kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+            R = (np.eye(3) + sin_a * kx + (1.0 - cos_a) * kx @ kx) @ R
+    return R
 
 
 def demo_ground_truth(
@@ -309,9 +325,12 @@ def demo_ground_truth(
 
     Camera ``i`` sits at azimuth ``linspace(18, 72)[i]`` degrees (around the vertical, from the
     ``x`` wall towards the ``y`` wall) and an elevation cycling through 22, 56, 39 degrees, all
-    jittered by a few degrees, at distance ~1.75 plane sizes from its own look-at point, which is
-    jittered by up to 0.12 plane sizes around ``(0.36, 0.36, 0.30)``; the roll is uniform in
-    +-15 degrees.  The RNG is ``numpy.random.default_rng(seed)``.
+    jittered by a few degrees, at distance ~1.75 plane sizes from the scene centre
+    ``(0.36, 0.36, 0.30)``.  Each camera looks at its own point, offset ~0.2 plane sizes from the
+    centre perpendicular to its viewing direction in a golden-angle pattern, and frames that
+    point at the image centre (not at the principal point); the roll is uniform in +-15 degrees.
+    So the optical axes are pairwise skew and have no common point.  The RNG is
+    ``numpy.random.default_rng(seed)``.
     """
     n_views, image_size, seed = _check_args(n_views, image_size, seed)
     rng = np.random.default_rng(seed)
@@ -321,13 +340,20 @@ def demo_ground_truth(
     az = np.linspace(*_AZIMUTH_RANGE, n_views) + rng.uniform(-3.0, 3.0, n_views)
     el = np.array([_ELEVATION_LEVELS[i % 3] for i in range(n_views)]) + rng.uniform(-4.0, 4.0, n_views)
     dist = _DISTANCE * (1.0 + rng.uniform(-0.08, 0.08, n_views))
-    look = np.asarray(_LOOK_AT_CENTRE) + rng.uniform(-_LOOK_AT_JITTER, _LOOK_AT_JITTER, (n_views, 3))
+    phase = np.radians(137.50776 * np.arange(n_views) + rng.uniform(-20.0, 20.0, n_views))
+    radius = _AIM_OFFSET * (1.0 + rng.uniform(-0.15, 0.15, n_views))
     roll = rng.uniform(-_ROLL_MAX, _ROLL_MAX, n_views)
 
     a, e = np.radians(az), np.radians(el)
     dirs = np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], axis=1)
-    centers = look + dist[:, None] * dirs
-    R = np.stack([_look_at_rotation(centers[i], look[i], roll[i]) for i in range(n_views)])
+    # Two unit vectors perpendicular to each viewing direction (horizontal and "up").
+    side = np.stack([-np.sin(a), np.cos(a), np.zeros(n_views)], axis=1)
+    up = np.cross(dirs, side)
+    centre = np.asarray(_SCENE_CENTRE)
+    centers = centre + dist[:, None] * dirs
+    look = centre + radius[:, None] * (np.cos(phase)[:, None] * side + np.sin(phase)[:, None] * up)
+    aim = np.linalg.solve(K, [image_size[0] / 2.0, image_size[1] / 2.0, 1.0])
+    R = np.stack([_look_at_rotation(centers[i], look[i], roll[i], aim) for i in range(n_views)])
     t = -np.einsum("nij,nj->ni", R, centers)
     names = [f"view_{i:02d}.jpg" for i in range(n_views)]
     return DemoScene(K=K, R=R, t=t, image_size=image_size, image_names=names, planes=planes, seed=seed)

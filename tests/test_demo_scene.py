@@ -70,7 +70,7 @@ def test_poses_are_rotations_and_cameras_face_all_planes(scene):
 
 
 def test_optical_axes_do_not_meet(scene):
-    assert _axes_spread(scene) > 0.05  # plane size is 1
+    assert _axes_spread(scene) > 0.1  # plane size is 1
     # rolls vary: the camera's x axis leaves the horizontal by different amounts
     tilt = np.degrees(np.arcsin(scene.R[:, 0, 2]))
     assert np.ptp(tilt) > 10 and np.all(np.abs(tilt) <= 15.5)
