@@ -220,6 +220,23 @@ def conic_angle_from_h3(B: np.ndarray, h3) -> np.ndarray:
 # §3.1 steps 1–4: (κ, θ, γ) → H → ω* → K
 
 
+def _null_vector_3x2(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit (σ1, σ2) minimising |σ1 a + σ2 b|: the smaller eigenvector of the 2×2 Gram matrix, closed form."""
+    aa, ab, bb = _dot(a, a), _dot(a, b), _dot(b, b)
+    # eigenvector of [[aa, ab], [ab, bb]] for the smaller eigenvalue λ = (aa+bb)/2 − sqrt(((aa−bb)/2)² + ab²)
+    half = 0.5 * (aa - bb)
+    root = np.sqrt(half**2 + ab**2)
+    # two algebraically equal forms; take the better-conditioned one per sample
+    x1, y1 = -ab, half + root  # from row 1: (aa − λ) x + ab y = 0
+    x2, y2 = -(root - half), ab  # from row 2: ab x + (bb − λ) y = 0, sign-aligned with form 1
+    use1 = np.abs(x1) + np.abs(y1) >= np.abs(x2) + np.abs(y2)
+    x, y = np.where(use1, x1, x2), np.where(use1, y1, y2)
+    n = np.hypot(x, y)
+    degenerate = n == 0  # a ∥ b with equal Gram entries: any vector; take (1, 0)
+    n = np.where(degenerate, 1.0, n)
+    return np.where(degenerate, 1.0, x / n), np.where(degenerate, 0.0, y / n)
+
+
 def screw_columns(parts: FundamentalParts, h3u, theta) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """§3.1 steps 1–3: φh1, φh2, σ2·h̲3 (= φγh3) and h̲3 from a conic point h̲3 and θ; γ is not needed yet.
 
@@ -235,9 +252,7 @@ def screw_columns(parts: FundamentalParts, h3u, theta) -> tuple[np.ndarray, np.n
     Fp_h3 = _mv(parts.Fp, h3u)
     h1u = np.cross(Fp_m, Fp_h3)
     h1u = h1u / np.maximum(np.linalg.norm(h1u, axis=-1, keepdims=True), 1e-300)
-    A = np.stack([_mv(parts.Fp, h1u), -_mv(parts.Fm, h3u)], axis=-1)  # (..., 3, 2)
-    _, _, Vt = np.linalg.svd(A)
-    sig1, sig2 = Vt[..., 1, 0], Vt[..., 1, 1]
+    sig1, sig2 = _null_vector_3x2(_mv(parts.Fp, h1u), -_mv(parts.Fm, h3u))
     c, s = np.cos(theta), np.sin(theta)
     rhs = np.cross(h1u, h3u)
     phi = sig1 * (1 - c) * _dot(Fp_h3, rhs) / np.maximum(_dot(Fp_h3, Fp_h3), 1e-300)

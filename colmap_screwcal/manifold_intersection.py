@@ -1,0 +1,555 @@
+"""Self-calibration by intersecting screw-transform manifolds (paper §4), then a robust refinement.
+
+Each fundamental matrix F_i defines a 3-D manifold M_i in the 5-D space of calibration matrices, parametrised by
+the screw parameters (κ, θ, γ) of §3.1.  The true K lies on all of them.
+
+The algorithm (§4, with the sampling planned as ../shared/paper/NOTES.md asks):
+
+1. Work in normalised image coordinates (pixels / max(w, h), origin at the image centre) and in the K-space
+   coordinates v = (log fx, log(fy/fx), skew/fx, cx, cy), where a voxel means the same relative accuracy
+   everywhere.  The first search volume V is the box of plausible cameras (``SEARCH_BOX``).
+2. Sketching M_i: uniform draws K ∈ V are *retracted* onto M_i — the screw parameters (h3, θ, γ) that K would
+   give the pair (from the essential matrix nearest to Kᵀ F_i K) are fed through §3.1 steps 1–4 with h3 moved
+   onto F_i's conic.  A K on M_i maps to itself exactly; the images are manifold points spread over the part
+   of M_i inside V, instead of the 0–0.7 % that uniform (κ, θ, γ) draws put there.
+3. Voting (§4 steps 2–4): V is cut into ``bins``⁵ voxels; every manifold votes once per voxel it reaches; the
+   voxel reached by the most distinct manifolds wins.
+4. Zoom (§4 step 5): a volume half the size is centred on the winner's votes; repeat while the winner keeps
+   most manifolds and until V is small (§4 step 6).
+5. Linearisation (§4, after the algorithm): inside the final V each manifold is fitted by a 3-D affine
+   subspace (PCA of its samples); the hyperplanes are intersected by linear least squares.
+6. Beyond the paper: a robust (soft-L1) nonlinear least squares on the retraction residuals
+   v(P_i(K)) − v(K) over all pairs, outlier pairs rejected by their residual, and a covariance of K from the
+   Jacobian.  Degenerate data (a near-null direction of the Jacobian) lowers ``confidence`` and warns.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from . import screw_transform as st
+from .errors import ScrewcalError
+
+__all__ = ["Calibration", "Priors", "ScrewcalWarning", "calibrate", "retract", "SEARCH_BOX"]
+
+# Plausible cameras, in v = (log fx, log(fy/fx), skew/fx, cx, cy), normalised image units: fields of view from
+# ~11° to ~130°, aspect within ±35 %, skew below 30 % of f, principal point anywhere inside the image.
+SEARCH_BOX = np.array(
+    [[np.log(0.22), np.log(5.0)], [-0.3, 0.3], [-0.3, 0.3], [-0.5, 0.5], [-0.5, 0.5]]
+)
+_NAMES = ("fx", "fy", "skew", "cx", "cy")
+
+
+class ScrewcalWarning(UserWarning):
+    """The data do not determine K well (degenerate layout, too few pairs, many outliers)."""
+
+
+@dataclass
+class Priors:
+    """Knowledge that shrinks the search (§4, end): each removes dimensions or narrows the volume.
+
+    zero_skew / unit_aspect: fix skew = 0 / fy = fx.  principal_point: (cx, cy) in pixels with
+    ``principal_point_sigma`` pixels (default 2 % of max(w, h)).  rotation_angles: {pair index: θ in radians}.
+    """
+
+    zero_skew: bool = False
+    unit_aspect: bool = False
+    principal_point: tuple[float, float] | None = None
+    principal_point_sigma: float | None = None
+    rotation_angles: dict[int, float] = field(default_factory=dict)
+
+    @classmethod
+    def coerce(cls, priors) -> "Priors":
+        if priors is None:
+            return cls()
+        if isinstance(priors, cls):
+            return priors
+        if isinstance(priors, dict):
+            unknown = set(priors) - set(cls.__dataclass_fields__)
+            if unknown:
+                raise ScrewcalError(f"unknown prior(s): {', '.join(sorted(unknown))}")
+            return cls(**priors)
+        raise ScrewcalError(f"priors must be a Priors or a dict, got {type(priors).__name__}")
+
+
+@dataclass
+class Calibration:
+    """The result of :func:`calibrate`.  K is in pixels with K[2, 2] = 1."""
+
+    K: np.ndarray
+    K_std: np.ndarray
+    covariance: np.ndarray  # 5×5 over (fx, fy, skew, cx, cy), pixels²
+    confidence: float
+    principal_point_determined: bool
+    pairs_used: np.ndarray
+    pairs_rejected: np.ndarray
+    theta: np.ndarray  # per pair, radians (nan where the pair gave no screw)
+    gamma: np.ndarray  # per pair, rise in units of the camera's distance to the axis
+    axis_vanishing_point: np.ndarray  # per pair, homogeneous pixel coordinates of h3 (unit norm)
+    residuals: np.ndarray  # per pair, distance of K to the pair's manifold (normalised K-space units)
+    diagnostics: dict
+    warnings: list[str]
+
+    @property
+    def fx(self) -> float:
+        return float(self.K[0, 0])
+
+    @property
+    def fy(self) -> float:
+        return float(self.K[1, 1])
+
+    @property
+    def principal_point(self) -> tuple[float, float]:
+        return float(self.K[0, 2]), float(self.K[1, 2])
+
+    def summary(self) -> dict:
+        """A JSON-ready summary."""
+        return {
+            "K": self.K.tolist(),
+            "std": dict(zip(_NAMES, np.sqrt(np.diag(self.covariance)).tolist())),
+            "confidence": self.confidence,
+            "principal_point_determined": self.principal_point_determined,
+            "pairs_used": self.pairs_used.tolist(),
+            "pairs_rejected": self.pairs_rejected.tolist(),
+            "warnings": self.warnings,
+            "time_s": self.diagnostics.get("time_s"),
+        }
+
+
+# ----------------------------------------------------------------------------------------------------------
+# K-space coordinates
+
+
+def _K_of_v(v: np.ndarray) -> np.ndarray:
+    v = np.asarray(v, float)
+    fx = np.exp(v[..., 0])
+    K = np.zeros(v.shape[:-1] + (3, 3))
+    K[..., 0, 0] = fx
+    K[..., 1, 1] = fx * np.exp(v[..., 1])
+    K[..., 0, 1] = fx * v[..., 2]
+    K[..., 0, 2] = v[..., 3]
+    K[..., 1, 2] = v[..., 4]
+    K[..., 2, 2] = 1.0
+    return K
+
+
+def _v_of_K(K: np.ndarray) -> np.ndarray:
+    K = np.asarray(K, float)
+    with np.errstate(all="ignore"):
+        fx, fy = K[..., 0, 0], K[..., 1, 1]
+        return np.stack([np.log(fx), np.log(fy / fx), K[..., 0, 1] / fx, K[..., 0, 2], K[..., 1, 2]], axis=-1)
+
+
+def _normaliser(image_size) -> np.ndarray:
+    """T with x_pixel = T x_normalised."""
+    w, h = image_size
+    s = float(max(w, h))
+    return np.array([[s, 0, w / 2.0], [0, s, h / 2.0], [0, 0, 1.0]])
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Retraction onto a manifold
+
+
+def _rotation_angle_axis(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Angle θ ∈ [0, π] and unit axis of a stack of rotations (axis sign such that θ ≥ 0)."""
+    cos_t = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1, 1)
+    w = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    n = np.linalg.norm(w, axis=-1, keepdims=True)
+    return np.arccos(cos_t), w / np.maximum(n, 1e-300)
+
+
+def conic_frame(parts: st.FundamentalParts):
+    """(B, B⁻¹, ok) of each pair's conic (see screw_transform.conic_basis), computed once per F."""
+    B, ok = st.conic_basis(parts)
+    Binv = np.linalg.inv(np.where(ok[..., None, None], B, np.eye(3)))
+    return B, Binv, ok
+
+
+def retract(parts: st.FundamentalParts, K: np.ndarray, theta_known=None, conic=None):
+    """P(K): a point of each manifold near K, with the screw parameters it was made from.
+
+    parts: decomposed F's (normalised coordinates) of batch shape broadcastable against K's.
+    Kᵀ F K → nearest essential matrix (SVD) → relative pose X2 = R X1 + t (of the twisted pair, the smaller
+    rotation) →
+    screw: axis a and θ of Q = Rᵀ, h3 = K a (the vanishing point of the axis in image 1), γ = rise / radius →
+    h3 moved radially onto F's conic → §3.1 steps 1–4.  P(K) = K for every K on the manifold.
+    Returns (K', valid, theta, gamma, h3).
+    """
+    if conic is None:
+        conic = conic_frame(parts)
+    B, Binv, conic_ok = conic
+    E = np.swapaxes(K, -1, -2) @ parts.F @ K
+    U, _, Vt = np.linalg.svd(E)
+    U = U * np.sign(np.linalg.det(U))[..., None, None]
+    Vt = Vt * np.sign(np.linalg.det(Vt))[..., None, None]
+    W = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    Ra, Rb = U @ W @ Vt, U @ W.T @ Vt
+    t = U[..., :, 2]
+    ta, aa = _rotation_angle_axis(np.swapaxes(Ra, -1, -2))
+    tb, ab = _rotation_angle_axis(np.swapaxes(Rb, -1, -2))
+    use_a = ta <= tb
+    theta = np.where(use_a, ta, tb)
+    axis = np.where(use_a[..., None], aa, ab)
+    R = np.where(use_a[..., None, None], Ra, Rb)
+    C2 = -np.einsum("...ji,...j->...i", R, t)
+    rise = np.einsum("...i,...i->...", axis, C2)
+    with np.errstate(all="ignore"):
+        radius = np.linalg.norm(C2 - rise[..., None] * axis, axis=-1) / (2 * np.sin(theta / 2))
+        gamma = rise / radius
+    if theta_known is not None:
+        theta = np.where(np.isfinite(theta_known), theta_known, theta)
+    h3 = np.einsum("...ij,...j->...i", K, axis)
+    with np.errstate(all="ignore"):
+        y = np.einsum("...ij,...j->...i", Binv, h3)
+        y12 = y[..., :2] * (np.sign(y[..., 2:]) / np.linalg.norm(y[..., :2], axis=-1, keepdims=True))
+        h3c = np.einsum("...ij,...j->...i", B, np.concatenate([y12, np.ones_like(y[..., :1])], axis=-1))
+    Kp, valid = st._K_from_h3(parts, h3c, theta, gamma)
+    valid &= conic_ok & np.isfinite(gamma) & (theta > 1e-4)
+    return Kp, valid, theta, gamma, h3c
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Voting (§4 steps 2–6) and linearisation
+
+
+def _draw_samples(rng, centre, half, prev, m, n):
+    """Draws in the volume centre ± half, (m, n, 5): for each manifold, half of them uniform in the volume
+    and half near that manifold's own samples of the previous level that lie in it (local sketching: from
+    close to a manifold the retraction lands close by, from far away it scatters)."""
+    uniform = centre + rng.uniform(-1, 1, size=(m, n, 5)) * half
+    if prev is None:
+        return uniform
+    vp, ok = prev
+    inside = ok & np.all(np.abs(vp - centre) <= half, axis=-1)  # (m, n_prev)
+    counts = inside.sum(axis=1)
+    n_local = n // 2
+    # choose n_local seeds per manifold among its inside samples (with replacement), vectorised
+    r = rng.random((m, n_local))
+    cum = np.cumsum(inside, axis=1)
+    pick = np.minimum((r * counts[:, None]).astype(np.int64), np.maximum(counts[:, None] - 1, 0))
+    idx = np.array([np.searchsorted(cum[i], pick[i], side="right") for i in range(m)])
+    idx = np.minimum(idx, vp.shape[1] - 1)
+    seeds = np.take_along_axis(vp, idx[..., None], axis=1)
+    local = seeds + rng.uniform(-0.25, 0.25, size=seeds.shape) * half
+    local = np.clip(local, centre - half, centre + half)
+    has = (counts > 0)[:, None, None]
+    out = uniform.copy()
+    out[:, :n_local] = np.where(has & np.isfinite(local), local, uniform[:, :n_local])
+    return out
+
+
+def _vote(vp: np.ndarray, ok: np.ndarray, lo: np.ndarray, hi: np.ndarray, free: np.ndarray, bins: int):
+    """Count distinct manifolds per voxel of the box [lo, hi] over the free dimensions; return the winner."""
+    m = vp.shape[0]
+    inside = ok & np.all((vp[..., free] >= lo[free]) & (vp[..., free] < hi[free]), axis=-1)
+    idx = np.floor((vp[..., free] - lo[free]) / (hi[free] - lo[free]) * bins).astype(np.int64)
+    idx = np.clip(idx, 0, bins - 1)
+    key = np.ravel_multi_index(tuple(np.moveaxis(idx, -1, 0)), (bins,) * int(free.sum()))
+    manifold = np.broadcast_to(np.arange(m)[:, None], key.shape)
+    k, mf = key[inside], manifold[inside]
+    if k.size == 0:
+        return None, 0, inside
+    uniq = np.unique(k * m + mf)
+    voxel_keys, counts = np.unique(uniq // m, return_counts=True)
+    best = np.argmax(counts)
+    win_key = voxel_keys[best]
+    in_win = inside & (key == win_key)
+    return in_win, int(counts[best]), inside
+
+
+def _hyperplane_intersection(vp, inside, free, scale):
+    """§4: fit each manifold's samples in the final volume by a 3-D affine subspace (PCA) and intersect the
+    hyperplanes by linear least squares.  Returns (v, manifolds used, flatness)."""
+    nf = int(free.sum())
+    codim = max(nf - 3, 1)
+    rows, rhs, flat, used = [], [], [], []
+    for i in range(vp.shape[0]):
+        pts = vp[i][inside[i]][:, free] / scale[free]
+        if len(pts) < 3 * nf:
+            continue
+        c = pts.mean(axis=0)
+        _, s, Vt = np.linalg.svd(pts - c, full_matrices=False)
+        N = Vt[nf - codim:]
+        rows.append(N)
+        rhs.append(N @ c)
+        flat.append(s[nf - codim:].max() / max(s[0], 1e-300))
+        used.append(i)
+    if len(used) * codim < nf:
+        return None, used, np.array(flat)
+    A, b = np.concatenate(rows), np.concatenate(rhs)
+    x = np.linalg.lstsq(A, b, rcond=None)[0]
+    v = np.zeros(vp.shape[-1])
+    v[free] = x * scale[free]
+    return v, used, np.array(flat)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The public entry point
+
+
+def _check_inputs(fundamentals, image_size):
+    try:
+        w, h = (float(x) for x in image_size)
+    except (TypeError, ValueError):
+        raise ScrewcalError(f"image_size must be (width, height), got {image_size!r}") from None
+    if not (np.isfinite(w) and np.isfinite(h)) or w <= 0 or h <= 0:
+        raise ScrewcalError(f"image_size must be positive, got {image_size!r}")
+    if fundamentals is None or len(fundamentals) == 0:
+        raise ScrewcalError("no fundamental matrices given")
+    F = np.asarray(fundamentals, dtype=float) if not isinstance(fundamentals, np.ndarray) else fundamentals
+    F = np.asarray(F, dtype=float)
+    if F.ndim != 3 or F.shape[1:] != (3, 3):
+        raise ScrewcalError(f"fundamental matrices must have shape (n, 3, 3), got {F.shape}")
+    if len(F) < 2:
+        raise ScrewcalError("calibration needs at least 2 fundamental matrices (3 or more without priors)")
+    valid, reason = st._fundamental_validity(F)
+    if not valid.all():
+        i = int(np.flatnonzero(~valid)[0])
+        raise ScrewcalError(f"fundamental matrix {i} {st._REASONS[int(reason[i])]}")
+    return F, (w, h)
+
+
+def calibrate(
+    fundamentals,
+    image_size,
+    *,
+    pairs=None,
+    weights=None,
+    priors=None,
+    seed: int = 0,
+    bins: int = 4,
+    samples_per_level: int | None = None,
+    max_levels: int = 9,
+    max_voting_pairs: int = 40,
+    refine: bool = True,
+) -> Calibration:
+    """The full K of one camera from fundamental matrices between pairs of its images.
+
+    fundamentals: sequence of 3×3 F with x_jᵀ F x_i = 0 (COLMAP's x2ᵀ F x1 = 0), pixel coordinates of images
+    of size ``image_size`` = (width, height).  pairs: optional (i, j) image indices per F (used to spread the
+    voting subset over the images when there are many pairs).  weights: optional per-pair weights (e.g. inlier
+    counts).  priors: :class:`Priors` or a dict of its fields.  seed: the random draws are seeded.
+    """
+    t0 = time.perf_counter()
+    F_pix, (w, h) = _check_inputs(fundamentals, image_size)
+    pri = Priors.coerce(priors)
+    m = len(F_pix)
+    rng = np.random.default_rng(seed)
+    warn_msgs: list[str] = []
+
+    T = _normaliser((w, h))
+    s_img = float(max(w, h))
+    Fn = np.swapaxes(T, 0, 1)[None] @ F_pix @ T[None]
+    parts = st.decompose_fundamental(Fn)
+
+    wts = np.ones(m) if weights is None else np.asarray(weights, float)
+    if wts.shape != (m,) or not np.all(np.isfinite(wts)) or np.any(wts < 0):
+        raise ScrewcalError(f"weights must be {m} non-negative finite numbers")
+    wts = wts / max(wts.mean(), 1e-300)
+    theta_known = np.full(m, np.nan)
+    for k, th in pri.rotation_angles.items():
+        if not (0 <= int(k) < m) or not (0 < float(th) < np.pi):
+            raise ScrewcalError(f"rotation-angle prior {k}: {th} must name a pair index and lie in (0, π)")
+        theta_known[int(k)] = float(th)
+
+    # --- the search box and the dimensions the priors fix
+    box = SEARCH_BOX.copy()
+    free = np.ones(5, bool)
+    fixed_value = np.zeros(5)
+    if pri.unit_aspect:
+        free[1] = False
+    if pri.zero_skew:
+        free[2] = False
+    pp_sigma_n = None
+    if pri.principal_point is not None:
+        c = (np.asarray(pri.principal_point, float) - [w / 2, h / 2]) / s_img
+        pp_sigma_n = (pri.principal_point_sigma or 0.02 * s_img) / s_img
+        box[3:5, 0] = np.maximum(box[3:5, 0], c - 3 * pp_sigma_n)
+        box[3:5, 1] = np.minimum(box[3:5, 1], c + 3 * pp_sigma_n)
+        box[3:5] = np.where(box[3:5, :1] < box[3:5, 1:], box[3:5], np.stack([c - 3 * pp_sigma_n, c + 3 * pp_sigma_n], 1))
+        pp_prior = c
+    lo, hi = box[:, 0].copy(), box[:, 1].copy()
+    lo[~free], hi[~free] = fixed_value[~free], fixed_value[~free]
+
+    # --- voting subset (§4 needs no more than a few dozen manifolds; the refinement uses all pairs)
+    vote_idx = np.arange(m)
+    if m > max_voting_pairs:
+        vote_idx = np.sort(rng.choice(m, max_voting_pairs, replace=False))
+    mv = len(vote_idx)
+    vparts = st.FundamentalParts(*(getattr(parts, f)[vote_idx][:, None] for f in ("F", "Fp", "Fm", "m", "e", "M", "valid")))
+    vtheta = theta_known[vote_idx][:, None]
+    vconic = conic_frame(vparts)
+    all_conic = conic_frame(parts)
+    n_samples = samples_per_level or int(np.clip(8000 // max(mv, 1), 200, 800))
+
+    levels = []
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * (hi - lo)
+    last = None
+    prev = None
+    for level in range(max_levels):
+        v_s = _draw_samples(rng, centre, half, prev, mv, n_samples * (6 if level == 0 else 1))
+        v_s[..., ~free] = fixed_value[~free]
+        Kp, ok, _, _, _ = retract(vparts, _K_of_v(v_s), theta_known=vtheta, conic=vconic)
+        vp = _v_of_K(Kp)
+        tol = np.where(free, np.inf, np.maximum(half[free].mean() / bins, 1e-6))
+        ok &= np.all(np.abs(vp - fixed_value) <= tol, axis=-1) | np.all(free)
+        ok &= np.isfinite(vp).all(axis=-1)
+        blo, bhi = centre - half, centre + half
+        in_win, count, inside = _vote(vp, ok, blo, bhi, free, bins)
+        levels.append({"level": level, "half_width": half.tolist(), "winner_votes": count, "manifolds": mv})
+        if in_win is None:
+            break
+        if last is not None and count < 0.5 * last["count"] and count < 0.6 * mv:
+            break  # the manifolds no longer meet in one voxel at this resolution: noise floor reached
+        last = {"vp": vp, "inside": inside, "count": count, "centre": centre.copy(), "half": half.copy()}
+        prev = (vp, ok)
+        centre = np.where(free, vp[in_win].mean(axis=0), fixed_value)
+        half = half / 2
+        if np.all(half[3:5] < 0.004) and half[0] < 0.008:
+            break
+
+    if last is None:
+        raise ScrewcalError("no manifold reached the search volume: the fundamental matrices are not consistent "
+                            "with any plausible camera")
+    # --- §4 linearisation in the last volume where the manifolds met
+    scale = np.where(free, last["half"], 1.0)
+    v_lin, flat_used, flatness = _hyperplane_intersection(last["vp"], last["inside"], free, scale)
+    if v_lin is None or not np.all(np.isfinite(v_lin)) or np.any(np.abs(v_lin - last["centre"])[free] > 4 * last["half"][free]):
+        v_lin = last["centre"]
+    v_lin[~free] = fixed_value[~free]
+    v_vote = v_lin.copy()
+
+    # --- refinement: robust nonlinear least squares on the retraction residuals of all pairs
+    theta_all = theta_known
+    sqrt_w = np.sqrt(wts)
+
+    def residual_vec(x, idx):
+        v = fixed_value.copy()
+        v[free] = x
+        K = _K_of_v(v)
+        sub = st.FundamentalParts(*(getattr(parts, f)[idx] for f in ("F", "Fp", "Fm", "m", "e", "M", "valid")))
+        Kp, ok, _, _, _ = retract(sub, K[None], theta_known=theta_all[idx], conic=tuple(c[idx] for c in all_conic))
+        r = _v_of_K(Kp) - v
+        r = np.where(ok[:, None] & np.isfinite(r), r, 1.0)  # a pair that fails to retract costs like an outlier
+        r = r * sqrt_w[idx, None]
+        out = [r.ravel()]
+        if pp_sigma_n is not None:
+            out.append((v[3:5] - pp_prior) / pp_sigma_n * 1e-3)
+        return np.concatenate(out)
+
+    used = np.arange(m)
+    rejected = np.array([], dtype=int)
+    x = v_lin[free].copy()
+    jac = None
+    per_pair = np.zeros(m)
+    if refine:
+        f_scale = 1e-2
+        for it in range(3):
+            res = least_squares(residual_vec, x, args=(used,), loss="soft_l1", f_scale=f_scale,
+                                x_scale=np.where(np.arange(5)[free] == 0, 0.1, 0.05), xtol=1e-14, ftol=1e-14,
+                                gtol=1e-14, max_nfev=200 * len(x), diff_step=1e-7)
+            x = res.x
+            r_all = residual_vec(x, np.arange(m))[: 5 * m].reshape(m, 5) / np.maximum(sqrt_w[:, None], 1e-300)
+            per_pair = np.linalg.norm(r_all, axis=1)
+            med = np.median(per_pair[used])
+            sigma = 1.4826 * np.median(np.abs(per_pair[used] - med)) + med
+            thresh = max(4.0 * sigma, 1e-9)
+            new_used = np.flatnonzero(per_pair <= thresh)
+            if len(new_used) < 2:
+                new_used = np.argsort(per_pair)[: max(2, m // 2)]
+            f_scale = max(sigma, 1e-12)
+            if np.array_equal(new_used, used):
+                break
+            used = np.sort(new_used)
+        res = least_squares(residual_vec, x, args=(used,), loss="linear", xtol=1e-15, ftol=1e-15, gtol=1e-15,
+                            max_nfev=100 * len(x), diff_step=1e-7)
+        x = res.x
+        jac = res.jac
+        rejected = np.setdiff1d(np.arange(m), used)
+    v_fin = fixed_value.copy()
+    v_fin[free] = x
+    Kn = _K_of_v(v_fin)
+
+    # --- uncertainty: covariance from the Jacobian, propagated to pixels
+    cov_pix = np.zeros((5, 5))
+    degenerate = False
+    if jac is not None and len(used) >= 1:
+        r = residual_vec(x, used)
+        dof = max(r.size - len(x), 1)
+        s2 = float(r @ r) / dof
+        sv = np.linalg.svd(jac, compute_uv=False)
+        degenerate = sv[-1] < 1e-6 * sv[0] or len(used) < 3 and not (pri.zero_skew and pri.unit_aspect)
+        JtJ_inv = np.linalg.pinv(jac.T @ jac)
+        cov_v = np.zeros((5, 5))
+        cov_v[np.ix_(free, free)] = JtJ_inv * s2
+        G = _jac_pixel_of_v(v_fin, T)
+        cov_pix = G @ cov_v @ G.T
+    K_pix = T @ Kn
+    K_pix = K_pix / K_pix[2, 2]
+    std = np.sqrt(np.clip(np.diag(cov_pix), 0, None))
+    K_std = np.zeros((3, 3))
+    K_std[0, 0], K_std[1, 1], K_std[0, 1], K_std[0, 2], K_std[1, 2] = std
+
+    # --- per-pair screw parameters at the solution
+    Kp, ok, th_p, ga_p, h3_p = retract(parts, Kn[None], theta_known=theta_known, conic=all_conic)
+    h3_pix = h3_p @ T.T
+    h3_pix = h3_pix / np.linalg.norm(h3_pix, axis=-1, keepdims=True)
+    th_p = np.where(ok, th_p, np.nan)
+    ga_p = np.where(ok, ga_p, np.nan)
+
+    # --- confidence
+    f_rel = std[0] / K_pix[0, 0]
+    inlier_frac = len(used) / m
+    confidence = inlier_frac * float(np.exp(-f_rel / 0.02))
+    if len(used) < 3 and not (pri.zero_skew and pri.unit_aspect):
+        warn_msgs.append(f"only {len(used)} usable pairs: K is not determined without priors")
+        confidence = 0.0
+    if degenerate:
+        warn_msgs.append("degenerate data: some direction of K is not determined by these fundamental "
+                         "matrices (e.g. all optical axes through one point, or pure turntable motion)")
+        confidence = 0.0
+    elif f_rel > 0.05:
+        warn_msgs.append(f"focal length poorly determined (relative std {f_rel:.1%})")
+    if inlier_frac < 0.5:
+        warn_msgs.append(f"{m - len(used)} of {m} pairs rejected as outliers")
+    pp_det = bool(std[3] < 0.02 * w and std[4] < 0.02 * w and not degenerate)
+    for msg in warn_msgs:
+        warnings.warn(msg, ScrewcalWarning, stacklevel=2)
+    diag = {
+        "levels": levels,
+        "votes": [lv["winner_votes"] for lv in levels],
+        "region_half_width": [lv["half_width"] for lv in levels],
+        "voting_pairs": vote_idx.tolist(),
+        "samples_per_level": n_samples,
+        "K_voting": (T @ _K_of_v(v_vote)).tolist(),
+        "hyperplane_manifolds": len(flat_used),
+        "flatness": flatness.tolist(),
+        "time_s": time.perf_counter() - t0,
+        "normaliser": T.tolist(),
+    }
+    return Calibration(
+        K=K_pix, K_std=K_std, covariance=cov_pix, confidence=float(confidence), principal_point_determined=pp_det,
+        pairs_used=used, pairs_rejected=rejected, theta=th_p, gamma=ga_p, axis_vanishing_point=h3_pix,
+        residuals=per_pair, diagnostics=diag, warnings=warn_msgs,
+    )
+
+
+def _jac_pixel_of_v(v: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """d(fx, fy, skew, cx, cy in pixels)/dv by central differences."""
+    def pix(vv):
+        K = T @ _K_of_v(vv)
+        return np.array([K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]])
+
+    G = np.zeros((5, 5))
+    for j in range(5):
+        d = np.zeros(5)
+        d[j] = 1e-6
+        G[:, j] = (pix(v + d) - pix(v - d)) / 2e-6
+    return G
