@@ -34,6 +34,7 @@ from scipy.optimize import least_squares
 
 from . import screw_transform as st
 from .errors import ScrewcalError
+from .kruppa import mendonca_cipolla_residuals
 
 __all__ = ["Calibration", "Priors", "ScrewcalWarning", "calibrate", "retract", "SEARCH_BOX"]
 
@@ -91,7 +92,7 @@ class Calibration:
     theta: np.ndarray  # per pair, radians (nan where the pair gave no screw)
     gamma: np.ndarray  # per pair, rise in units of the camera's distance to the axis
     axis_vanishing_point: np.ndarray  # per pair, homogeneous pixel coordinates of h3 (unit norm)
-    residuals: np.ndarray  # per pair, distance of K to the pair's manifold (normalised K-space units)
+    residuals: np.ndarray  # per pair, the Mendonça–Cipolla residual (σ1 − σ2)/(σ1 + σ2) of Kᵀ F K at K
     diagnostics: dict
     warnings: list[str]
 
@@ -143,6 +144,14 @@ def _v_of_K(K: np.ndarray) -> np.ndarray:
     with np.errstate(all="ignore"):
         fx, fy = K[..., 0, 0], K[..., 1, 1]
         return np.stack([np.log(fx), np.log(fy / fx), K[..., 0, 1] / fx, K[..., 0, 2], K[..., 1, 2]], axis=-1)
+
+
+def _kruppa_params(v: np.ndarray) -> np.ndarray:
+    """v → the (log fx, log fy, skew, cx, cy) parameters of kruppa.mendonca_cipolla_residuals."""
+    return np.array([v[0], v[0] + v[1], v[2] * np.exp(v[0]), v[3], v[4]])
+
+
+_PART_FIELDS = ("F", "Fp", "Fm", "m", "e", "M", "valid")
 
 
 def _normaliser(image_size) -> np.ndarray:
@@ -382,7 +391,7 @@ def calibrate(
     if m > max_voting_pairs:
         vote_idx = np.sort(rng.choice(m, max_voting_pairs, replace=False))
     mv = len(vote_idx)
-    vparts = st.FundamentalParts(*(getattr(parts, f)[vote_idx][:, None] for f in ("F", "Fp", "Fm", "m", "e", "M", "valid")))
+    vparts = st.FundamentalParts(*(getattr(parts, f)[vote_idx][:, None] for f in _PART_FIELDS))
     vtheta = theta_known[vote_idx][:, None]
     vconic = conic_frame(vparts)
     all_conic = conic_frame(parts)
@@ -393,6 +402,7 @@ def calibrate(
     half = 0.5 * (hi - lo)
     last = None
     prev = None
+    level_centres: list[np.ndarray] = []
     for level in range(max_levels):
         v_s = _draw_samples(rng, centre, half, prev, mv, n_samples * (6 if level == 0 else 1))
         v_s[..., ~free] = fixed_value[~free]
@@ -404,6 +414,7 @@ def calibrate(
         blo, bhi = centre - half, centre + half
         in_win, count, inside = _vote(vp, ok, blo, bhi, free, bins)
         levels.append({"level": level, "half_width": half.tolist(), "winner_votes": count, "manifolds": mv})
+        level_centres.append(centre.copy())
         if in_win is None:
             break
         if last is not None and count < 0.5 * last["count"] and count < 0.6 * mv:
@@ -426,53 +437,63 @@ def calibrate(
     v_lin[~free] = fixed_value[~free]
     v_vote = v_lin.copy()
 
-    # --- refinement: robust nonlinear least squares on the retraction residuals of all pairs
-    theta_all = theta_known
+    # --- refinement (beyond the paper): robust nonlinear least squares on the Mendonça–Cipolla residual of
+    # every pair, started from the intersection point and from the zoom centres (the cost has local minima
+    # when the F's are poor); outlier pairs are those whose residual is far beyond the robust scale
     sqrt_w = np.sqrt(wts)
+    prior_pairs = np.flatnonzero(np.isfinite(theta_known))
 
     def residual_vec(x, idx):
         v = fixed_value.copy()
         v[free] = x
-        K = _K_of_v(v)
-        sub = st.FundamentalParts(*(getattr(parts, f)[idx] for f in ("F", "Fp", "Fm", "m", "e", "M", "valid")))
-        Kp, ok, _, _, _ = retract(sub, K[None], theta_known=theta_all[idx], conic=tuple(c[idx] for c in all_conic))
-        r = _v_of_K(Kp) - v
-        r = np.where(ok[:, None] & np.isfinite(r), r, 1.0)  # a pair that fails to retract costs like an outlier
-        r = r * sqrt_w[idx, None]
-        out = [r.ravel()]
+        out = [mendonca_cipolla_residuals(_kruppa_params(v), parts.F[idx]) * sqrt_w[idx]]
+        if prior_pairs.size:
+            sub = st.FundamentalParts(*(getattr(parts, f)[prior_pairs] for f in _PART_FIELDS))
+            _, _, th, _, _ = retract(sub, _K_of_v(v)[None], conic=tuple(c[prior_pairs] for c in all_conic))
+            out.append(np.nan_to_num(th - theta_known[prior_pairs], nan=1.0))
         if pp_sigma_n is not None:
-            out.append((v[3:5] - pp_prior) / pp_sigma_n * 1e-3)
+            out.append((v[3:5] - pp_prior) / pp_sigma_n * 1e-2)
         return np.concatenate(out)
 
-    used = np.arange(m)
+    def robust_fit(x0, idx, f_scale):
+        return least_squares(residual_vec, x0, args=(idx,), loss="cauchy", f_scale=f_scale, method="trf",
+                             xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=100 * len(x0))
+
+    all_idx = np.arange(m)
+    used = all_idx
     rejected = np.array([], dtype=int)
     x = v_lin[free].copy()
     jac = None
     per_pair = np.zeros(m)
     if refine:
-        f_scale = 1e-2
-        for it in range(3):
-            res = least_squares(residual_vec, x, args=(used,), loss="soft_l1", f_scale=f_scale,
-                                x_scale=np.where(np.arange(5)[free] == 0, 0.1, 0.05), xtol=1e-14, ftol=1e-14,
-                                gtol=1e-14, max_nfev=200 * len(x), diff_step=1e-7)
-            x = res.x
-            r_all = residual_vec(x, np.arange(m))[: 5 * m].reshape(m, 5) / np.maximum(sqrt_w[:, None], 1e-300)
-            per_pair = np.linalg.norm(r_all, axis=1)
-            med = np.median(per_pair[used])
-            sigma = 1.4826 * np.median(np.abs(per_pair[used] - med)) + med
-            thresh = max(4.0 * sigma, 1e-9)
-            new_used = np.flatnonzero(per_pair <= thresh)
+        starts = [v_lin[free]] + [np.asarray(c)[free] for c in reversed(level_centres[1:3])]
+        first = least_squares(residual_vec, starts[0], args=(all_idx,), loss="linear", method="trf",
+                              xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=50 * len(x))
+        r0 = np.abs(residual_vec(first.x, all_idx)[:m])
+        f_scale = max(1.4826 * np.median(r0), 1e-12)
+        best = None
+        for x0 in [first.x] + starts[1:]:
+            res = robust_fit(x0, all_idx, f_scale)
+            if best is None or res.cost < best.cost - 1e-15:
+                best = res
+        x = best.x
+        # outliers: residual beyond 4 robust standard deviations of the inliers (and clearly non-zero)
+        for _ in range(3):
+            per_pair = np.abs(residual_vec(x, all_idx)[:m]) / np.maximum(sqrt_w, 1e-300)
+            sigma = 1.4826 * np.median(per_pair[used])
+            new_used = np.flatnonzero(per_pair <= max(4.0 * sigma, 1e-9))
             if len(new_used) < 2:
-                new_used = np.argsort(per_pair)[: max(2, m // 2)]
+                new_used = np.sort(np.argsort(per_pair)[: max(2, m // 2)])
             f_scale = max(sigma, 1e-12)
+            x = robust_fit(x, new_used, f_scale).x
             if np.array_equal(new_used, used):
                 break
-            used = np.sort(new_used)
-        res = least_squares(residual_vec, x, args=(used,), loss="linear", xtol=1e-15, ftol=1e-15, gtol=1e-15,
-                            max_nfev=100 * len(x), diff_step=1e-7)
+            used = new_used
+        res = robust_fit(x, used, f_scale)
         x = res.x
         jac = res.jac
-        rejected = np.setdiff1d(np.arange(m), used)
+        per_pair = np.abs(residual_vec(x, all_idx)[:m]) / np.maximum(sqrt_w, 1e-300)
+        rejected = np.setdiff1d(all_idx, used)
     v_fin = fixed_value.copy()
     v_fin[free] = x
     Kn = _K_of_v(v_fin)
