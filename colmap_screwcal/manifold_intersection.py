@@ -36,7 +36,7 @@ from . import screw_transform as st
 from .errors import ScrewcalError
 from .kruppa import mendonca_cipolla_residuals
 
-__all__ = ["Calibration", "Priors", "ScrewcalWarning", "calibrate", "retract", "SEARCH_BOX"]
+__all__ = ["Calibration", "Priors", "ScrewcalWarning", "calibrate", "retract", "sketch_manifolds", "SEARCH_BOX"]
 
 # Plausible cameras, in v = (log fx, log(fy/fx), skew/fx, cx, cy), normalised image units: fields of view from
 # ~11° to ~130°, aspect within ±35 %, skew below 30 % of f, principal point anywhere inside the image.
@@ -574,3 +574,25 @@ def _jac_pixel_of_v(v: np.ndarray, T: np.ndarray) -> np.ndarray:
         d[j] = 1e-6
         G[:, j] = (pix(v + d) - pix(v - d)) / 2e-6
     return G
+
+
+def sketch_manifolds(fundamentals, image_size, K, *, relative_half_width: float = 0.1, n: int = 400, seed: int = 0):
+    """Points of each F's manifold near K, for figures: (m, n, 5) array of (fx, fy, skew, cx, cy) in pixels
+    (NaN where a draw did not land within the volume).  The volume is K ± relative_half_width in the
+    coordinates v (relative in focal and aspect, a fraction of max(w, h) in the principal point)."""
+    F_pix, (w, h) = _check_inputs(fundamentals, image_size)
+    T = _normaliser((w, h))
+    parts = st.decompose_fundamental(np.swapaxes(T, 0, 1)[None] @ F_pix @ T[None])
+    parts = st.FundamentalParts(*(getattr(parts, f)[:, None] for f in _PART_FIELDS))
+    Kn = np.linalg.inv(T) @ np.asarray(K, float)
+    centre = _v_of_K(Kn / Kn[2, 2])
+    half = np.full(5, relative_half_width)
+    rng = np.random.default_rng(seed)
+    v_s = centre + rng.uniform(-1, 1, size=(len(F_pix), n, 5)) * half
+    Kp, ok, _, _, _ = retract(parts, _K_of_v(v_s))
+    vp = _v_of_K(Kp)
+    ok &= np.all(np.abs(vp - centre) <= 2 * half, axis=-1)
+    Kpix = T @ _K_of_v(vp)
+    out = np.stack([Kpix[..., 0, 0], Kpix[..., 1, 1], Kpix[..., 0, 1], Kpix[..., 0, 2], Kpix[..., 1, 2]], axis=-1)
+    out[~ok] = np.nan
+    return out
