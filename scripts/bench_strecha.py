@@ -82,7 +82,17 @@ def _own_build_database(image_dir: Path, database_path: Path, max_image_size: in
     return {"features": t1 - t0, "matching": t2 - t1, "builder": "bench_strecha"}
 
 
-def build_database(image_dir: Path, database_path: Path, max_image_size: int, num_threads: int) -> dict:
+def _module_build_database(image_dir: Path, database_path: Path, max_image_size: int, num_threads: int) -> dict:
+    from colmap_screwcal.features import build_database as module_build
+
+    t0 = time.perf_counter()
+    module_build(image_dir, database_path, max_image_size=max_image_size, num_threads=num_threads)
+    return {"features": time.perf_counter() - t0, "matching": 0.0, "builder": "colmap_screwcal.features",
+            "note": "features column holds features + matching"}
+
+
+def build_database(image_dir: Path, database_path: Path, max_image_size: int, num_threads: int,
+                   use_features_module: bool = False) -> dict:
     """SIFT + exhaustive matching into database_path (cached with its timings next to it)."""
     timing_file = database_path.with_suffix(".timings.json")
     if database_path.is_file() and timing_file.is_file():
@@ -92,9 +102,10 @@ def build_database(image_dir: Path, database_path: Path, max_image_size: int, nu
     database_path.parent.mkdir(parents=True, exist_ok=True)
     tmp = database_path.with_name("building.db")
     tmp.unlink(missing_ok=True)
-    # The colleague's builder does features and matching in one call, so it times both together;
-    # the own helper times them separately. Use the own helper for a fair per-stage breakdown.
-    timings = _own_build_database(image_dir, tmp, max_image_size, num_threads)
+    # colmap_screwcal.features.build_database does features and matching in one call (same options), so it
+    # cannot time the stages apart; the own helper is the default for the per-stage breakdown.
+    builder = _module_build_database if use_features_module else _own_build_database
+    timings = builder(image_dir, tmp, max_image_size, num_threads)
     tmp.replace(database_path)
     timing_file.write_text(json.dumps(timings))
     timings["cached"] = False
@@ -278,6 +289,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--gt-pixel-offset", type=float, default=0.0,
                     help="added to the GT principal point (0.5 if K.txt uses integer pixel centres, COLMAP not)")
+    ap.add_argument("--use-features-module", action="store_true",
+                    help="build new databases with colmap_screwcal.features.build_database (one timing for both stages)")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--markdown", type=Path)
     ap.add_argument("--from-json", type=Path, help="only re-render the table of an earlier --json report")
@@ -323,7 +336,7 @@ def main(argv=None) -> int:
             report["gt_K"][f"{scene}/{crop}"] = K_gt.tolist()
             t_crop = time.perf_counter() - t0
             db = base / f"sift{args.max_image_size}" / "database.db"
-            db_t = build_database(image_dir, db, args.max_image_size, args.num_threads)
+            db_t = build_database(image_dir, db, args.max_image_size, args.num_threads, args.use_features_module)
             print(f"{scene}/{crop}: {size[0]}x{size[1]}, crop {t_crop:.1f}s, features {db_t['features']:.1f}s, "
                   f"matching {db_t['matching']:.1f}s{' (cached)' if db_t.get('cached') else ''}", flush=True)
             gt = crop_ground_truth(gt_full, crop)
