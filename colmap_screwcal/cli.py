@@ -1,0 +1,123 @@
+"""The ``screwcal-colmap`` command: calibrate a COLMAP database (or images) and map it; ``screwcal-colmap demo``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+_DESCRIPTION = """\
+Full-K self-calibration of a COLMAP database by intersecting screw-transform manifolds, then metric mapping.
+
+  screwcal-colmap --database db.db --images dir [--output out] ...
+  screwcal-colmap demo [--output dir] [--size WxH]     (renders a synthetic three-wall scene and runs the chain)
+
+Outputs: out/sparse/0, out/points.ply, out/report.json, out/calibration.png. The database gets PINHOLE
+cameras with the calibrated K (a backup is kept as <db>.screwcal-backup)."""
+
+
+def _quiet_glog() -> None:
+    import pycolmap
+
+    pycolmap.logging.logtostderr = True
+    pycolmap.logging.minloglevel = 2
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WxH, e.g. 1024x768, got {text!r}") from None
+    if not (64 <= w <= 8192 and 64 <= h <= 8192):
+        raise argparse.ArgumentTypeError(f"image size {w}x{h} out of range (64..8192)")
+    return w, h
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def _verbosity(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_true", help="print errors only")
+    g.add_argument("-v", "--verbose", action="store_true", help="print more detail per stage")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .features import CAMERA_MODES
+    from .pipeline import DEFAULT_REFINE
+
+    p = argparse.ArgumentParser(prog="screwcal-colmap", description=_DESCRIPTION,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--database", help="COLMAP database (created from --images when it does not exist; "
+                                      "default with --images: OUTPUT/database.db)")
+    p.add_argument("--images", help="folder of the images (needed for mapping and for creating a database)")
+    p.add_argument("--output", default="screwcal-out", help="output folder (default: %(default)s)")
+    p.add_argument("--mapper", choices=("incremental", "global"), default="incremental",
+                   help="pycolmap mapper (default: %(default)s)")
+    p.add_argument("--refine", choices=("none", "focal", "all"), default=DEFAULT_REFINE,
+                   help="intrinsics refined by bundle adjustment (default: %(default)s, chosen by measurement)")
+    p.add_argument("--camera-id", type=_positive_int, help="calibrate only this camera")
+    p.add_argument("--dry-run", action="store_true", help="print K, write nothing")
+    p.add_argument("--camera-mode", choices=CAMERA_MODES, default="single",
+                   help="cameras when creating a database from --images (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
+    _verbosity(p)
+    return p
+
+
+def build_demo_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="screwcal-colmap demo",
+                                description="Render the embedded three-wall scene, calibrate, map, and compare "
+                                            "with the truth (K and the 90° angles between the walls).")
+    p.add_argument("--output", default="screwcal-demo", help="output folder (default: %(default)s)")
+    p.add_argument("--size", type=_size, default=(1024, 768), help="image size WxH (default: 1024x768)")
+    _verbosity(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    _quiet_glog()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        if argv and argv[0] == "demo":
+            args = build_demo_parser().parse_args(argv[1:])
+        else:
+            args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a usage error (2)
+        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    verbosity = 0 if args.quiet else (2 if args.verbose else 1)
+    import logging
+    import warnings
+
+    logging.basicConfig(level=logging.INFO if verbosity >= 2 else logging.WARNING, format="%(message)s")
+    from .errors import ScrewcalError
+
+    try:
+        with warnings.catch_warnings():
+            # calibration warnings are reported by the pipeline (one line each)
+            warnings.simplefilter("ignore")
+            from . import pipeline
+
+            if argv and argv[0] == "demo":
+                pipeline.run_demo(args.output, image_size=args.size, verbosity=verbosity)
+            else:
+                pipeline.run(args.database, args.images, args.output, mapper=args.mapper, refine=args.refine,
+                             camera_id=args.camera_id, dry_run=args.dry_run, camera_mode=args.camera_mode,
+                             verbosity=verbosity, seed=args.seed)
+    except ScrewcalError as exc:
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,91 @@
+"""A PNG that shows a calibration: manifold samples near the solution, the estimate with its uncertainty, votes."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ScrewcalError
+
+__all__ = ["plot_calibration"]
+
+
+def _ellipse(ax, mean, cov, nsig, **kw):
+    from matplotlib.patches import Ellipse
+
+    cov = np.asarray(cov, float)
+    if not np.all(np.isfinite(cov)) or np.allclose(cov, 0):
+        return
+    vals, vecs = np.linalg.eigh(cov)
+    vals = np.clip(vals, 0, None)
+    angle = np.degrees(np.arctan2(vecs[1, 1], vecs[0, 1]))
+    ax.add_patch(Ellipse(mean, 2 * nsig * np.sqrt(vals[1]), 2 * nsig * np.sqrt(vals[0]), angle=angle,
+                         fill=False, **kw))
+
+
+def plot_calibration(cal, fundamentals, image_size, path: str | os.PathLike, *, relative_half_width: float = 0.08,
+                     n: int = 400, title: str | None = None) -> Path:
+    """Write a 3-panel PNG: manifold samples (sketch_manifolds) near cal.K projected on (fx, fy) and on (cx, cy),
+    one colour per pair (rejected pairs grey), the estimate with its 1σ/3σ ellipses from ``cal.covariance``,
+    and the winning voxel's votes per zoom level.  Returns the path."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from .manifold_intersection import sketch_manifolds
+
+    path = Path(path)
+    Fs = np.asarray(fundamentals, float)
+    K = np.asarray(cal.K, float)
+    try:
+        S = sketch_manifolds(Fs, image_size, K, relative_half_width=relative_half_width, n=n)
+    except ScrewcalError:
+        S = np.full((len(Fs), 0, 5), np.nan)
+    rejected = set(int(i) for i in np.asarray(cal.pairs_rejected).ravel())
+    cov = np.asarray(cal.covariance, float)
+    cmap = plt.get_cmap("tab20")
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.8))
+    panels = ((axes[0], 0, 1, "fx [px]", "fy [px]", (K[0, 0], K[1, 1])),
+              (axes[1], 3, 4, "cx [px]", "cy [px]", (K[0, 2], K[1, 2])))
+    for ax, a, b, xl, yl, est in panels:
+        for i in range(S.shape[0]):
+            pts = S[i]
+            pts = pts[np.isfinite(pts).all(axis=1)]
+            if not len(pts):
+                continue
+            if i in rejected:
+                ax.scatter(pts[:, a], pts[:, b], s=3, color="0.6", alpha=0.5, lw=0)
+            else:
+                ax.scatter(pts[:, a], pts[:, b], s=3, color=cmap(i % 20), alpha=0.35, lw=0)
+        sub = cov[np.ix_([a, b], [a, b])]
+        _ellipse(ax, est, sub, 1, color="k", lw=1.5, label="1σ")
+        _ellipse(ax, est, sub, 3, color="k", lw=1, ls="--", label="3σ")
+        ax.plot(*est, "k+", ms=14, mew=2, label="estimate")
+        ax.set_xlabel(xl)
+        ax.set_ylabel(yl)
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].set_title(f"manifold samples near K ({S.shape[0] - len(rejected)} pairs used, {len(rejected)} rejected)")
+    axes[1].set_title(f"principal point (image {image_size[0]}×{image_size[1]})")
+    votes = list(cal.diagnostics.get("votes", [])) if isinstance(cal.diagnostics, dict) else []
+    ax = axes[2]
+    if votes:
+        ax.bar(np.arange(len(votes)), votes, color="tab:blue")
+        levels = cal.diagnostics.get("levels") or []
+        if levels and "manifolds" in levels[0]:
+            ax.axhline(levels[0]["manifolds"], color="k", ls=":", label="voting manifolds")
+            ax.legend(loc="lower left", fontsize=8)
+    ax.set_xlabel("zoom level")
+    ax.set_ylabel("manifolds in the winning voxel")
+    ax.set_title(f"votes per zoom level (confidence {cal.confidence:.2f})")
+    fig.suptitle(title or (f"fx={K[0, 0]:.1f}  fy={K[1, 1]:.1f}  cx={K[0, 2]:.1f}  cy={K[1, 2]:.1f}  "
+                           f"skew={K[0, 1]:.2g}"))
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
