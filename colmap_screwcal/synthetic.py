@@ -27,6 +27,7 @@ import scipy.sparse
 from scipy.spatial.transform import Rotation
 
 from .errors import ScrewcalError
+from .fundamental import fundamental_8point, fundamental_refined, sampson_residuals  # noqa: F401  (re-exported)
 
 __all__ = [
     "Scene",
@@ -248,84 +249,6 @@ def true_fundamental(K, R1, t1, R2, t2) -> np.ndarray:
     if n == 0:
         raise ScrewcalError("the two cameras have the same centre: F is undefined")
     return F / n
-
-
-def _check_correspondences(x1, x2) -> tuple[np.ndarray, np.ndarray]:
-    x1 = np.asarray(x1, dtype=float)
-    x2 = np.asarray(x2, dtype=float)
-    if x1.ndim != 2 or x1.shape[1] != 2 or x2.shape != x1.shape:
-        raise ScrewcalError(f"x1 and x2 must both be (n, 2) arrays, got {x1.shape} and {x2.shape}")
-    if x1.shape[0] < 8:
-        raise ScrewcalError(f"the 8-point algorithm needs at least 8 correspondences, got {x1.shape[0]}")
-    if not (np.all(np.isfinite(x1)) and np.all(np.isfinite(x2))):
-        raise ScrewcalError("correspondences contain NaN or infinite values")
-    return x1, x2
-
-
-def _hartley(x):
-    c = x.mean(axis=0)
-    d = np.sqrt(((x - c) ** 2).sum(axis=1)).mean()
-    s = np.sqrt(2.0) / d if d > 0 else 1.0
-    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
-
-
-def _homog(x):
-    return np.concatenate([x, np.ones(x.shape[:-1] + (1,))], axis=-1)
-
-
-def fundamental_8point(x1, x2) -> np.ndarray:
-    """Hartley's normalised 8-point F (x2ᵀ F x1 = 0) from (n, 2) pixel arrays, rank 2, unit Frobenius norm."""
-    x1, x2 = _check_correspondences(x1, x2)
-    T1, T2 = _hartley(x1), _hartley(x2)
-    p1 = _homog(x1) @ T1.T
-    p2 = _homog(x2) @ T2.T
-    A = (p2[:, :, None] * p1[:, None, :]).reshape(-1, 9)
-    _, sv, Vt = np.linalg.svd(A)
-    if sv.size >= 8 and sv[7] <= 1e-12 * sv[0]:
-        raise ScrewcalError("correspondences are degenerate: the 8-point system has rank below 8")
-    Fn = Vt[-1].reshape(3, 3)
-    U, S, Vt = np.linalg.svd(Fn)
-    Fn = U @ np.diag([S[0], S[1], 0.0]) @ Vt
-    F = T2.T @ Fn @ T1
-    return F / np.linalg.norm(F)
-
-
-def sampson_residuals(F, x1, x2) -> np.ndarray:
-    """Signed Sampson distances (pixels) of the correspondences for F (vectorised)."""
-    p1, p2 = _homog(np.asarray(x1, float)), _homog(np.asarray(x2, float))
-    Fx1 = p1 @ F.T
-    Ftx2 = p2 @ F
-    num = np.einsum("ni,ni->n", p2, Fx1)
-    den = np.sqrt(Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2)
-    return num / np.maximum(den, 1e-300)
-
-
-def fundamental_refined(x1, x2) -> np.ndarray:
-    """F (x2ᵀ F x1 = 0) minimising the Sampson error, started from the normalised 8-point estimate.
-
-    F is parametrised with rank 2 as T2ᵀ U diag(1, s, 0) Vᵀ T1 (T1, T2 the Hartley normalisations,
-    U = exp([a]ₓ) U0, V = exp([b]ₓ) V0): 7 parameters, minimised by scipy.optimize.least_squares ('lm').
-    """
-    x1, x2 = _check_correspondences(x1, x2)
-    F0 = fundamental_8point(x1, x2)
-    T1, T2 = _hartley(x1), _hartley(x2)
-    Fn0 = np.linalg.inv(T2).T @ F0 @ np.linalg.inv(T1)
-    U0, S0, V0t = np.linalg.svd(Fn0)
-    s0 = S0[1] / S0[0]
-
-    def build(p):
-        U = Rotation.from_rotvec(p[0:3]).as_matrix() @ U0
-        Vt = V0t @ Rotation.from_rotvec(p[3:6]).as_matrix().T
-        return T2.T @ (U @ np.diag([1.0, p[6], 0.0]) @ Vt) @ T1
-
-    def fun(p):
-        return sampson_residuals(build(p), x1, x2)
-
-    p0 = np.concatenate([np.zeros(6), [s0]])
-    res = scipy.optimize.least_squares(fun, p0, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12)
-    p = res.x if res.cost <= 0.5 * np.sum(fun(p0) ** 2) else p0
-    F = build(p)
-    return F / np.linalg.norm(F)
 
 
 def pair_fundamentals(x, method: str = "8point"):
