@@ -9,7 +9,7 @@ hloc style: plain functions over paths.
   ``out/points.ply``, ``out/report.json`` and ``out/calibration.png``.
 * :func:`run_demo` renders the embedded three-wall scene and runs the whole chain on it.
 
-Defaults chosen by measurement (see DEFAULT_REFINE, DEFAULT_WEIGHTS below).
+Defaults chosen by measurement: see the numbers at DEFAULT_WEIGHTS and DEFAULT_REFINE below.
 """
 
 from __future__ import annotations
@@ -51,19 +51,45 @@ __all__ = [
 #: Fewest usable pairs calibrate() needs for a full K without priors.
 MIN_PAIRS = 3
 
-#: Pair weights.  Measured (see the module-level note in the report / README): on the synthetic database
-#: (all pairs share the same ~150 points, inlier counts nearly equal) weights make no measurable difference;
-#: on the demo (inlier counts from ~100 to ~1500) inlier-count weights let the few wide-baseline pairs with
-#: few matches count less.  Set from the measurement in _MEASUREMENTS below.
-DEFAULT_WEIGHTS = "inliers"
+#: Pair weights for calibrate(): "none" (every pair counts the same) or "inliers" (weight = inlier count).
+#: Measured (calibration before mapping, errors of fx, fy in %):
+#:
+#: =====================  ==============  ==============
+#: data                   inliers         none
+#: =====================  ==============  ==============
+#: synthetic (4 dbs)      0.000 / 0.000   0.000 / 0.000   (noise-free F's: weights cannot matter)
+#: demo 1024×768 seed 0   -1.10 / -0.71   -0.41 / -0.10
+#: demo 1024×768 seed 1   -4.94 / -2.90   -4.99 / -3.21
+#: demo 640×480 seed 0    -1.80 / -0.99   -1.49 / -0.65
+#: demo 640×480 seed 2    -1.94 / -1.03   -2.56 / -1.59
+#: fountain-P11 (1200px)  -0.12 / +0.38   -0.14 / -0.32
+#: =====================  ==============  ==============
+#:
+#: Mean |error| 1.59 % (inliers) vs 1.55 % (none): inlier-count weights do not help (the inlier count says
+#: little about the accuracy of F for these scenes), so the default is the unweighted "none"; after mapping
+#: with refine="all" both give the same K.
+DEFAULT_WEIGHTS = "none"
 
-#: What bundle adjustment refines after the calibration (see _MEASUREMENTS).
+#: What bundle adjustment refines after the calibration: "all" (focal lengths and principal point; PINHOLE has
+#: no extra parameters).  Measured (K after incremental mapping; fx, fy in %, cx, cy in % of the width; plane
+#: angles of the demo's walls; mean reprojection error):
+#:
+#: * demo 1024×768 seed 0: none -1.1/-0.7/-5.6/+5.2 %, angles 89.4/88.1/89.9°, 1.16 px;
+#:   focal -1.9/-1.0/-5.6/+5.2 %, 89.7/87.9/89.9°, 1.14 px; all 0.00/0.01/0.00/0.02 %, 90.0/90.0/90.0°, 0.30 px.
+#: * demo 1024×768 seed 1: none -4.9/-2.9/-4.6/+5.5 %, 88.0/88.1/86.1°; focal -3.6/-3.7 %, 86.4/89.0/87.9°;
+#:   all 0.02/0.02/0.01/-0.01 %, 90.0/90.0/90.0°, 0.29 px.
+#: * demo 640×480 seeds 0 and 2: all within 0.1 %, angles within 0.04° of 90°; none/focal: 1–2 % focal,
+#:   ~6 % principal point, angles off by up to 2.9°.
+#: * fountain-P11: none/focal keep the calibrated principal point (cy 1.75 % of the width off with inlier
+#:   weights, 0.4/0.65 % with the centre prior); all: -0.04/-0.32/-0.07/-0.16 %, 0.53 px.
+#: * synthetic databases (2 seeds): all three exact (0.000 %, 6/6 images registered).
+#:
+#: The self-calibration fixes the focal lengths well but the principal point only to a few % of the width on
+#: these scenes; bundle adjustment started there converges to the metric solution when it may refine it.
 DEFAULT_REFINE = "all"
 
 WEIGHTS = ("inliers", "none")
 REFINES = ("none", "focal", "all")
-
-_MEASUREMENTS = """filled in below"""
 
 
 @dataclass

@@ -45,6 +45,8 @@ def test_demo_end_to_end(demo_report):
     err0 = _rel(demo["K_estimated"], demo["K_true"], w)
     assert np.all(np.abs(err0[:2]) < 0.03), f"calibrated focal lengths off by {np.round(100 * err0[:2], 2)} %"
     angles = np.asarray(demo["plane_angles_deg"])
+    print(f"demo 640x480: calibration {np.round(100 * err0, 2)} %, after mapping {np.round(100 * err, 2)} % "
+          f"(fx, fy, cx/w, cy/w), angles {np.round(angles, 2)}, {demo_report['_wall_s']:.0f} s")
     assert angles.shape == (3,) and np.all(np.abs(angles - 90) < 1.5), angles
     assert (out / "sparse" / "0").is_dir() and (out / "calibration.png").stat().st_size > 10_000
     cloud = trimesh.load(str(out / "points.ply"), process=False)
@@ -125,6 +127,7 @@ def test_fountain_p11(shared_data, tmp_path):
     e0, e1 = _rel(before, K_gt, 3072), _rel(after, K_gt, 3072)
     msg = (f"before {np.round(100 * e0, 2)} %, after {np.round(100 * e1, 2)} % (fx, fy, cx/w, cy/w); "
            f"features {t_feat:.0f} s, run {report['total_time_s']:.0f} s")
+    print("fountain-P11:", msg)
     assert np.all(np.abs(e0[:2]) < 0.05), msg
     assert report["registered_images"] == 11, msg
     assert np.all(np.abs(e1[:2]) < 0.01), msg
