@@ -132,3 +132,12 @@ def test_fountain_p11(shared_data, tmp_path):
     assert report["registered_images"] == 11, msg
     assert np.all(np.abs(e1[:2]) < 0.01), msg
     assert np.all(np.abs(e1[2:]) < 0.01), msg
+
+
+def test_synthetic_database_global_mapper(synthetic_database, tmp_path):
+    s = synthetic_database
+    images = tmp_path / "images"
+    images.mkdir()
+    report = pipeline.run(s.database_path, images, tmp_path / "out", mapper="global", verbosity=0, figure=False)
+    assert report["registered_images"] == len(s.camera_of_image)
+    assert np.all(np.abs(_rel(report["cameras"]["1"]["K_after_mapping"], s.K[1], s.image_size[0])) < 0.01)
