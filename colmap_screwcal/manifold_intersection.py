@@ -34,7 +34,6 @@ from scipy.optimize import least_squares
 
 from . import screw_transform as st
 from .errors import ScrewcalError
-from .kruppa import mendonca_cipolla_residuals
 
 __all__ = ["Calibration", "Priors", "ScrewcalWarning", "calibrate", "retract", "sketch_manifolds", "SEARCH_BOX"]
 
@@ -146,9 +145,41 @@ def _v_of_K(K: np.ndarray) -> np.ndarray:
         return np.stack([np.log(fx), np.log(fy / fx), K[..., 0, 1] / fx, K[..., 0, 2], K[..., 1, 2]], axis=-1)
 
 
-def _kruppa_params(v: np.ndarray) -> np.ndarray:
-    """v → the (log fx, log fy, skew, cx, cy) parameters of kruppa.mendonca_cipolla_residuals."""
-    return np.array([v[0], v[0] + v[1], v[2] * np.exp(v[0]), v[3], v[4]])
+def _dK_dv(v: np.ndarray) -> np.ndarray:
+    """∂K/∂v_k for the five coordinates v of K, shape (5, 3, 3)."""
+    fx = np.exp(v[0])
+    fy = fx * np.exp(v[1])
+    D = np.zeros((5, 3, 3))
+    D[0, 0, 0], D[0, 0, 1], D[0, 1, 1] = fx, fx * v[2], fy
+    D[1, 1, 1] = fy
+    D[2, 0, 1] = fx
+    D[3, 0, 2] = 1.0
+    D[4, 1, 2] = 1.0
+    return D
+
+
+def mc_residuals(v: np.ndarray, F: np.ndarray, jac: bool = False):
+    """Mendonça–Cipolla residuals r = (σ1 − σ2)/(σ1 + σ2) of E = Kᵀ F K for K = K(v), one per F, and
+    optionally their exact Jacobian ∂r/∂v (m, 5) from dσᵢ = uᵢᵀ dE vᵢ, dE = dKᵀ F K + Kᵀ F dK."""
+    K = _K_of_v(v)
+    E = K.T[None] @ F @ K[None]
+    if not jac:
+        s = np.linalg.svd(E, compute_uv=False)
+        return (s[:, 0] - s[:, 1]) / np.maximum(s[:, 0] + s[:, 1], 1e-300), None
+    U, s, Vt = np.linalg.svd(E)
+    s1, s2 = s[:, 0], s[:, 1]
+    den = np.maximum(s1 + s2, 1e-300)
+    r = (s1 - s2) / den
+    D = _dK_dv(v)  # (5, 3, 3)
+    FK = F @ K[None]  # (m, 3, 3)
+    KtF = K.T[None] @ F
+    # dE_k = D_kᵀ F K + Kᵀ F D_k, shape (m, 5, 3, 3)
+    dE = np.swapaxes(D, -1, -2)[None] @ FK[:, None] + KtF[:, None] @ D[None]
+    u1, u2, w1, w2 = U[:, :, 0], U[:, :, 1], Vt[:, 0, :], Vt[:, 1, :]
+    ds1 = np.einsum("mi,mkij,mj->mk", u1, dE, w1)
+    ds2 = np.einsum("mi,mkij,mj->mk", u2, dE, w2)
+    J = 2 * (s2[:, None] * ds1 - s1[:, None] * ds2) / den[:, None] ** 2
+    return r, J
 
 
 _PART_FIELDS = ("F", "Fp", "Fm", "m", "e", "M", "valid")
@@ -257,7 +288,8 @@ def _vote(vp: np.ndarray, ok: np.ndarray, lo: np.ndarray, hi: np.ndarray, free: 
     """Count distinct manifolds per voxel of the box [lo, hi] over the free dimensions; return the winner."""
     m = vp.shape[0]
     inside = ok & np.all((vp[..., free] >= lo[free]) & (vp[..., free] < hi[free]), axis=-1)
-    idx = np.floor((vp[..., free] - lo[free]) / (hi[free] - lo[free]) * bins).astype(np.int64)
+    rel = np.nan_to_num((vp[..., free] - lo[free]) / (hi[free] - lo[free]), nan=-1.0, posinf=-1.0, neginf=-1.0)
+    idx = np.floor(rel * bins).astype(np.int64)
     idx = np.clip(idx, 0, bins - 1)
     key = np.ravel_multi_index(tuple(np.moveaxis(idx, -1, 0)), (bins,) * int(free.sum()))
     manifold = np.broadcast_to(np.arange(m)[:, None], key.shape)
@@ -395,7 +427,7 @@ def calibrate(
     vtheta = theta_known[vote_idx][:, None]
     vconic = conic_frame(vparts)
     all_conic = conic_frame(parts)
-    n_samples = samples_per_level or int(np.clip(8000 // max(mv, 1), 200, 800))
+    n_samples = samples_per_level or int(np.clip(5000 // max(mv, 1), 150, 500))
 
     levels = []
     centre = 0.5 * (lo + hi)
@@ -404,7 +436,7 @@ def calibrate(
     prev = None
     level_centres: list[np.ndarray] = []
     for level in range(max_levels):
-        v_s = _draw_samples(rng, centre, half, prev, mv, n_samples * (6 if level == 0 else 1))
+        v_s = _draw_samples(rng, centre, half, prev, mv, n_samples * (8 if level == 0 else 1))
         v_s[..., ~free] = fixed_value[~free]
         Kp, ok, _, _, _ = retract(vparts, _K_of_v(v_s), theta_known=vtheta, conic=vconic)
         vp = _v_of_K(Kp)
@@ -423,17 +455,24 @@ def calibrate(
         prev = (vp, ok)
         centre = np.where(free, vp[in_win].mean(axis=0), fixed_value)
         half = half / 2
-        if np.all(half[3:5] < 0.004) and half[0] < 0.008:
+        if np.all(half[3:5] < 0.008) and half[0] < 0.016:
             break
 
-    if last is None:
-        raise ScrewcalError("no manifold reached the search volume: the fundamental matrices are not consistent "
-                            "with any plausible camera")
-    # --- §4 linearisation in the last volume where the manifolds met
-    scale = np.where(free, last["half"], 1.0)
-    v_lin, flat_used, flatness = _hyperplane_intersection(last["vp"], last["inside"], free, scale)
-    if v_lin is None or not np.all(np.isfinite(v_lin)) or np.any(np.abs(v_lin - last["centre"])[free] > 4 * last["half"][free]):
-        v_lin = last["centre"]
+    no_votes = last is None
+    if no_votes:
+        # no manifold reached the volume: e.g. pure turntable motion (γ = 0 for every pair) leaves the scale of
+        # h3 undetermined.  Fall back to COLMAP's default guess as the start and report no confidence.
+        warn_msgs.append("degenerate data: no screw-transform manifold reached the search volume (pure turntable "
+                         "motion or inconsistent fundamental matrices); K is not determined")
+        v_lin = np.where(free, np.array([np.log(1.2), 0, 0, 0, 0]), fixed_value)
+        flat_used, flatness = [], np.zeros(0)
+    else:
+        # --- §4 linearisation in the last volume where the manifolds met
+        scale = np.where(free, last["half"], 1.0)
+        v_lin, flat_used, flatness = _hyperplane_intersection(last["vp"], last["inside"], free, scale)
+        if v_lin is None or not np.all(np.isfinite(v_lin)) or np.any(
+                np.abs(v_lin - last["centre"])[free] > 4 * last["half"][free]):
+            v_lin = last["centre"]
     v_lin[~free] = fixed_value[~free]
     v_vote = v_lin.copy()
 
@@ -443,21 +482,43 @@ def calibrate(
     sqrt_w = np.sqrt(wts)
     prior_pairs = np.flatnonzero(np.isfinite(theta_known))
 
-    def residual_vec(x, idx):
-        v = fixed_value.copy()
-        v[free] = x
-        out = [mendonca_cipolla_residuals(_kruppa_params(v), parts.F[idx]) * sqrt_w[idx]]
+    def prior_residuals(v):
+        out = []
         if prior_pairs.size:
             sub = st.FundamentalParts(*(getattr(parts, f)[prior_pairs] for f in _PART_FIELDS))
             _, _, th, _, _ = retract(sub, _K_of_v(v)[None], conic=tuple(c[prior_pairs] for c in all_conic))
             out.append(np.nan_to_num(th - theta_known[prior_pairs], nan=1.0))
         if pp_sigma_n is not None:
             out.append((v[3:5] - pp_prior) / pp_sigma_n * 1e-2)
-        return np.concatenate(out)
+        return np.concatenate(out) if out else np.zeros(0)
+
+    def full_v(x):
+        v = fixed_value.copy()
+        v[free] = x
+        return v
+
+    def residual_vec(x, idx):
+        v = full_v(x)
+        r, _ = mc_residuals(v, parts.F[idx], jac=False)
+        return np.concatenate([r * sqrt_w[idx], prior_residuals(v)])
+
+    def jacobian(x, idx):
+        v = full_v(x)
+        _, J = mc_residuals(v, parts.F[idx], jac=True)
+        J = J[:, free] * sqrt_w[idx, None]
+        p0 = prior_residuals(v)
+        if p0.size:  # the priors' few rows by forward differences
+            Jp = np.empty((p0.size, len(x)))
+            for k in range(len(x)):
+                d = np.zeros(len(x))
+                d[k] = 1e-7
+                Jp[:, k] = (prior_residuals(full_v(x + d)) - p0) / 1e-7
+            J = np.vstack([J, Jp])
+        return J
 
     def robust_fit(x0, idx, f_scale):
-        return least_squares(residual_vec, x0, args=(idx,), loss="cauchy", f_scale=f_scale, method="trf",
-                             xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=100 * len(x0))
+        return least_squares(residual_vec, x0, jac=jacobian, args=(idx,), loss="cauchy", f_scale=f_scale,
+                             method="trf", xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=50 * len(x0))
 
     all_idx = np.arange(m)
     used = all_idx
@@ -467,7 +528,7 @@ def calibrate(
     per_pair = np.zeros(m)
     if refine:
         starts = [v_lin[free]] + [np.asarray(c)[free] for c in reversed(level_centres[1:3])]
-        first = least_squares(residual_vec, starts[0], args=(all_idx,), loss="linear", method="trf",
+        first = least_squares(residual_vec, starts[0], jac=jacobian, args=(all_idx,), loss="linear", method="trf",
                               xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=50 * len(x))
         r0 = np.abs(residual_vec(first.x, all_idx)[:m])
         f_scale = max(1.4826 * np.median(r0), 1e-12)
@@ -489,9 +550,8 @@ def calibrate(
             if np.array_equal(new_used, used):
                 break
             used = new_used
-        res = robust_fit(x, used, f_scale)
-        x = res.x
-        jac = res.jac
+        x = robust_fit(x, used, f_scale).x
+        jac = jacobian(x, used)  # the plain Gauss–Newton Jacobian (least_squares scales its own by the loss)
         per_pair = np.abs(residual_vec(x, all_idx)[:m]) / np.maximum(sqrt_w, 1e-300)
         rejected = np.setdiff1d(all_idx, used)
     v_fin = fixed_value.copy()
@@ -532,7 +592,9 @@ def calibrate(
     if len(used) < 3 and not (pri.zero_skew and pri.unit_aspect):
         warn_msgs.append(f"only {len(used)} usable pairs: K is not determined without priors")
         confidence = 0.0
-    if degenerate:
+    if no_votes:
+        confidence = 0.0
+    elif degenerate:
         warn_msgs.append("degenerate data: some direction of K is not determined by these fundamental "
                          "matrices (e.g. all optical axes through one point, or pure turntable motion)")
         confidence = 0.0
