@@ -481,6 +481,7 @@ def calibrate(
     # when the F's are poor); outlier pairs are those whose residual is far beyond the robust scale
     sqrt_w = np.sqrt(wts)
     prior_pairs = np.flatnonzero(np.isfinite(theta_known))
+    prior_unit = [1e-2]  # the data residuals' robust scale, set once it is known
 
     def prior_residuals(v):
         out = []
@@ -488,8 +489,8 @@ def calibrate(
             sub = st.FundamentalParts(*(getattr(parts, f)[prior_pairs] for f in _PART_FIELDS))
             _, _, th, _, _ = retract(sub, _K_of_v(v)[None], conic=tuple(c[prior_pairs] for c in all_conic))
             out.append(np.nan_to_num(th - theta_known[prior_pairs], nan=1.0))
-        if pp_sigma_n is not None:
-            out.append((v[3:5] - pp_prior) / pp_sigma_n * 1e-2)
+        if pp_sigma_n is not None:  # a Gaussian prior, in the units of the (robustly scaled) data residuals
+            out.append((v[3:5] - pp_prior) / pp_sigma_n * prior_unit[0])
         return np.concatenate(out) if out else np.zeros(0)
 
     def full_v(x):
@@ -532,6 +533,7 @@ def calibrate(
                               xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=50 * len(x))
         r0 = np.abs(residual_vec(first.x, all_idx)[:m])
         f_scale = max(1.4826 * np.median(r0), 1e-12)
+        prior_unit[0] = f_scale
         best = None
         for x0 in [first.x] + starts[1:]:
             res = robust_fit(x0, all_idx, f_scale)

@@ -51,6 +51,9 @@ __all__ = [
 #: Fewest usable pairs calibrate() needs for a full K without priors.
 MIN_PAIRS = 3
 
+#: σ of the principal-point prior used when the data do not determine it, as a fraction of max(w, h).
+PP_PRIOR_SIGMA = 0.1
+
 #: Pair weights for calibrate(): "none" (every pair counts the same) or "inliers" (weight = inlier count).
 #: Measured (calibration before mapping, errors of fx, fy in %):
 #:
@@ -164,7 +167,7 @@ def calibrate_database(
     *,
     camera_id: int | None = None,
     min_inliers: int = 30,
-    reestimate: bool = False,
+    reestimate: bool = True,
     weights: str = DEFAULT_WEIGHTS,
     dry_run: bool = False,
     seed: int = 0,
@@ -172,8 +175,13 @@ def calibrate_database(
     """Calibrate every camera of a COLMAP database (or only ``camera_id``) and write the K back.
 
     Each camera is calibrated from the verified pairs whose two images share it (F in COLMAP pixel
-    coordinates, image size from the camera).  When the principal point is not determined by the data it is
-    fixed near the image centre by a prior (``principal_point_prior`` in the result, and a warning).  All K
+    coordinates, image size from the camera).  ``reestimate`` (default) re-estimates every pair's F from its
+    inlier matches (MAGSAC++ then Sampson refinement): measured on the demo scene, COLMAP's stored F's give
+    K with (cx, cy) 56/50 px off and skew 6.8 px, the re-estimated ones 0.7/0.3 px and 0.2 px.
+    When the principal point is not determined by the data (its std above 2 % of the width), calibration
+    is repeated with a weak prior at the image centre (σ = 10 % of max(w, h)): informative data still move
+    it (an off-centre crop keeps its off-centre principal point), uninformative data fall back to the
+    centre (``principal_point_prior`` in the result, and a warning); mapping then refines it.  All K
     are written in one :func:`colmap_io.write_intrinsics` call (atomic, with a backup) unless ``dry_run``.
 
     Raises ScrewcalError (before anything is written) for bad databases, an unknown camera_id, or a camera
@@ -214,10 +222,11 @@ def calibrate_database(
         if not cal.principal_point_determined:
             w, h = size
             cal, msgs2 = _calibrate_recording(Fs, size, pairs=ids, weights=wts, seed=seed,
-                                              priors=Priors(principal_point=(w / 2.0, h / 2.0)))
+                                              priors=Priors(principal_point=(w / 2.0, h / 2.0),
+                                                            principal_point_sigma=PP_PRIOR_SIGMA * max(w, h)))
             pp_prior = True
             msgs = list(dict.fromkeys(msgs + msgs2 + [
-                "principal point not determined by the data: fixed near the image centre by a prior"]))
+                "principal point not determined by the data: drawn towards the image centre by a weak prior"]))
         K = np.asarray(cal.K, float)
         if abs(K[0, 1]) > 1e-3 * K[0, 0]:
             msgs.append(f"skew {K[0, 1]:.3g} px is not negligible (> 1e-3·fx) but COLMAP's PINHOLE model "
