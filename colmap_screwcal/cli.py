@@ -60,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", default="screwcal-out", help="output folder (default: %(default)s)")
     p.add_argument("--mapper", choices=("incremental", "global"), default="incremental",
                    help="pycolmap mapper (default: %(default)s)")
-    p.add_argument("--refine", choices=("none", "focal", "all"), default=DEFAULT_REFINE,
+    p.add_argument("--refine", choices=("auto", "none", "focal", "all"), default=DEFAULT_REFINE,
                    help="intrinsics refined by bundle adjustment (default: %(default)s, chosen by measurement)")
     p.add_argument("--camera-id", type=_positive_int, help="calibrate only this camera")
     p.add_argument("--dry-run", action="store_true", help="print K, write nothing")

@@ -517,9 +517,15 @@ def calibrate(
             J = np.vstack([J, Jp])
         return J
 
+    # the refinement stays inside the plausible box (a little enlarged): outside it the cost has spurious
+    # minima (f → 0, extreme aspect) that poor F's can reach
+    margin = 0.1 * (SEARCH_BOX[:, 1] - SEARCH_BOX[:, 0])
+    lb, ub = (SEARCH_BOX[:, 0] - margin)[free], (SEARCH_BOX[:, 1] + margin)[free]
+
     def robust_fit(x0, idx, f_scale):
         return least_squares(residual_vec, x0, jac=jacobian, args=(idx,), loss="cauchy", f_scale=f_scale,
-                             method="trf", xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=50 * len(x0))
+                             method="trf", bounds=(lb, ub), xtol=1e-14, ftol=1e-14, gtol=1e-14,
+                             max_nfev=50 * len(x0))
 
     all_idx = np.arange(m)
     used = all_idx
@@ -529,14 +535,14 @@ def calibrate(
     per_pair = np.zeros(m)
     if refine:
         starts = [v_lin[free]] + [np.asarray(c)[free] for c in reversed(level_centres[1:3])]
-        first = least_squares(residual_vec, starts[0], jac=jacobian, args=(all_idx,), loss="linear", method="trf",
-                              xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=50 * len(x))
-        r0 = np.abs(residual_vec(first.x, all_idx)[:m])
+        # one robust scale for all starts, from the residuals at the intersection point (a plain least-squares
+        # first step would let the outlier pairs drag the start away)
+        r0 = np.abs(residual_vec(starts[0], all_idx)[:m])
         f_scale = max(1.4826 * np.median(r0), 1e-12)
         prior_unit[0] = f_scale
         best = None
-        for x0 in [first.x] + starts[1:]:
-            res = robust_fit(x0, all_idx, f_scale)
+        for x0 in starts:
+            res = robust_fit(np.clip(x0, lb, ub), all_idx, f_scale)
             if best is None or res.cost < best.cost - 1e-15:
                 best = res
         x = best.x

@@ -52,7 +52,7 @@ __all__ = [
 MIN_PAIRS = 3
 
 #: σ of the principal-point prior used when the data do not determine it, as a fraction of max(w, h).
-PP_PRIOR_SIGMA = 0.1
+PP_PRIOR_SIGMA = 0.02
 
 #: Pair weights for calibrate(): "none" (every pair counts the same) or "inliers" (weight = inlier count).
 #: Measured (calibration before mapping, errors of fx, fy in %):
@@ -89,10 +89,23 @@ DEFAULT_WEIGHTS = "none"
 #:
 #: The self-calibration fixes the focal lengths well but the principal point only to a few % of the width on
 #: these scenes; bundle adjustment started there converges to the metric solution when it may refine it.
-DEFAULT_REFINE = "all"
+DEFAULT_REFINE = "auto"
+
+#: refine="auto": bundle adjustment refines the principal point only where the two-view data already pin it
+#: to within this fraction of the image width (std from the calibration without priors); elsewhere (narrow
+#: fields of view, e.g. the central "digital zoom" crop) it keeps the calibrated principal point and refines
+#: the focal lengths only, since BA cannot determine it there either (README, Strecha table).
+PP_TRUST_FRACTION = 0.1
+
+
+def choose_refine(results: "dict[int, CameraResult]") -> str:
+    """The refinement refine="auto" resolves to for these calibrations ("all" or "focal")."""
+    ok = all(r.principal_point_std <= PP_TRUST_FRACTION * r.image_size[0] for r in results.values())
+    return "all" if ok else "focal"
+
 
 WEIGHTS = ("inliers", "none")
-REFINES = ("none", "focal", "all")
+REFINES = ("auto", "none", "focal", "all")
 
 
 @dataclass
@@ -108,9 +121,13 @@ class CameraResult:
     pairs_used: int
     pairs_rejected: int
     principal_point_determined: bool
-    principal_point_prior: bool  # True: the principal point was fixed near the image centre by a prior
+    principal_point_prior: bool  # True: the principal point was drawn towards the image centre by a prior
     K_stored: np.ndarray  # K the database held before
     model_stored: str
+    principal_point_std: float = float("nan")  # px, the larger of std(cx), std(cy) from the data alone
+    K_full: np.ndarray | None = None  # the five-parameter estimate (skew and aspect free) and its std
+    K_full_std: np.ndarray | None = None
+    model_constraints: list[str] = field(default_factory=list)  # "zero_skew", "unit_aspect" where assumed
     warnings: list[str] = field(default_factory=list)
     skipped_pairs: dict[str, int] = field(default_factory=dict)
     calibration: Calibration | None = None
@@ -146,6 +163,10 @@ class CameraResult:
                                      (self.calibration.pairs_rejected.tolist() if self.calibration else [])],
             "principal_point_determined": self.principal_point_determined,
             "principal_point_prior": self.principal_point_prior,
+            "principal_point_std_px": self.principal_point_std,
+            "K_full": None if self.K_full is None else self.K_full.tolist(),
+            "K_full_std": None if self.K_full_std is None else self.K_full_std.tolist(),
+            "model_constraints": list(self.model_constraints),
             "K_stored": self.K_stored.tolist(),
             "model_stored": self.model_stored,
             "warnings": list(self.warnings),
@@ -178,10 +199,14 @@ def calibrate_database(
     coordinates, image size from the camera).  ``reestimate`` (default) re-estimates every pair's F from its
     inlier matches (MAGSAC++ then Sampson refinement): measured on the demo scene, COLMAP's stored F's give
     K with (cx, cy) 56/50 px off and skew 6.8 px, the re-estimated ones 0.7/0.3 px and 0.2 px.
+    The full five-parameter K is estimated first (``K_full``); where its skew is within 3σ of 0 or its
+    aspect fy/fx within 3σ of 1, the camera is re-calibrated with that constraint (``model_constraints``):
+    the data cannot tell the difference, and the constraint buys accuracy in the rest (fountain-P11 top-left
+    crop: focal −1.6/+1.0 % free, +0.2/+0.0 % with square pixels).
     When the principal point is not determined by the data (its std above 2 % of the width), calibration
-    is repeated with a weak prior at the image centre (σ = 10 % of max(w, h)): informative data still move
-    it (an off-centre crop keeps its off-centre principal point), uninformative data fall back to the
-    centre (``principal_point_prior`` in the result, and a warning); mapping then refines it.  All K
+    is repeated with a prior at the image centre (σ = 2 % of max(w, h), COLMAP's own assumption made soft):
+    ``principal_point_prior`` in the result, and a warning.  Mapping with refine="auto" then refines the
+    principal point only where the data alone pinned it within 10 % of the width (:func:`choose_refine`).  All K
     are written in one :func:`colmap_io.write_intrinsics` call (atomic, with a backup) unless ``dry_run``.
 
     Raises ScrewcalError (before anything is written) for bad databases, an unknown camera_id, or a camera
@@ -217,17 +242,28 @@ def calibrate_database(
         ids = [(p.image_id1, p.image_id2) for p in plist]
         wts = np.array([p.num_inliers for p in plist], float) if weights == "inliers" else None
         size = cam.image_size
-        cal, msgs = _calibrate_recording(Fs, size, pairs=ids, weights=wts, seed=seed)
+        full, msgs = _calibrate_recording(Fs, size, pairs=ids, weights=wts, seed=seed)
+        # model selection: keep skew and aspect free only where the data tell them from 0 and 1 (3σ)
+        S = full.K_std
+        square = {"zero_skew": bool(abs(full.K[0, 1]) < 3 * S[0, 1]),
+                  "unit_aspect": bool(abs(full.K[0, 0] - full.K[1, 1]) < 3 * np.hypot(S[0, 0], S[1, 1]))}
+        cal = full
+        if any(square.values()):
+            cal, msgs = _calibrate_recording(Fs, size, pairs=ids, weights=wts, seed=seed, priors=Priors(**square))
+        pp_std = float(max(cal.K_std[0, 2], cal.K_std[1, 2]))
         pp_prior = False
         if not cal.principal_point_determined:
             w, h = size
             cal, msgs2 = _calibrate_recording(Fs, size, pairs=ids, weights=wts, seed=seed,
-                                              priors=Priors(principal_point=(w / 2.0, h / 2.0),
+                                              priors=Priors(**square, principal_point=(w / 2.0, h / 2.0),
                                                             principal_point_sigma=PP_PRIOR_SIGMA * max(w, h)))
             pp_prior = True
             msgs = list(dict.fromkeys(msgs + msgs2 + [
-                "principal point not determined by the data: drawn towards the image centre by a weak prior"]))
+                "principal point not determined by the data: held near the image centre by a prior"]))
         K = np.asarray(cal.K, float)
+        msgs += [f"{k.replace('_', ' ')} assumed: the data do not tell it apart (full-K estimate "
+                 f"{'skew %.3g ± %.2g px' % (full.K[0, 1], S[0, 1]) if k == 'zero_skew' else 'fy/fx %.4f' % (full.K[1, 1] / full.K[0, 0])})"
+                 for k, v in square.items() if v]
         if abs(K[0, 1]) > 1e-3 * K[0, 0]:
             msgs.append(f"skew {K[0, 1]:.3g} px is not negligible (> 1e-3·fx) but COLMAP's PINHOLE model "
                         "cannot store it: it is dropped when written")
@@ -235,7 +271,9 @@ def calibrate_database(
             camera_id=cid, K=K, K_std=np.asarray(cal.K_std, float), confidence=float(cal.confidence),
             image_size=tuple(size), num_pairs=len(plist), pairs_used=len(cal.pairs_used),
             pairs_rejected=len(cal.pairs_rejected), principal_point_determined=bool(cal.principal_point_determined),
-            principal_point_prior=pp_prior, K_stored=np.asarray(cam.K, float), model_stored=cam.model_name,
+            principal_point_prior=pp_prior, principal_point_std=pp_std, K_full=np.asarray(full.K, float),
+            K_full_std=np.asarray(full.K_std, float), model_constraints=[k for k, v in square.items() if v],
+            K_stored=np.asarray(cam.K, float), model_stored=cam.model_name,
             warnings=msgs, skipped_pairs=dict(result.skipped), calibration=cal, fundamentals=Fs, image_pairs=ids,
             time_s=time.perf_counter() - t0,
         )
@@ -451,8 +489,10 @@ def run(
 
     # --- mapping
     if image_dir is not None:
+        refine_used = choose_refine(results) if refine == "auto" else refine
+        report["refine_used"] = refine_used
         rec = st.run("mapping", lambda: mapping.run_mapping(
-            db_path, image_dir, output, mapper=mapper, refine=refine, num_threads=num_threads, seed=seed),
+            db_path, image_dir, output, mapper=mapper, refine=refine_used, num_threads=num_threads, seed=seed),
             lambda rec: f"{mapper}: {rec.num_reg_images()}/{len(rec.images)} images registered, "
                         f"{rec.num_points3D()} points, mean reprojection error "
                         f"{rec.compute_mean_reprojection_error():.3f} px -> {output / 'sparse' / '0'}", long=True)

@@ -8,8 +8,10 @@ built (cached) and copied for every method:
   pinhole          PINHOLE from the same guess, BA refines fx, fy, cx, cy
   viewgraph        pycolmap.calibrate_view_graph (focal only), then the global mapper (COLMAP default refine)
   viewgraph_inc    pycolmap.calibrate_view_graph, then the incremental mapper (COLMAP default refine)
-  screwcal         colmap_screwcal.pipeline.calibrate_database, then the incremental mapper, K fixed
+  screwcal         colmap_screwcal.pipeline.calibrate_database, then the incremental mapper refining K as
+                   the pipeline does by default (pipeline.DEFAULT_REFINE)
   screwcal_global  the same with the global mapper
+  screwcal_fixed   screwcal's K held fixed during incremental mapping (refine none)
   oracle           PINHOLE with the ground-truth K, fixed
 
 Example:
@@ -49,7 +51,8 @@ from colmap_screwcal.mapping import camera_K, reconstruction_summary, run_mappin
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = ROOT.parent / "shared" / "data"
 SCENES = ("fountain-P11", "herzjesu-P8")
-METHODS = ("colmap", "pinhole", "viewgraph", "viewgraph_inc", "screwcal", "screwcal_global", "oracle")
+METHODS = ("colmap", "pinhole", "viewgraph", "viewgraph_inc", "screwcal", "screwcal_global", "screwcal_fixed",
+           "oracle")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -158,15 +161,19 @@ def _calibrate(method: str, db_path: Path, K_gt: np.ndarray, seed: int) -> dict:
             "calibration_ok": bool(ok),
             "K_calibrated": camera_K(cal).tolist(),
         }
-    if method in ("screwcal", "screwcal_global"):
-        from colmap_screwcal.pipeline import calibrate_database  # may raise ImportError
+    if method in ("screwcal", "screwcal_global", "screwcal_fixed"):
+        from colmap_screwcal.pipeline import DEFAULT_REFINE, calibrate_database, choose_refine  # may raise ImportError
 
-        calibrate_database(db_path)
+        res = calibrate_database(db_path, seed=seed)
         cal = _read_camera(db_path)
+        r = next(iter(res.values()))
         return {
             "mapper": "global" if method == "screwcal_global" else "incremental",
-            "refine": "none",
+            "refine": "none" if method == "screwcal_fixed" else (
+                choose_refine(res) if DEFAULT_REFINE == "auto" else DEFAULT_REFINE),
             "K_calibrated": camera_K(cal).tolist(),
+            "confidence": r.confidence,
+            "principal_point_determined": r.principal_point_determined,
         }
     if method == "oracle":
         _set_camera(db_path, "PINHOLE", [K_gt[0, 0], K_gt[1, 1], K_gt[0, 2], K_gt[1, 2]])
