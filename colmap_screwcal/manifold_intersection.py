@@ -367,7 +367,7 @@ def calibrate(
     bins: int = 4,
     samples_per_level: int | None = None,
     max_levels: int = 9,
-    max_voting_pairs: int = 40,
+    max_voting_pairs: int = 24,
     refine: bool = True,
 ) -> Calibration:
     """The full K of one camera from fundamental matrices between pairs of its images.
@@ -427,7 +427,7 @@ def calibrate(
     vtheta = theta_known[vote_idx][:, None]
     vconic = conic_frame(vparts)
     all_conic = conic_frame(parts)
-    n_samples = samples_per_level or int(np.clip(5000 // max(mv, 1), 150, 500))
+    n_samples = samples_per_level or int(np.clip(6000 // max(mv, 1), 300, 600))
 
     levels = []
     centre = 0.5 * (lo + hi)
@@ -449,7 +449,7 @@ def calibrate(
         level_centres.append(centre.copy())
         if in_win is None:
             break
-        if last is not None and count < 0.5 * last["count"] and count < 0.6 * mv:
+        if last is not None and count < max(3, 0.4 * mv):
             break  # the manifolds no longer meet in one voxel at this resolution: noise floor reached
         last = {"vp": vp, "inside": inside, "count": count, "centre": centre.copy(), "half": half.copy()}
         prev = (vp, ok)

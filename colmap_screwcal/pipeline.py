@@ -51,8 +51,9 @@ __all__ = [
 #: Fewest usable pairs calibrate() needs for a full K without priors.
 MIN_PAIRS = 3
 
-#: σ of the principal-point prior used when the data do not determine it, as a fraction of max(w, h).
-PP_PRIOR_SIGMA = 0.02
+#: σ of the principal-point prior used when the data do not determine it (std above PP_TRUST_FRACTION of
+#: the width), as a fraction of max(w, h): the image centre, held practically fixed.
+PP_PRIOR_SIGMA = 0.001
 
 #: Pair weights for calibrate(): "none" (every pair counts the same) or "inliers" (weight = inlier count).
 #: Measured (calibration before mapping, errors of fx, fy in %):
@@ -203,10 +204,11 @@ def calibrate_database(
     aspect fy/fx within 3σ of 1, the camera is re-calibrated with that constraint (``model_constraints``):
     the data cannot tell the difference, and the constraint buys accuracy in the rest (fountain-P11 top-left
     crop: focal −1.6/+1.0 % free, +0.2/+0.0 % with square pixels).
-    When the principal point is not determined by the data (its std above 2 % of the width), calibration
-    is repeated with a prior at the image centre (σ = 2 % of max(w, h), COLMAP's own assumption made soft):
-    ``principal_point_prior`` in the result, and a warning.  Mapping with refine="auto" then refines the
-    principal point only where the data alone pinned it within 10 % of the width (:func:`choose_refine`).  All K
+    The principal point counts as determined when its std is below 2 % of the width.  Between 2 % and
+    PP_TRUST_FRACTION (10 %) the estimate is kept, with a warning, and refine="auto" lets bundle adjustment
+    refine it (:func:`choose_refine`); above, the data say nothing useful (narrow fields of view): the
+    camera is re-calibrated with the principal point at the image centre, as COLMAP assumes
+    (``principal_point_prior`` in the result, and a warning), and mapping keeps it there.  All K
     are written in one :func:`colmap_io.write_intrinsics` call (atomic, with a backup) unless ``dry_run``.
 
     Raises ScrewcalError (before anything is written) for bad databases, an unknown camera_id, or a camera
@@ -251,15 +253,19 @@ def calibrate_database(
         if any(square.values()):
             cal, msgs = _calibrate_recording(Fs, size, pairs=ids, weights=wts, seed=seed, priors=Priors(**square))
         pp_std = float(max(cal.K_std[0, 2], cal.K_std[1, 2]))
+        pp_determined = bool(cal.principal_point_determined)  # by the data alone, before any prior
         pp_prior = False
-        if not cal.principal_point_determined:
+        if pp_std > PP_TRUST_FRACTION * size[0]:
             w, h = size
             cal, msgs2 = _calibrate_recording(Fs, size, pairs=ids, weights=wts, seed=seed,
                                               priors=Priors(**square, principal_point=(w / 2.0, h / 2.0),
                                                             principal_point_sigma=PP_PRIOR_SIGMA * max(w, h)))
             pp_prior = True
             msgs = list(dict.fromkeys(msgs + msgs2 + [
-                "principal point not determined by the data: held near the image centre by a prior"]))
+                f"principal point not determined by the data (std {pp_std:.0f} px): held at the image centre, "
+                "as COLMAP assumes"]))
+        elif not pp_determined:
+            msgs.append(f"principal point only loosely determined (std {pp_std:.0f} px): mapping refines it")
         K = np.asarray(cal.K, float)
         msgs += [f"{k.replace('_', ' ')} assumed: the data do not tell it apart (full-K estimate "
                  f"{'skew %.3g ± %.2g px' % (full.K[0, 1], S[0, 1]) if k == 'zero_skew' else 'fy/fx %.4f' % (full.K[1, 1] / full.K[0, 0])})"
@@ -270,7 +276,7 @@ def calibrate_database(
         out[cid] = CameraResult(
             camera_id=cid, K=K, K_std=np.asarray(cal.K_std, float), confidence=float(cal.confidence),
             image_size=tuple(size), num_pairs=len(plist), pairs_used=len(cal.pairs_used),
-            pairs_rejected=len(cal.pairs_rejected), principal_point_determined=bool(cal.principal_point_determined),
+            pairs_rejected=len(cal.pairs_rejected), principal_point_determined=pp_determined,
             principal_point_prior=pp_prior, principal_point_std=pp_std, K_full=np.asarray(full.K, float),
             K_full_std=np.asarray(full.K_std, float), model_constraints=[k for k, v in square.items() if v],
             K_stored=np.asarray(cam.K, float), model_stored=cam.model_name,
