@@ -14,6 +14,7 @@ import numpy as np
 import scipy.optimize
 
 from .errors import ScrewcalError
+from .image_coords import check_image_size as _check_image_size, normalising_transform  # noqa: F401
 
 __all__ = [
     "normalising_transform",
@@ -23,16 +24,6 @@ __all__ = [
 ]
 
 _PARAM_NAMES = ("log_fx", "log_fy", "skew", "cx", "cy")
-
-
-def _check_image_size(image_size) -> tuple[float, float]:
-    try:
-        w, h = (float(v) for v in image_size)
-    except (TypeError, ValueError):
-        raise ScrewcalError(f"image_size must be (width, height), got {image_size!r}") from None
-    if not (np.isfinite(w) and np.isfinite(h) and w > 0 and h > 0):
-        raise ScrewcalError(f"image_size must be two positive numbers, got {image_size!r}")
-    return w, h
 
 
 def _check_Fs(Fs) -> np.ndarray:
@@ -50,13 +41,6 @@ def _check_Fs(Fs) -> np.ndarray:
     if np.any(n == 0):
         raise ScrewcalError("Fs contain a zero matrix")
     return F / n[:, None, None]
-
-
-def normalising_transform(image_size) -> np.ndarray:
-    """T mapping normalised image coordinates to pixels: x_pix = T x_n, x_n = (x_pix − centre)/max(w, h)."""
-    w, h = _check_image_size(image_size)
-    s = max(w, h)
-    return np.array([[s, 0.0, w / 2], [0.0, s, h / 2], [0.0, 0.0, 1.0]])
 
 
 def _K_from_params(p) -> np.ndarray:

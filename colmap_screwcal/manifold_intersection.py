@@ -34,6 +34,7 @@ from scipy.optimize import least_squares
 
 from . import screw_transform as st
 from .errors import ScrewcalError
+from .image_coords import check_image_size, normalising_transform
 
 __all__ = ["Calibration", "Priors", "ScrewcalWarning", "calibrate", "retract", "sketch_manifolds", "SEARCH_BOX"]
 
@@ -185,13 +186,6 @@ def mc_residuals(v: np.ndarray, F: np.ndarray, jac: bool = False):
 _PART_FIELDS = ("F", "Fp", "Fm", "m", "e", "M", "valid")
 
 
-def _normaliser(image_size) -> np.ndarray:
-    """T with x_pixel = T x_normalised."""
-    w, h = image_size
-    s = float(max(w, h))
-    return np.array([[s, 0, w / 2.0], [0, s, h / 2.0], [0, 0, 1.0]])
-
-
 # ----------------------------------------------------------------------------------------------------------
 # Retraction onto a manifold
 
@@ -335,12 +329,7 @@ def _hyperplane_intersection(vp, inside, free, scale):
 
 
 def _check_inputs(fundamentals, image_size):
-    try:
-        w, h = (float(x) for x in image_size)
-    except (TypeError, ValueError):
-        raise ScrewcalError(f"image_size must be (width, height), got {image_size!r}") from None
-    if not (np.isfinite(w) and np.isfinite(h)) or w <= 0 or h <= 0:
-        raise ScrewcalError(f"image_size must be positive, got {image_size!r}")
+    w, h = check_image_size(image_size)
     if fundamentals is None or len(fundamentals) == 0:
         raise ScrewcalError("no fundamental matrices given")
     F = np.asarray(fundamentals, dtype=float) if not isinstance(fundamentals, np.ndarray) else fundamentals
@@ -384,7 +373,7 @@ def calibrate(
     rng = np.random.default_rng(seed)
     warn_msgs: list[str] = []
 
-    T = _normaliser((w, h))
+    T = normalising_transform((w, h))
     s_img = float(max(w, h))
     Fn = np.swapaxes(T, 0, 1)[None] @ F_pix @ T[None]
     parts = st.decompose_fundamental(Fn)
@@ -651,7 +640,7 @@ def sketch_manifolds(fundamentals, image_size, K, *, relative_half_width: float 
     (NaN where a draw did not land within the volume).  The volume is K ± relative_half_width in the
     coordinates v (relative in focal and aspect, a fraction of max(w, h) in the principal point)."""
     F_pix, (w, h) = _check_inputs(fundamentals, image_size)
-    T = _normaliser((w, h))
+    T = normalising_transform((w, h))
     parts = st.decompose_fundamental(np.swapaxes(T, 0, 1)[None] @ F_pix @ T[None])
     parts = st.FundamentalParts(*(getattr(parts, f)[:, None] for f in _PART_FIELDS))
     Kn = np.linalg.inv(T) @ np.asarray(K, float)

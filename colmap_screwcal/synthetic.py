@@ -27,6 +27,7 @@ import scipy.sparse
 from scipy.spatial.transform import Rotation
 
 from .errors import ScrewcalError
+from .image_coords import check_image_size as _check_image_size
 from .fundamental import fundamental_8point, fundamental_refined, sampson_residuals  # noqa: F401  (re-exported)
 
 __all__ = [
@@ -43,16 +44,6 @@ __all__ = [
     "calibration_error",
     "ml_floor",
 ]
-
-
-def _check_image_size(image_size) -> tuple[float, float]:
-    try:
-        w, h = (float(v) for v in image_size)
-    except (TypeError, ValueError):
-        raise ScrewcalError(f"image_size must be (width, height), got {image_size!r}") from None
-    if not (np.isfinite(w) and np.isfinite(h) and w > 0 and h > 0):
-        raise ScrewcalError(f"image_size must be two positive numbers, got {image_size!r}")
-    return w, h
 
 
 def _check_K(K) -> np.ndarray:
