@@ -46,7 +46,7 @@ def fundamental_8point(x1, x2) -> np.ndarray:
     p1 = _homog(x1) @ T1.T
     p2 = _homog(x2) @ T2.T
     A = (p2[:, :, None] * p1[:, None, :]).reshape(-1, 9)
-    _, sv, Vt = np.linalg.svd(A)
+    _, sv, Vt = np.linalg.svd(A, full_matrices=False)
     if sv.size >= 8 and sv[7] <= 1e-12 * sv[0]:
         raise ScrewcalError("correspondences are degenerate: the 8-point system has rank below 8")
     Fn = Vt[-1].reshape(3, 3)

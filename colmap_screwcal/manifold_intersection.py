@@ -358,6 +358,7 @@ def calibrate(
     max_levels: int = 9,
     max_voting_pairs: int = 24,
     refine: bool = True,
+    start_K=None,
 ) -> Calibration:
     """The full K of one camera from fundamental matrices between pairs of its images.
 
@@ -365,6 +366,8 @@ def calibrate(
     of size ``image_size`` = (width, height).  pairs: optional (i, j) image indices per F (used to spread the
     voting subset over the images when there are many pairs).  weights: optional per-pair weights (e.g. inlier
     counts).  priors: :class:`Priors` or a dict of its fields.  seed: the random draws are seeded.
+    start_K: skip the voting and refine from this K (pixels), e.g. to re-calibrate under extra priors from an
+    earlier result.
     """
     t0 = time.perf_counter()
     F_pix, (w, h) = _check_inputs(fundamentals, image_size)
@@ -424,7 +427,7 @@ def calibrate(
     last = None
     prev = None
     level_centres: list[np.ndarray] = []
-    for level in range(max_levels):
+    for level in range(max_levels if start_K is None else 0):
         v_s = _draw_samples(rng, centre, half, prev, mv, n_samples * (8 if level == 0 else 1))
         v_s[..., ~free] = fixed_value[~free]
         Kp, ok, _, _, _ = retract(vparts, _K_of_v(v_s), theta_known=vtheta, conic=vconic)
@@ -447,8 +450,14 @@ def calibrate(
         if np.all(half[3:5] < 0.008) and half[0] < 0.016:
             break
 
-    no_votes = last is None
-    if no_votes:
+    no_votes = last is None and start_K is None
+    if start_K is not None:
+        Ks = np.linalg.inv(T) @ np.asarray(start_K, float)
+        v_lin = np.where(free, _v_of_K(Ks / Ks[2, 2]), fixed_value)
+        if not np.all(np.isfinite(v_lin)):
+            raise ScrewcalError("start_K must be a finite upper-triangular K with positive focal lengths")
+        flat_used, flatness = [], np.zeros(0)
+    elif no_votes:
         # no manifold reached the volume: e.g. pure turntable motion (γ = 0 for every pair) leaves the scale of
         # h3 undetermined.  Fall back to COLMAP's default guess as the start and report no confidence.
         warn_msgs.append("degenerate data: no screw-transform manifold reached the search volume (pure turntable "
@@ -513,8 +522,8 @@ def calibrate(
 
     def robust_fit(x0, idx, f_scale):
         return least_squares(residual_vec, x0, jac=jacobian, args=(idx,), loss="cauchy", f_scale=f_scale,
-                             method="trf", bounds=(lb, ub), xtol=1e-14, ftol=1e-14, gtol=1e-14,
-                             max_nfev=50 * len(x0))
+                             method="trf", bounds=(lb, ub), xtol=1e-12, ftol=1e-12, gtol=1e-12,
+                             max_nfev=30 * len(x0))
 
     all_idx = np.arange(m)
     used = all_idx
@@ -544,10 +553,10 @@ def calibrate(
                 new_used = np.sort(np.argsort(per_pair)[: max(2, m // 2)])
             f_scale = max(sigma, 1e-12)
             x = robust_fit(x, new_used, f_scale).x
-            if np.array_equal(new_used, used):
-                break
+            settled = np.array_equal(new_used, used)
             used = new_used
-        x = robust_fit(x, used, f_scale).x
+            if settled:
+                break
         jac = jacobian(x, used)  # the plain Gauss–Newton Jacobian (least_squares scales its own by the loss)
         per_pair = np.abs(residual_vec(x, all_idx)[:m]) / np.maximum(sqrt_w, 1e-300)
         rejected = np.setdiff1d(all_idx, used)

@@ -251,13 +251,16 @@ def calibrate_database(
                   "unit_aspect": bool(abs(full.K[0, 0] - full.K[1, 1]) < 3 * np.hypot(S[0, 0], S[1, 1]))}
         cal = full
         if any(square.values()):
-            cal, msgs = _calibrate_recording(Fs, size, pairs=ids, weights=wts, seed=seed, priors=Priors(**square))
+            cal, msgs = _calibrate_recording(Fs, size, pairs=ids, weights=wts, seed=seed, priors=Priors(**square),
+                                             start_K=full.K)
         pp_std = float(max(cal.K_std[0, 2], cal.K_std[1, 2]))
         pp_determined = bool(cal.principal_point_determined)  # by the data alone, before any prior
         pp_prior = False
         if pp_std > PP_TRUST_FRACTION * size[0]:
             w, h = size
-            cal, msgs2 = _calibrate_recording(Fs, size, pairs=ids, weights=wts, seed=seed,
+            K0 = cal.K.copy()
+            K0[:2, 2] = (w / 2.0, h / 2.0)
+            cal, msgs2 = _calibrate_recording(Fs, size, pairs=ids, weights=wts, seed=seed, start_K=K0,
                                               priors=Priors(**square, principal_point=(w / 2.0, h / 2.0),
                                                             principal_point_sigma=PP_PRIOR_SIGMA * max(w, h)))
             pp_prior = True
