@@ -328,6 +328,30 @@ def _hyperplane_intersection(vp, inside, free, scale):
 # The public entry point
 
 
+def _voting_subset(m: int, k: int, pairs, rng) -> np.ndarray:
+    """Indices of at most k pairs for the voting: random, and with ``pairs`` (image indices) spread so that
+    every image takes part as evenly as possible (greedy: the least-used images first)."""
+    if pairs is not None:
+        P = np.asarray(pairs)
+        if P.shape != (m, 2):
+            raise ScrewcalError(f"pairs must give two image indices for each of the {m} fundamental matrices")
+    if m <= k:
+        return np.arange(m)
+    order = rng.permutation(m)
+    if pairs is None:
+        return np.sort(order[:k])
+    images, idx = np.unique(P, return_inverse=True)
+    idx = idx.reshape(m, 2)
+    use = np.zeros(len(images))
+    chosen = np.zeros(m, bool)
+    for _ in range(k):
+        load = np.where(chosen[order], np.inf, use[idx[order, 0]] + use[idx[order, 1]])
+        j = order[int(np.argmin(load))]
+        chosen[j] = True
+        use[idx[j]] += 1
+    return np.flatnonzero(chosen)
+
+
 def _check_inputs(fundamentals, image_size):
     w, h = check_image_size(image_size)
     if fundamentals is None or len(fundamentals) == 0:
@@ -411,9 +435,7 @@ def calibrate(
     lo[~free], hi[~free] = fixed_value[~free], fixed_value[~free]
 
     # --- voting subset (§4 needs no more than a few dozen manifolds; the refinement uses all pairs)
-    vote_idx = np.arange(m)
-    if m > max_voting_pairs:
-        vote_idx = np.sort(rng.choice(m, max_voting_pairs, replace=False))
+    vote_idx = _voting_subset(m, max_voting_pairs, pairs, rng)
     mv = len(vote_idx)
     vparts = st.FundamentalParts(*(getattr(parts, f)[vote_idx][:, None] for f in _PART_FIELDS))
     vtheta = theta_known[vote_idx][:, None]

@@ -210,8 +210,18 @@ def test_bad_inputs_raise_value_errors_naming_the_problem(Fs, size, words):
         calibrate(Fs, image_size=size)
 
 
-def test_bad_weights_and_priors():
+def test_many_pairs_vote_with_a_subset_spread_over_all_images():
+    sc, Fs, pairs = scene_fs(16, n_cameras=12, n_points=40, noise=0.5)
+    cal = calibrate(Fs, SIZE, pairs=pairs, max_voting_pairs=10)
+    voters = np.asarray(pairs)[cal.diagnostics["voting_pairs"]]
+    assert len(voters) == 10 and len(np.unique(voters)) >= 10
+    assert sy.calibration_error(sc.K, cal.K) < 0.02
+
+
+def test_bad_weights_pairs_and_priors():
     Fs = scene_fs(0)[1]
+    with pytest.raises(ValueError, match="pairs"):
+        calibrate(Fs, SIZE, pairs=[(0, 1)])
     with pytest.raises(ValueError, match="weights"):
         calibrate(Fs, SIZE, weights=[1.0])
     with pytest.raises(ValueError, match="unknown prior"):
