@@ -55,41 +55,38 @@ MIN_PAIRS = 3
 #: the width), as a fraction of max(w, h): the image centre, held practically fixed.
 PP_PRIOR_SIGMA = 0.001
 
-#: Pair weights for calibrate(): "none" (every pair counts the same) or "inliers" (weight = inlier count).
-#: Measured (calibration before mapping, errors of fx, fy in %):
+#: Pair weights for calibrate(): "inliers" (weight = inlier count) or "none" (every pair counts the same).
+#: Measured with the re-estimated F's (calibration before mapping; fx / fy error in %, principal point error
+#: in % of the width; scripts: SIFT 1600 px databases of scripts/bench_strecha.py, the demo at 1024×768):
 #:
-#: =====================  ==============  ==============
-#: data                   inliers         none
-#: =====================  ==============  ==============
-#: synthetic (4 dbs)      0.000 / 0.000   0.000 / 0.000   (noise-free F's: weights cannot matter)
-#: demo 1024×768 seed 0   -1.10 / -0.71   -0.41 / -0.10
-#: demo 1024×768 seed 1   -4.94 / -2.90   -4.99 / -3.21
-#: demo 640×480 seed 0    -1.80 / -0.99   -1.49 / -0.65
-#: demo 640×480 seed 2    -1.94 / -1.03   -2.56 / -1.59
-#: fountain-P11 (1200px)  -0.12 / +0.38   -0.14 / -0.32
-#: =====================  ==============  ==============
+#: ======================  ====================  ====================
+#: data                    none                  inliers
+#: ======================  ====================  ====================
+#: fountain-P11 full       -0.20 / -0.37, 0.15   -0.04 / -0.21, 0.23
+#: fountain-P11 top-left   +0.17 / +0.00, 0.39   -0.04 / -0.21, 0.24
+#: fountain-P11 zoom       +0.96 / +0.78, 2.25   +1.65 / +1.47, 2.25
+#: fountain-P11 half       +0.17 / +0.00, 0.39   +0.14 / -0.03, 0.33
+#: herzjesu-P8 full        -0.35 / -0.52, 0.62   -0.29 / -0.46, 0.63
+#: herzjesu-P8 top-left    +0.08 / -0.08, 0.26   -0.02 / -0.19, 0.09
+#: herzjesu-P8 zoom        -4.15 / -4.31, 2.25   -2.20 / -2.36, 2.25
+#: herzjesu-P8 half        -0.03 / -0.20, 0.74   +0.09 / -0.08, 0.48
+#: demo                    +0.03 / +0.03, 0.07   +0.00 / +0.02, 0.06
+#: ======================  ====================  ====================
 #:
-#: Mean |error| 1.59 % (inliers) vs 1.55 % (none): inlier-count weights do not help (the inlier count says
-#: little about the accuracy of F for these scenes), so the default is the unweighted "none"; after mapping
-#: with refine="all" both give the same K.
-DEFAULT_WEIGHTS = "none"
+#: Mean |focal error| 0.69 % (none) vs 0.53 % (inliers), principal point 0.79 % vs 0.73 %: inlier-count
+#: weights help once the F's are re-estimated from the matches (with COLMAP's stored F's they did not).
+DEFAULT_WEIGHTS = "inliers"
 
-#: What bundle adjustment refines after the calibration: "all" (focal lengths and principal point; PINHOLE has
-#: no extra parameters).  Measured (K after incremental mapping; fx, fy in %, cx, cy in % of the width; plane
-#: angles of the demo's walls; mean reprojection error):
-#:
-#: * demo 1024×768 seed 0: none -1.1/-0.7/-5.6/+5.2 %, angles 89.4/88.1/89.9°, 1.16 px;
-#:   focal -1.9/-1.0/-5.6/+5.2 %, 89.7/87.9/89.9°, 1.14 px; all 0.00/0.01/0.00/0.02 %, 90.0/90.0/90.0°, 0.30 px.
-#: * demo 1024×768 seed 1: none -4.9/-2.9/-4.6/+5.5 %, 88.0/88.1/86.1°; focal -3.6/-3.7 %, 86.4/89.0/87.9°;
-#:   all 0.02/0.02/0.01/-0.01 %, 90.0/90.0/90.0°, 0.29 px.
-#: * demo 640×480 seeds 0 and 2: all within 0.1 %, angles within 0.04° of 90°; none/focal: 1–2 % focal,
-#:   ~6 % principal point, angles off by up to 2.9°.
-#: * fountain-P11: none/focal keep the calibrated principal point (cy 1.75 % of the width off with inlier
-#:   weights, 0.4/0.65 % with the centre prior); all: -0.04/-0.32/-0.07/-0.16 %, 0.53 px.
-#: * synthetic databases (2 seeds): all three exact (0.000 %, 6/6 images registered).
-#:
-#: The self-calibration fixes the focal lengths well but the principal point only to a few % of the width on
-#: these scenes; bundle adjustment started there converges to the metric solution when it may refine it.
+#: What bundle adjustment refines after the calibration.  "auto" (:func:`choose_refine`): fx, fy, cx, cy where
+#: the data pin the principal point to PP_TRUST_FRACTION of the width, the focal lengths only elsewhere.
+#: Measured (scripts/bench_strecha.py, README table): with "all", bundle adjustment started at screwcal's K
+#: reaches the same K as COLMAP's PINHOLE refinement from its default guess, and the best poses of the
+#: baselines on every full, top-left and half-size crop (e.g. fountain top-left 4.0 mm / 0.16° against
+#: COLMAP default's 105 mm / 3.9°); holding screwcal's K fixed ("none") is worse on four of those six
+#: (fountain full 4.3 mm / 0.086° against 3.5 mm / 0.073°), better on fountain top-left (3.2 mm / 0.10°
+#: against 4.0 mm / 0.16°) and mixed on herzjesu top-left (3.5 mm / 0.081° against 5.6 mm / 0.065°).
+#: On the narrow zoom crops bundle adjustment cannot determine the principal point either
+#: (PINHOLE refinement ends 42 px off on fountain), hence "focal" there.
 DEFAULT_REFINE = "auto"
 
 #: refine="auto": bundle adjustment refines the principal point only where the two-view data already pin it
