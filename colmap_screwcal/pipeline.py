@@ -79,14 +79,14 @@ DEFAULT_WEIGHTS = "inliers"
 
 #: What bundle adjustment refines after the calibration.  "auto" (:func:`choose_refine`): fx, fy, cx, cy where
 #: the data pin the principal point to PP_TRUST_FRACTION of the width, the focal lengths only elsewhere.
-#: Measured (scripts/bench_strecha.py, README table): with "all", bundle adjustment started at screwcal's K
-#: reaches the same K as COLMAP's PINHOLE refinement from its default guess, and the best poses of the
-#: baselines on every full, top-left and half-size crop (e.g. fountain top-left 4.0 mm / 0.16° against
-#: COLMAP default's 105 mm / 3.9°); holding screwcal's K fixed ("none") is worse on four of those six
-#: (fountain full 4.3 mm / 0.086° against 3.5 mm / 0.073°), better on fountain top-left (3.2 mm / 0.10°
-#: against 4.0 mm / 0.16°) and mixed on herzjesu top-left (3.5 mm / 0.081° against 5.6 mm / 0.065°).
-#: On the narrow zoom crops bundle adjustment cannot determine the principal point either
-#: (PINHOLE refinement ends 42 px off on fountain), hence "focal" there.
+#: Measured (scripts/bench_strecha.py, README table, 2026-12-13): with "all", bundle adjustment started at
+#: screwcal's K reaches the K of COLMAP's PINHOLE refinement and matches the best baseline's poses on every
+#: full, top-left and half-size crop (fountain top-left 3.8 mm / 0.145° against COLMAP default's
+#: 105 mm / 3.9°).  Holding screwcal's K fixed ("none") is worse on three of those six (fountain half
+#: 3.7 mm / 0.130° against 3.0 mm / 0.075°), mixed on fountain full (3.0 mm / 0.098° against 3.5 mm / 0.073°)
+#: and better on both top-left crops (fountain 2.7 mm / 0.051°, as good as the true K).  On the narrow zoom
+#: crops bundle adjustment cannot determine the principal point (PINHOLE refinement ends 42 px off on
+#: fountain), hence "focal" there.
 DEFAULT_REFINE = "auto"
 
 #: refine="auto": bundle adjustment refines the principal point only where the two-view data already pin it
@@ -266,6 +266,10 @@ def calibrate_database(
                 "as COLMAP assumes"]))
         elif not pp_determined:
             msgs.append(f"principal point only loosely determined (std {pp_std:.0f} px): mapping refines it")
+        if cal is not full:  # re-calibrations start from the five-parameter result: keep its voting record
+            cal.diagnostics.update({k: full.diagnostics[k] for k in
+                                    ("levels", "votes", "region_half_width", "K_voting", "voting_pairs")})
+            cal.diagnostics["voting_of"] = "the five-parameter calibration (skew and aspect free)"
         K = np.asarray(cal.K, float)
         msgs += [f"{k.replace('_', ' ')} assumed: the data do not tell it apart (full-K estimate "
                  f"{'skew %.3g ± %.2g px' % (full.K[0, 1], S[0, 1]) if k == 'zero_skew' else 'fy/fx %.4f' % (full.K[1, 1] / full.K[0, 0])})"
