@@ -28,7 +28,7 @@ from scipy.spatial.transform import Rotation
 
 from .errors import ScrewcalError
 from .image_coords import check_image_size as _check_image_size
-from .fundamental import fundamental_8point, fundamental_refined, sampson_residuals  # noqa: F401  (re-exported)
+from .fundamental import fundamental_8point, fundamental_refined
 
 __all__ = [
     "Scene",

@@ -6,7 +6,6 @@ self-calibration (a), which this crop drives into its failure mode."""
 import shutil
 import warnings
 
-import numpy as np
 import pytest
 
 from colmap_screwcal import features, mapping, pipeline

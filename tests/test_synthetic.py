@@ -96,7 +96,7 @@ def test_estimators_noise_free_equal_truth(scene):
 def test_refined_not_worse_than_8point_on_noise(scene):
     rng = np.random.default_rng(3)
     x = add_noise(rng, project(scene), 2.0)
-    from colmap_screwcal.synthetic import sampson_residuals
+    from colmap_screwcal.fundamental import sampson_residuals
 
     F8 = fundamental_8point(x[1], x[4])
     Fr = fundamental_refined(x[1], x[4])
