@@ -190,14 +190,6 @@ _PART_FIELDS = ("F", "Fp", "Fm", "m", "e", "M", "valid")
 # Retraction onto a manifold
 
 
-def _rotation_angle_axis(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Angle θ ∈ [0, π] and unit axis of a stack of rotations (axis sign such that θ ≥ 0)."""
-    cos_t = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1, 1)
-    w = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
-    n = np.linalg.norm(w, axis=-1, keepdims=True)
-    return np.arccos(cos_t), w / np.maximum(n, 1e-300)
-
-
 def conic_frame(parts: st.FundamentalParts):
     """(B, B⁻¹, ok) of each pair's conic (see screw_transform.conic_basis), computed once per F."""
     B, ok = st.conic_basis(parts)
@@ -225,8 +217,8 @@ def retract(parts: st.FundamentalParts, K: np.ndarray, theta_known=None, conic=N
     W = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
     Ra, Rb = U @ W @ Vt, U @ W.T @ Vt
     t = U[..., :, 2]
-    ta, aa = _rotation_angle_axis(np.swapaxes(Ra, -1, -2))
-    tb, ab = _rotation_angle_axis(np.swapaxes(Rb, -1, -2))
+    ta, aa = st.rotation_angle_axis(np.swapaxes(Ra, -1, -2))
+    tb, ab = st.rotation_angle_axis(np.swapaxes(Rb, -1, -2))
     use_a = ta <= tb
     theta = np.where(use_a, ta, tb)
     axis = np.where(use_a[..., None], aa, ab)

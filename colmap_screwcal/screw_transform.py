@@ -36,6 +36,7 @@ __all__ = [
     "fundamental_from_screw",
     "fundamental_decomposition",
     "rotation_angle_from_homography",
+    "rotation_angle_axis",
     "infinite_homography_from_screw",
     "ScrewMotion",
     "screw_from_poses",
@@ -449,16 +450,22 @@ class ScrewMotion:
     R_A: np.ndarray
 
 
-def _rotation_axis_angle(Q: np.ndarray) -> tuple[np.ndarray, float]:
-    cos_t = np.clip((np.trace(Q) - 1) / 2, -1.0, 1.0)
-    theta = float(np.arccos(cos_t))
-    w = np.array([Q[2, 1] - Q[1, 2], Q[0, 2] - Q[2, 0], Q[1, 0] - Q[0, 1]])
-    if np.linalg.norm(w) > 1e-8:
-        return w / np.linalg.norm(w), theta
-    # θ near 0 or π: the axis is the eigenvector of eigenvalue 1
-    vals, vecs = np.linalg.eig(Q)
-    axis = np.real(vecs[:, np.argmin(np.abs(vals - 1))])
-    return axis / np.linalg.norm(axis), theta
+def rotation_angle_axis(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Angle θ ∈ [0, π] and unit axis of a stack of rotations (the axis oriented so that θ ≥ 0).
+
+    Where the skew part vanishes (θ ≈ 0 or π) the axis is the eigenvector of the symmetric part
+    (R + Rᵀ)/2 = cos θ I + (1 − cos θ) a aᵀ with the largest eigenvalue.
+    """
+    R = np.asarray(R, dtype=float)
+    cos_t = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0)
+    w = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    n = np.linalg.norm(w, axis=-1, keepdims=True)
+    axis = w / np.maximum(n, 1e-300)
+    flat = n[..., 0] <= 1e-8
+    if np.any(flat):
+        S = 0.5 * (R[flat] + np.swapaxes(R[flat], -1, -2))
+        axis[flat] = np.linalg.eigh(S)[1][..., :, -1]
+    return np.arccos(cos_t), axis
 
 
 def screw_from_poses(R1, t1, R2, t2) -> ScrewMotion:
@@ -469,7 +476,8 @@ def screw_from_poses(R1, t1, R2, t2) -> ScrewMotion:
     R1, R2 = np.asarray(R1, float), np.asarray(R2, float)
     C1, C2 = -R1.T @ np.asarray(t1, float), -R2.T @ np.asarray(t2, float)
     Q = R2.T @ R1
-    axis, theta = _rotation_axis_angle(Q)
+    theta, axis = rotation_angle_axis(Q)
+    theta = float(theta)
     if theta < 1e-9:
         raise ScrewcalError("the two cameras have the same orientation: no screw axis (pure translation)")
     d = C2 - Q @ C1

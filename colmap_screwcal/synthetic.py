@@ -29,6 +29,7 @@ from scipy.spatial.transform import Rotation
 from .errors import ScrewcalError
 from .image_coords import check_image_size as _check_image_size
 from .fundamental import fundamental_8point, fundamental_refined
+from .screw_transform import skew
 
 __all__ = [
     "Scene",
@@ -214,19 +215,6 @@ def retinal_scene_size(x, image_size) -> float:
     return float(np.min(np.linalg.norm(ext, axis=-1)) / np.hypot(w, h))
 
 
-def _skew(v):
-    v = np.asarray(v, dtype=float)
-    z = np.zeros(v.shape[:-1])
-    return np.stack(
-        [
-            np.stack([z, -v[..., 2], v[..., 1]], -1),
-            np.stack([v[..., 2], z, -v[..., 0]], -1),
-            np.stack([-v[..., 1], v[..., 0], z], -1),
-        ],
-        -2,
-    )
-
-
 def true_fundamental(K, R1, t1, R2, t2) -> np.ndarray:
     """F with x2ᵀ F x1 = 0 for world-to-camera poses (R1, t1), (R2, t2) sharing K; unit Frobenius norm."""
     K = _check_K(K)
@@ -235,7 +223,7 @@ def true_fundamental(K, R1, t1, R2, t2) -> np.ndarray:
     R = R2 @ R1.T
     t = t2 - R @ t1
     Kinv = np.linalg.inv(K)
-    F = Kinv.T @ _skew(t) @ R @ Kinv
+    F = Kinv.T @ skew(t) @ R @ Kinv
     n = np.linalg.norm(F)
     if n == 0:
         raise ScrewcalError("the two cameras have the same centre: F is undefined")
