@@ -14,6 +14,7 @@ import numpy as np
 import scipy.optimize
 
 from .errors import ScrewcalError
+from .manifold_intersection import mc_residuals
 from .image_coords import check_image_size as _check_image_size, normalising_transform  # noqa: F401
 
 __all__ = [
@@ -68,10 +69,9 @@ def mendonca_cipolla_residuals(params, Fs, weights=None) -> np.ndarray:
     F = np.asarray(Fs, dtype=float)
     if F.ndim == 2:
         F = F[None]
-    K = _K_from_params(p)
-    E = K.T[None] @ F @ K[None]
-    s = np.linalg.svd(E, compute_uv=False)
-    r = (s[:, 0] - s[:, 1]) / np.maximum(s[:, 0] + s[:, 1], 1e-300)
+    # the residual calibrate() refines with, in its coordinates v = (log fx, log(fy/fx), skew/fx, cx, cy)
+    v = np.array([p[0], p[1] - p[0], p[2] / np.exp(p[0]), p[3], p[4]])
+    r, _ = mc_residuals(v, F)
     if weights is not None:
         r = r * np.asarray(weights, dtype=float)
     return r

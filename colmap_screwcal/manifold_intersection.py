@@ -345,11 +345,11 @@ def _voting_subset(m: int, k: int, pairs, rng) -> np.ndarray:
 
 
 def _check_inputs(fundamentals, image_size):
+    """Validated F's (pixels), (w, h), the normalising transform T and the parts of the normalised F's."""
     w, h = check_image_size(image_size)
     if fundamentals is None or len(fundamentals) == 0:
         raise ScrewcalError("no fundamental matrices given")
-    F = np.asarray(fundamentals, dtype=float) if not isinstance(fundamentals, np.ndarray) else fundamentals
-    F = np.asarray(F, dtype=float)
+    F = np.asarray(fundamentals, dtype=float)
     if F.ndim != 3 or F.shape[1:] != (3, 3):
         raise ScrewcalError(f"fundamental matrices must have shape (n, 3, 3), got {F.shape}")
     if len(F) < 2:
@@ -358,7 +358,8 @@ def _check_inputs(fundamentals, image_size):
     if not valid.all():
         i = int(np.flatnonzero(~valid)[0])
         raise ScrewcalError(f"fundamental matrix {i} {st._REASONS[int(reason[i])]}")
-    return F, (w, h)
+    T = normalising_transform((w, h))
+    return F, (w, h), T, st.decompose_fundamental(np.swapaxes(T, 0, 1)[None] @ F @ T[None])
 
 
 def calibrate(
@@ -386,16 +387,12 @@ def calibrate(
     earlier result.
     """
     t0 = time.perf_counter()
-    F_pix, (w, h) = _check_inputs(fundamentals, image_size)
+    F_pix, (w, h), T, parts = _check_inputs(fundamentals, image_size)
     pri = Priors.coerce(priors)
     m = len(F_pix)
     rng = np.random.default_rng(seed)
     warn_msgs: list[str] = []
-
-    T = normalising_transform((w, h))
     s_img = float(max(w, h))
-    Fn = np.swapaxes(T, 0, 1)[None] @ F_pix @ T[None]
-    parts = st.decompose_fundamental(Fn)
 
     wts = np.ones(m) if weights is None else np.asarray(weights, float)
     if wts.shape != (m,) or not np.all(np.isfinite(wts)) or np.any(wts < 0):
@@ -662,9 +659,7 @@ def sketch_manifolds(fundamentals, image_size, K, *, relative_half_width: float 
     """Points of each F's manifold near K, for figures: (m, n, 5) array of (fx, fy, skew, cx, cy) in pixels
     (NaN where a draw did not land within the volume).  The volume is K ± relative_half_width in the
     coordinates v (relative in focal and aspect, a fraction of max(w, h) in the principal point)."""
-    F_pix, (w, h) = _check_inputs(fundamentals, image_size)
-    T = normalising_transform((w, h))
-    parts = st.decompose_fundamental(np.swapaxes(T, 0, 1)[None] @ F_pix @ T[None])
+    F_pix, _, T, parts = _check_inputs(fundamentals, image_size)
     parts = st.FundamentalParts(*(getattr(parts, f)[:, None] for f in _PART_FIELDS))
     Kn = np.linalg.inv(T) @ np.asarray(K, float)
     centre = _v_of_K(Kn / Kn[2, 2])
