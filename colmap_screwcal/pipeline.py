@@ -126,6 +126,7 @@ class CameraResult:
     K_full: np.ndarray | None = None  # the five-parameter estimate (skew and aspect free) and its std
     K_full_std: np.ndarray | None = None
     model_constraints: list[str] = field(default_factory=list)  # "zero_skew", "unit_aspect" where assumed
+    num_images: int = 0  # images of this camera in the database
     warnings: list[str] = field(default_factory=list)
     skipped_pairs: dict[str, int] = field(default_factory=dict)
     calibration: Calibration | None = None
@@ -283,7 +284,7 @@ def calibrate_database(
             pairs_rejected=len(cal.pairs_rejected), principal_point_determined=pp_determined,
             principal_point_prior=pp_prior, principal_point_std=pp_std, K_full=np.asarray(full.K, float),
             K_full_std=np.asarray(full.K_std, float), model_constraints=[k for k, v in square.items() if v],
-            K_stored=np.asarray(cam.K, float), model_stored=cam.model_name,
+            K_stored=np.asarray(cam.K, float), model_stored=cam.model_name, num_images=len(cam.image_ids),
             warnings=msgs, skipped_pairs=dict(result.skipped), calibration=cal, fundamentals=Fs, image_pairs=ids,
             time_s=time.perf_counter() - t0,
         )
@@ -507,16 +508,11 @@ def run(
                         f"{rec.num_points3D()} points, mean reprojection error "
                         f"{rec.compute_mean_reprojection_error():.3f} px -> {output / 'sparse' / '0'}", long=True)
         summ = mapping.reconstruction_summary(rec)
-        with pycolmap.Database.open(str(db_path)) as db:  # written by us already; opening it is harmless now
-            n_images = {int(c): 0 for c in results}
-            for im in db.read_all_images():
-                if int(im.camera_id) in n_images:
-                    n_images[int(im.camera_id)] += 1
         for cid, r in results.items():
             cam = rec.cameras.get(cid) if hasattr(rec.cameras, "get") else (rec.cameras[cid] if cid in rec.cameras else None)
             entry = report["cameras"][str(cid)]
             entry["K_before_mapping"] = r.K.tolist()
-            entry["num_images"] = n_images.get(cid, 0)
+            entry["num_images"] = r.num_images
             entry["registered_images"] = sum(1 for im in rec.images.values() if int(im.camera_id) == cid
                                              and im.has_pose)
             if cam is not None:
