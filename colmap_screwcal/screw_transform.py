@@ -332,10 +332,6 @@ def _K_from_h3(parts, h3u, theta, gamma):
 # §2: the forward model, Eq. 1–6
 
 
-def _screw_H(K, R):
-    return np.asarray(K, float) @ np.asarray(R, float)
-
-
 def fundamental_from_screw(H, theta, gamma) -> np.ndarray:
     """Eq. 4/5: F = [(1 − cos θ)h1 + sin θ h2 + γ h3]ₓ H∞, H∞ = [g1 g2 g3][h1 h2 h3]⁻¹ (Eq. 6–9)."""
     H = np.asarray(H, float)

@@ -2,7 +2,7 @@
 """calibrate(): exactness, outlier robustness, determinism and speed (issue 'Self-calibration by manifold
 intersection', targets other than the Fig. 3 table, which scripts/bench_synthetic.py measures).
 
-On the §5 protocol (colmap_screwcal.synthetic, 500×500 images):
+On the §5 protocol (colmap_screwcal.research.synthetic, 500×500 images):
   exact      noise-free F's of 6 cameras: max relative error of K entries (target ≤ 1e-6)
   outliers   100 points, 1 px, 6 or 7 cameras, 8-point F's; 20 % of the F's replaced by random rank-2 matrices:
              median error vs the clean run (target ≤ 1.5×) and the share of outliers named (target ≥ 90 %)
@@ -23,7 +23,7 @@ import numpy as np
 
 import colmap_screwcal
 from colmap_screwcal import ScrewcalWarning, calibrate
-from colmap_screwcal import synthetic as sy
+from colmap_screwcal.research import synthetic as sy
 
 SIZE = (500, 500)
 

@@ -38,7 +38,7 @@ pycolmap.logging.logtostderr = True
 pycolmap.logging.minloglevel = 2
 
 from colmap_screwcal.errors import ScrewcalError  # noqa: E402
-from colmap_screwcal.evaluation import (  # noqa: E402
+from colmap_screwcal.research.evaluation import (  # noqa: E402
     CROP_KINDS,
     crop_ground_truth,
     crop_strecha,

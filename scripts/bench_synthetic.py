@@ -33,7 +33,7 @@ import warnings
 
 import numpy as np
 
-from colmap_screwcal import kruppa, synthetic
+from colmap_screwcal.research import baselines as kruppa, synthetic
 
 try:  # the main method, written in parallel: the benchmark runs without it
     from colmap_screwcal.manifold_intersection import calibrate as _screwcal_calibrate

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from colmap_screwcal import Priors, ScrewcalWarning, calibrate
-from colmap_screwcal import synthetic as sy
+from colmap_screwcal.research import synthetic as sy
 from colmap_screwcal.manifold_intersection import retract, sketch_manifolds
 from colmap_screwcal import screw_transform as st
 

@@ -1,4 +1,4 @@
-"""Tests of colmap_screwcal.mapping and colmap_screwcal.evaluation (fast: synthetic databases)."""
+"""Tests of colmap_screwcal.mapping and colmap_screwcal.research.evaluation (fast: synthetic databases)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ pycolmap.logging.logtostderr = True
 pycolmap.logging.minloglevel = 2
 
 from colmap_screwcal.errors import ScrewcalError  # noqa: E402
-from colmap_screwcal.evaluation import (  # noqa: E402
+from colmap_screwcal.research.evaluation import (  # noqa: E402
     crop_K,
     crop_strecha,
     crop_window,

@@ -12,7 +12,7 @@ import pytest
 
 from colmap_screwcal import colmap_io, features, pipeline
 from colmap_screwcal.errors import ScrewcalError
-from colmap_screwcal.evaluation import read_strecha_ground_truth
+from colmap_screwcal.research.evaluation import read_strecha_ground_truth
 
 
 def _rel(K, Kt, width):

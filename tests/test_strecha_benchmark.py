@@ -9,7 +9,7 @@ import warnings
 import pytest
 
 from colmap_screwcal import features, mapping, pipeline
-from colmap_screwcal.evaluation import crop_ground_truth, crop_strecha, k_errors, pose_errors, read_strecha_ground_truth
+from colmap_screwcal.research.evaluation import crop_ground_truth, crop_strecha, k_errors, pose_errors, read_strecha_ground_truth
 
 
 @pytest.fixture

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from colmap_screwcal.errors import ScrewcalError
-from colmap_screwcal.synthetic import (
+from colmap_screwcal.research.synthetic import (
     add_noise,
     calibration_error,
     fundamental_8point,

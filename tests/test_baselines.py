@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 
 from colmap_screwcal.errors import ScrewcalError
-from colmap_screwcal.kruppa import (
+from colmap_screwcal.research.baselines import (
     _params_from_K,
     calibrate_mendonca_cipolla,
     focal_poselib,
     mendonca_cipolla_residuals,
     normalising_transform,
 )
-from colmap_screwcal.synthetic import random_scene, true_fundamental
+from colmap_screwcal.research.synthetic import random_scene, true_fundamental
 
 
 def _true_Fs(scene):

@@ -22,7 +22,7 @@ from typing import Any, Dict, Mapping, Sequence, Tuple
 
 import numpy as np
 
-from .errors import ScrewcalError
+from ..errors import ScrewcalError
 
 CROP_KINDS = ("full", "topleft", "zoom", "half")
 _IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".JPG", ".JPEG", ".PNG")

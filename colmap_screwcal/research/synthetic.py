@@ -26,10 +26,10 @@ import scipy.optimize
 import scipy.sparse
 from scipy.spatial.transform import Rotation
 
-from .errors import ScrewcalError
-from .image_coords import check_image_size as _check_image_size
-from .fundamental import fundamental_8point, fundamental_refined
-from .screw_transform import skew
+from ..errors import ScrewcalError
+from ..image_coords import check_image_size as _check_image_size
+from ..fundamental import fundamental_8point, fundamental_refined
+from ..screw_transform import skew
 
 __all__ = [
     "Scene",

@@ -13,9 +13,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.optimize
 
-from .errors import ScrewcalError
-from .manifold_intersection import mc_residuals
-from .image_coords import check_image_size as _check_image_size, normalising_transform  # noqa: F401
+from ..errors import ScrewcalError
+from ..manifold_intersection import mc_residuals
+from ..image_coords import check_image_size as _check_image_size, normalising_transform  # noqa: F401
 
 __all__ = [
     "normalising_transform",
