@@ -34,7 +34,7 @@ pycolmap.logging.minloglevel = 2
 
 import numpy as np  # noqa: E402
 
-from . import colmap_io, features, mapping  # noqa: E402
+from . import colmap_io, database_write, features, mapping  # noqa: E402
 from .errors import ScrewcalError  # noqa: E402
 from .manifold_intersection import Calibration, Priors, calibrate  # noqa: E402
 
@@ -291,7 +291,7 @@ def calibrate_database(
     if not dry_run:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the skew warning is already in the results
-            colmap_io.write_intrinsics(path, {cid: r.K for cid, r in out.items()}, backup=True)
+            database_write.write_intrinsics(path, {cid: r.K for cid, r in out.items()}, backup=True)
     return out
 
 

@@ -20,8 +20,8 @@ from colmap_screwcal.colmap_io import (  # noqa: E402
     check_camera_model,
     database_fingerprint,
     read_database,
-    write_intrinsics,
 )
+from colmap_screwcal.database_write import write_intrinsics  # noqa: E402
 from colmap_screwcal.errors import ScrewcalError  # noqa: E402
 from colmap_screwcal.features import build_database  # noqa: E402
 
