@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.optimize
-from scipy.spatial.transform import Rotation
 
 from .errors import ScrewcalError
 
@@ -66,29 +65,55 @@ def sampson_residuals(F, x1, x2) -> np.ndarray:
     return num / np.maximum(den, 1e-300)
 
 
+def _rodrigues(r: np.ndarray) -> np.ndarray:
+    """Rotation matrix exp([r]ₓ) (plain numpy: scipy's Rotation costs ~30 µs a call here)."""
+    t = float(np.sqrt(r @ r))
+    if t < 1e-12:
+        return np.eye(3) + np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+    k = r / t
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(t) * K + (1.0 - np.cos(t)) * (K @ K)
+
+
 def fundamental_refined(x1, x2) -> np.ndarray:
     """F (x2ᵀ F x1 = 0) minimising the Sampson error, started from the normalised 8-point estimate.
 
     F is parametrised with rank 2 as T2ᵀ U diag(1, s, 0) Vᵀ T1 (T1, T2 the Hartley normalisations,
     U = exp([a]ₓ) U0, V = exp([b]ₓ) V0): 7 parameters, minimised by scipy.optimize.least_squares ('lm').
+    The residuals are evaluated on the normalised points (the Sampson distance scales by the normalisation's
+    factors, which only rescales the cost), then the minimiser is checked against the start in pixels.
+    ~1 ms for a few hundred points: this is the per-pair cost of re-estimating a database's F's.
     """
     x1, x2 = _check_correspondences(x1, x2)
     F0 = fundamental_8point(x1, x2)
     T1, T2 = _hartley(x1), _hartley(x2)
+    p1 = _homog(x1)
+    p2 = _homog(x2)
     Fn0 = np.linalg.inv(T2).T @ F0 @ np.linalg.inv(T1)
     U0, S0, V0t = np.linalg.svd(Fn0)
     s0 = S0[1] / S0[0]
+    P1 = p1 @ T1.T  # the residuals use pixels: precompute the homogeneous points once
+    P2 = p2 @ T2.T
+    sx1, sx2 = T1[0, 0], T2[0, 0]
 
-    def build(p):
-        U = Rotation.from_rotvec(p[0:3]).as_matrix() @ U0
-        Vt = V0t @ Rotation.from_rotvec(p[3:6]).as_matrix().T
-        return T2.T @ (U @ np.diag([1.0, p[6], 0.0]) @ Vt) @ T1
+    def build_n(p):
+        U = _rodrigues(p[0:3]) @ U0
+        Vt = V0t @ _rodrigues(p[3:6]).T
+        return (U * np.array([1.0, p[6], 0.0])) @ Vt
 
     def fun(p):
-        return sampson_residuals(build(p), x1, x2)
+        # Sampson distance in pixels from the normalised F (T2ᵀ Fn T1): the pixel gradients are the
+        # normalised ones times the isotropic scales of T1, T2.
+        Fn = build_n(p)
+        Fx1 = P1 @ Fn.T
+        Ftx2 = P2 @ Fn
+        num = np.einsum("ni,ni->n", P2, Fx1)
+        den = np.sqrt((sx2 * Fx1[:, 0]) ** 2 + (sx2 * Fx1[:, 1]) ** 2
+                      + (sx1 * Ftx2[:, 0]) ** 2 + (sx1 * Ftx2[:, 1]) ** 2)
+        return num / np.maximum(den, 1e-300)
 
     p0 = np.concatenate([np.zeros(6), [s0]])
     res = scipy.optimize.least_squares(fun, p0, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12)
     p = res.x if res.cost <= 0.5 * np.sum(fun(p0) ** 2) else p0
-    F = build(p)
+    F = T2.T @ build_n(p) @ T1
     return F / np.linalg.norm(F)
