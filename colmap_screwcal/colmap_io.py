@@ -17,44 +17,54 @@ import contextlib
 import hashlib
 import logging
 import math
+import multiprocessing
 import os
 import shutil
 import tempfile
+import time
 from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
+import cv2
+import numpy as np
 import pycolmap
 
-pycolmap.logging.logtostderr = True
-pycolmap.logging.minloglevel = 2
-
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-
-from colmap_screwcal.errors import ScrewcalError  # noqa: E402
-from colmap_screwcal.fundamental import fundamental_refined  # noqa: E402
+from colmap_screwcal.errors import ScrewcalError
+from colmap_screwcal.fundamental import fundamental_refined
+from colmap_screwcal.pair_selection import DEFAULT_MAX_PAIRS, select_pairs
+from colmap_screwcal.screw_transform import _fundamental_validity
 
 __all__ = [
     "BACKUP_SUFFIX",
+    "DEFAULT_MAX_PAIRS",
     "CameraInfo",
     "DatabaseReadResult",
     "PairGeometry",
     "check_camera_model",
     "database_fingerprint",
+    "default_num_workers",
     "max_corner_distortion",
     "read_database",
     "reestimate_fundamental",
+    "undistortion_model",
 ]
 
 log = logging.getLogger(__name__)
 
 BACKUP_SUFFIX = ".screwcal-backup"
 
-#: Maximum radial displacement at the image corner, as a fraction of the corner's distance to the
-#: principal point, that :func:`check_camera_model` accepts.
+#: Former limit of check_camera_model on the radial displacement at the image corner (a fraction of the
+#: corner radius).  Stored distortion is now undone on the keypoints instead (:func:`undistortion_model`);
+#: the limit applies only when passed explicitly as ``max_distortion``.
 MAX_CORNER_DISTORTION = 0.01
+
+#: Upper bound of the default number of worker processes for the F re-estimation.
+MAX_DEFAULT_WORKERS = 8
+#: Fewer jobs than this are re-estimated in the calling process (a pool costs ~0.1 s to start).
+MIN_PARALLEL_JOBS = 24
 
 FISHEYE_MODELS = frozenset(
     {
@@ -82,7 +92,9 @@ class PairGeometry:
 
     ``F`` satisfies ``x2ᵀ F x1 = 0`` (pixels, COLMAP convention, unit Frobenius norm, rank 2);
     ``source`` is ``"F"`` (the stored F), ``"E"`` (from the stored E and the stored intrinsics:
-    F = K⁻ᵀ E K⁻¹) or ``"reestimated"`` (from the pair's inlier matches and keypoints).
+    F = K⁻ᵀ E K⁻¹) or ``"reestimated"`` (from the pair's inlier matches and keypoints).  For a camera
+    whose keypoints were undistorted (``CameraInfo.undistorted_with``), F is that of the undistorted
+    keypoints, i.e. of the camera's pinhole K.
     """
 
     image_id1: int
@@ -96,7 +108,13 @@ class PairGeometry:
 
 @dataclass
 class CameraInfo:
-    """A camera of the database: its stored model and parameters, the K they imply, and its images."""
+    """A camera of the database: its stored model and parameters, the K they imply, and its images.
+
+    ``undistorted_with``: the stored model whose distortion was undone on the keypoints before the F's
+    were estimated (e.g. ``"RADIAL"``, ``"OPENCV_FISHEYE"``), None when the keypoints were used as stored
+    (pinhole models, or distortion parameters all zero).  ``corner_distortion``: the stored distortion's
+    radial displacement at the image corner, a fraction of the corner radius (:func:`max_corner_distortion`).
+    """
 
     camera_id: int
     model_name: str
@@ -105,6 +123,8 @@ class CameraInfo:
     params: np.ndarray
     K: np.ndarray
     image_ids: list[int] = field(default_factory=list)
+    undistorted_with: str | None = None
+    corner_distortion: float = 0.0
 
     @property
     def image_size(self) -> tuple[int, int]:
@@ -112,28 +132,34 @@ class CameraInfo:
         return (self.width, self.height)
 
 
-class DatabaseReadResult(tuple):
-    """What :func:`read_database` returns: unpacks as ``cameras, pairs = result``.
+@dataclass(frozen=True)
+class DatabaseReadResult:
+    """What :func:`read_database` returns (use the attributes; it does not unpack).
 
-    Attributes: ``cameras`` (camera_id → CameraInfo), ``pairs`` (camera_id → list[PairGeometry], an
-    entry for every camera, possibly empty) and ``skipped`` (reason → number of pairs skipped for it;
-    reasons: ``"different_cameras"``, ``"config_<NAME>"`` e.g. ``"config_PLANAR"``,
-    ``"too_few_inliers"``, ``"invalid_F"``).
+    ``cameras``: camera_id → :class:`CameraInfo` (cameras that have images).
+    ``pairs``: camera_id → list[:class:`PairGeometry`], an entry for every camera, possibly empty: the
+    selected pairs (database order) whose F is valid.
+    ``skipped``: reason → number of pairs left out for it; reasons: ``"different_cameras"``,
+    ``"config_<NAME>"`` e.g. ``"config_PLANAR"``, ``"too_few_inliers"``, ``"invalid_F"`` (a selected pair
+    whose F could not be estimated; it is replaced by the next candidate when one is left).  Pairs beyond
+    the cap are not "skipped": they are counted by ``total`` − ``selected``.
+    ``total``: camera_id → number of usable candidate pairs (shared camera, usable configuration, enough
+    inliers) before the cap.
+    ``selected``: camera_id → number of pairs returned (``len(pairs[cid])``).
+    ``reestimated``: camera_id → number of F re-estimations run (including failed ones).
+    ``reestimate_time_s``: wall time of the F re-estimation (all cameras); ``read_time_s``: of the whole
+    call; ``num_workers``: the worker processes used for the re-estimation (1: in the calling process).
     """
 
     cameras: dict[int, CameraInfo]
     pairs: dict[int, list[PairGeometry]]
     skipped: dict[str, int]
-
-    def __new__(cls, cameras, pairs, skipped):
-        obj = super().__new__(cls, (cameras, pairs))
-        obj.cameras = cameras
-        obj.pairs = pairs
-        obj.skipped = skipped
-        return obj
-
-    def __getnewargs__(self):
-        return (self.cameras, self.pairs, self.skipped)
+    total: dict[int, int] = field(default_factory=dict)
+    selected: dict[int, int] = field(default_factory=dict)
+    reestimated: dict[int, int] = field(default_factory=dict)
+    reestimate_time_s: float = 0.0
+    read_time_s: float = 0.0
+    num_workers: int = 1
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -195,16 +221,14 @@ def _unit(F: np.ndarray) -> np.ndarray:
 
 
 def _valid_rank2(F) -> bool:
-    """Finite, non-zero and of rank 2 (relative tolerance on the singular values)."""
+    """A 3×3, finite, non-zero matrix of rank 2: the check of :mod:`screw_transform` (one shared test)."""
     if F is None:
         return False
     F = np.asarray(F, dtype=float)
-    if F.shape != (3, 3) or not np.all(np.isfinite(F)):
+    if F.shape != (3, 3):
         return False
-    s = np.linalg.svd(F, compute_uv=False)
-    if s[0] <= 0 or not np.isfinite(s[0]):
-        return False
-    return s[1] / s[0] > 1e-9 and s[2] / s[0] < 1e-6
+    valid, _ = _fundamental_validity(F)
+    return bool(valid)
 
 
 def _enforce_rank2(F: np.ndarray) -> np.ndarray:
@@ -222,6 +246,7 @@ def reestimate_fundamental(
     :func:`colmap_screwcal.fundamental.fundamental_refined` on at most ``max_points`` of them (a seeded
     subset, for speed); None when it fails (fewer than 8 points, degenerate configuration).  On the Strecha
     scenes this takes the focal error of K from the F's from ~1–3 % (COLMAP's stored F) to ≲ 1 %.
+    Deterministic: the same points give the same F (in any process, in any order).
     """
     pts1 = np.ascontiguousarray(pts1, dtype=np.float64).reshape(-1, 2)
     pts2 = np.ascontiguousarray(pts2, dtype=np.float64).reshape(-1, 2)
@@ -251,6 +276,64 @@ def reestimate_fundamental(
 
 
 # ----------------------------------------------------------------------------------------------------
+# parallel re-estimation
+
+
+def default_num_workers() -> int:
+    """os.cpu_count() (or the CPUs this process may use), at most MAX_DEFAULT_WORKERS."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(1, min(n, MAX_DEFAULT_WORKERS))
+
+
+def _worker_init() -> None:
+    cv2.setNumThreads(1)  # one process per core: no nested OpenCV threads
+
+
+def _reestimate_job(job: tuple[np.ndarray, np.ndarray]) -> np.ndarray | None:
+    try:
+        return reestimate_fundamental(job[0], job[1])
+    except (IndexError, RuntimeError, ValueError):
+        return None
+
+
+class _Reestimator:
+    """Runs re-estimation jobs serially or in a process pool (created on first need, reused across rounds).
+
+    Processes, not threads: measured on 2 cores, threads gain nothing (the Sampson refinement is
+    Python-level least squares holding the GIL), processes ~1.6–1.9× on an idle machine.  Results equal
+    the serial ones exactly (each job is deterministic; ``map`` keeps the order).
+    """
+
+    def __init__(self, num_workers: int):
+        self.num_workers = num_workers
+        self.used_workers = 1
+        self._pool: ProcessPoolExecutor | None = None
+
+    def run(self, jobs: list) -> list:
+        if self.num_workers <= 1 or len(jobs) < MIN_PARALLEL_JOBS:
+            return [_reestimate_job(j) for j in jobs]
+        if self._pool is None:
+            methods = multiprocessing.get_all_start_methods()
+            ctx = multiprocessing.get_context("fork" if "fork" in methods else None)
+            try:
+                self._pool = ProcessPoolExecutor(self.num_workers, mp_context=ctx, initializer=_worker_init)
+            except (OSError, ValueError, AssertionError):  # e.g. inside a daemon process
+                self.num_workers = 1
+                return [_reestimate_job(j) for j in jobs]
+        self.used_workers = self.num_workers
+        chunk = max(1, min(32, len(jobs) // (4 * self.num_workers)))
+        return list(self._pool.map(_reestimate_job, jobs, chunksize=chunk))
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+
+# ----------------------------------------------------------------------------------------------------
 # camera checks
 
 
@@ -275,16 +358,52 @@ def max_corner_distortion(camera: pycolmap.Camera) -> float:
     return float(np.max(disp[ok] / radius[ok])) if ok.any() else 0.0
 
 
-def check_camera_model(camera: pycolmap.Camera, *, max_distortion: float = MAX_CORNER_DISTORTION) -> None:
-    """Raise ScrewcalError unless the camera has a pinhole core and at most weak distortion.
+def undistortion_model(camera: pycolmap.Camera) -> str | None:
+    """The model name when the camera's keypoints must be undistorted before estimating F, else None.
 
-    Fisheye models and non-perspective models are refused; so are distortion parameters whose radial
-    displacement at an image corner exceeds ``max_distortion`` (a fraction of the corner radius).
+    Fisheye models always (even with zero parameters their projection is not a pinhole one); other
+    models when any of their extra (distortion) parameters is non-zero (SIMPLE_RADIAL, RADIAL, OPENCV,
+    FULL_OPENCV, DIVISION, ...); pinhole models never.
+    """
+    name = camera.model_name
+    if name in FISHEYE_MODELS or (hasattr(camera, "is_perspective_fisheye") and camera.is_perspective_fisheye()):
+        return name
+    params = np.asarray(camera.params, dtype=float)
+    extra = [int(i) for i in camera.extra_params_idxs()]
+    if extra and np.any(params[extra] != 0.0):
+        return name
+    return None
+
+
+def _undistort_pixels(camera: pycolmap.Camera, xy: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Keypoints (N×2, COLMAP pixels) undistorted with the camera's model and mapped back to pixels with its
+    pinhole K: ``K · cam_from_img(x)``.  Points the model cannot undistort (NaN, or no round trip within
+    0.01 px, e.g. fisheye rays beyond 90°) become NaN."""
+    xy = np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 2)
+    if len(xy) == 0:
+        return xy.copy()
+    n = np.asarray(camera.cam_from_img(xy), dtype=float)
+    ok = np.isfinite(n).all(axis=1)
+    back = np.full_like(xy, np.nan)
+    if ok.any():
+        back[ok] = np.asarray(camera.img_from_cam(np.c_[n[ok], np.ones(int(ok.sum()))]), dtype=float)
+    ok &= np.isfinite(back).all(axis=1) & (np.linalg.norm(back - xy, axis=1) < 1e-2)
+    out = n @ K[:2, :2].T + K[:2, 2]
+    out[~ok] = np.nan
+    return out
+
+
+def check_camera_model(camera: pycolmap.Camera, *, max_distortion: float | None = None) -> None:
+    """Raise ScrewcalError unless the camera has a perspective model whose keypoints can be undistorted.
+
+    Non-perspective models (EQUIRECTANGULAR) are refused, and so are fisheye models whose keypoints
+    pycolmap cannot undistort (``cam_from_img`` round trip over a grid of the central image region);
+    stored distortion of any strength is otherwise accepted: :func:`read_database` undoes it on the
+    keypoints (:func:`undistortion_model`).  ``max_distortion`` (a fraction of the corner radius, e.g.
+    MAX_CORNER_DISTORTION) restores the former limit on the corner displacement when given.
     """
     name = camera.model_name
     cid = camera.camera_id
-    if name in FISHEYE_MODELS or (hasattr(camera, "is_perspective_fisheye") and camera.is_perspective_fisheye()):
-        raise ScrewcalError(f"camera {cid} uses fisheye model {name}: screwcal needs a pinhole camera")
     if name in NON_PERSPECTIVE_MODELS or not camera.is_perspective():
         raise ScrewcalError(f"camera {cid} uses non-perspective model {name}: screwcal needs a pinhole camera")
     if camera.width <= 0 or camera.height <= 0:
@@ -295,40 +414,96 @@ def check_camera_model(camera: pycolmap.Camera, *, max_distortion: float = MAX_C
     K = np.asarray(camera.calibration_matrix(), dtype=float)
     if not (K[0, 0] > 0 and K[1, 1] > 0):
         raise ScrewcalError(f"camera {cid} ({name}) has a non-positive focal length")
-    d = max_corner_distortion(camera)
-    if d > max_distortion:
-        raise ScrewcalError(
-            f"camera {cid} ({name}) has strong lens distortion: {100 * d:.3g}% radial displacement at the "
-            f"image corner (limit {100 * max_distortion:.3g}%): undistort the images first"
-        )
+    if undistortion_model(camera) is not None:
+        w, h = float(camera.width), float(camera.height)
+        gx, gy = np.meshgrid(np.linspace(0.25 * w, 0.75 * w, 5), np.linspace(0.25 * h, 0.75 * h, 5))
+        grid = np.c_[gx.ravel(), gy.ravel()]
+        try:
+            und = _undistort_pixels(camera, grid, K)
+        except Exception:
+            und = np.full_like(grid, np.nan)
+        if not np.isfinite(und).all():
+            kind = "fisheye model" if name in FISHEYE_MODELS else "model"
+            raise ScrewcalError(
+                f"camera {cid} uses {kind} {name} whose keypoints cannot be undistorted: screwcal needs a "
+                "pinhole camera (undistort the images first)")
+    if max_distortion is not None:
+        d = max_corner_distortion(camera)
+        if d > max_distortion:
+            raise ScrewcalError(
+                f"camera {cid} ({name}) has strong lens distortion: {100 * d:.3g}% radial displacement at the "
+                f"image corner (limit {100 * max_distortion:.3g}%): undistort the images first"
+            )
 
 
 # ----------------------------------------------------------------------------------------------------
 # reading
 
 
+@dataclass
+class _Candidate:
+    image_id1: int
+    image_id2: int
+    camera_id: int
+    config: int
+    config_name: str
+    num_inliers: int
+    geometry: object
+
+
+def _stored_F(c: _Candidate, cam: CameraInfo) -> tuple[np.ndarray | None, str]:
+    g = c.geometry
+    if c.config in _USE_F and _valid_rank2(g.F):
+        return np.asarray(g.F, dtype=float), "F"
+    if c.config in _USE_E and g.E is not None and np.all(np.isfinite(g.E)):
+        Kinv = np.linalg.inv(cam.K)
+        F_e = Kinv.T @ np.asarray(g.E, dtype=float) @ Kinv
+        if _valid_rank2(F_e):
+            return F_e, "E"
+    return None, "reestimated"
+
+
 def read_database(
-    database_path: str | os.PathLike, *, min_inliers: int = 30, reestimate: bool = False
+    database_path: str | os.PathLike,
+    *,
+    min_inliers: int = 30,
+    reestimate: bool = True,
+    max_pairs_per_camera: int | None = DEFAULT_MAX_PAIRS,
+    num_workers: int | None = None,
 ) -> DatabaseReadResult:
-    """Cameras and same-camera pair geometries of a COLMAP database.
+    """Cameras and same-camera pair geometries of a COLMAP database (a :class:`DatabaseReadResult`).
 
-    Returns a :class:`DatabaseReadResult`, which unpacks as ``cameras, pairs``: ``cameras`` maps
-    camera_id → :class:`CameraInfo` (cameras that have images), ``pairs`` maps camera_id →
-    list[:class:`PairGeometry`] (pairs whose two images share that camera). ``result.skipped`` counts
-    the pairs left out by reason (also logged at INFO level).
+    Candidates: the pairs whose two images share a camera, with a usable configuration (UNCALIBRATED:
+    stored F; CALIBRATED, CALIBRATED_RIG, stored when a focal prior existed: F = K⁻ᵀ E K⁻¹ with the stored
+    intrinsics; other configurations — DEGENERATE, PLANAR, PANORAMIC, PLANAR_OR_PANORAMIC, WATERMARK,
+    MULTIPLE, UNDEFINED — are skipped) and at least ``min_inliers`` inlier matches.
 
-    UNCALIBRATED pairs use the stored F; CALIBRATED ones (COLMAP stores E when a focal prior existed)
-    use F = K⁻ᵀ E K⁻¹ with the stored intrinsics; other configurations (DEGENERATE, PLANAR, PANORAMIC,
-    PLANAR_OR_PANORAMIC, WATERMARK, MULTIPLE, UNDEFINED) are skipped, and so are pairs with fewer than
-    ``min_inliers`` inlier matches. With ``reestimate=True``, or when the stored matrix is missing or not
-    a finite rank-2 matrix, F is re-estimated from the inlier matches (:func:`reestimate_fundamental`).
+    Per camera at most ``max_pairs_per_camera`` candidates are kept (0 or None: all), chosen by
+    :func:`colmap_screwcal.pair_selection.select_pairs` from the inlier counts and the view graph BEFORE
+    any F is estimated; only these are re-estimated, and keypoints are read only for their images.
+    With ``reestimate=True`` (default), or when the stored matrix is missing or not a finite rank-2 matrix,
+    or when the camera stores distortion (:func:`undistortion_model`: its keypoints are undistorted first,
+    so F is that of its pinhole K), F is re-estimated from the inlier matches
+    (:func:`reestimate_fundamental`), in ``num_workers`` processes (None: :func:`default_num_workers`;
+    1: in this process; the result is the same).  A selected pair whose F fails is replaced by the next
+    selection among the remaining candidates.
 
     Raises ScrewcalError for a missing or unreadable file, a database without images or without two-view
     geometries, and for cameras that fail :func:`check_camera_model`. The file is never modified.
     """
+    t_start = time.perf_counter()
     path = Path(database_path)
     _check_exists(path)
+    if max_pairs_per_camera is not None and (int(max_pairs_per_camera) != max_pairs_per_camera
+                                             or max_pairs_per_camera < 0):
+        raise ScrewcalError(f"max_pairs_per_camera must be a non-negative integer or None, got {max_pairs_per_camera!r}")
+    if num_workers is None:
+        num_workers = default_num_workers()
+    if int(num_workers) != num_workers or num_workers < 1:
+        raise ScrewcalError(f"num_workers must be a positive integer or None, got {num_workers!r}")
     skipped: Counter[str] = Counter()
+    reestimator = _Reestimator(int(num_workers))
+    t_re = 0.0
     with _open_private_copy(path) as db:
         cams = _read_all(db, path, "read_all_cameras")
         images = _read_all(db, path, "read_all_images")
@@ -348,6 +523,7 @@ def read_database(
             if cid not in cameras:
                 cam = cam_by_id[cid]
                 check_camera_model(cam)
+                und = undistortion_model(cam)
                 cameras[cid] = CameraInfo(
                     camera_id=cid,
                     model_name=cam.model_name,
@@ -356,17 +532,16 @@ def read_database(
                     params=np.array(cam.params, dtype=float),
                     K=np.array(cam.calibration_matrix(), dtype=float),
                     image_ids=[],
+                    undistorted_with=und,
+                    corner_distortion=float(max_corner_distortion(cam)) if und else 0.0,
                 )
+                if und:
+                    log.info("camera %d: keypoints undistorted with its stored %s model before estimating F",
+                             cid, und)
             cameras[cid].image_ids.append(image_id)
 
-        pairs: dict[int, list[PairGeometry]] = {cid: [] for cid in cameras}
-        keypoints: dict[int, np.ndarray] = {}
-
-        def kp(image_id: int) -> np.ndarray:
-            if image_id not in keypoints:
-                keypoints[image_id] = np.asarray(db.read_keypoints(image_id), dtype=float)[:, :2]
-            return keypoints[image_id]
-
+        # --- candidates (cheap: nothing estimated yet)
+        candidates: dict[int, list[_Candidate]] = {cid: [] for cid in cameras}
         for pair_id, g in zip(pair_ids, geometries):
             i1, i2 = (int(v) for v in pycolmap.pair_id_to_image_pair(pair_id))
             c1, c2 = image_cam.get(i1), image_cam.get(i2)
@@ -381,49 +556,108 @@ def read_database(
             if config not in _USE_F and config not in _USE_E:
                 skipped[f"config_{config_name}"] += 1
                 continue
-            matches = np.asarray(g.inlier_matches).reshape(-1, 2)
-            n = len(matches)
+            n = len(np.asarray(g.inlier_matches).reshape(-1, 2))
             if n < min_inliers:
                 skipped["too_few_inliers"] += 1
                 continue
-            F = None
-            source = "reestimated"
-            if not reestimate:
-                if config in _USE_F and _valid_rank2(g.F):
-                    F, source = np.asarray(g.F, dtype=float), "F"
-                elif config in _USE_E and g.E is not None and np.all(np.isfinite(g.E)):
-                    K = cameras[c1].K
-                    Kinv = np.linalg.inv(K)
-                    F_e = Kinv.T @ np.asarray(g.E, dtype=float) @ Kinv
-                    if _valid_rank2(F_e):
-                        F, source = F_e, "E"
-            if F is None:
-                source = "reestimated"
-                try:
-                    k1, k2 = kp(i1), kp(i2)
-                    F = reestimate_fundamental(k1[matches[:, 0]], k2[matches[:, 1]])
-                except (IndexError, RuntimeError, ValueError):
-                    F = None
-            if F is None or not _valid_rank2(F):
-                skipped["invalid_F"] += 1
-                continue
-            pairs[c1].append(
-                PairGeometry(
-                    image_id1=i1,
-                    image_id2=i2,
-                    camera_id=c1,
-                    F=_unit(np.asarray(F, dtype=float)),
-                    num_inliers=n,
-                    config_name=config_name,
-                    source=source,
-                )
+            candidates[c1].append(_Candidate(i1, i2, c1, config, config_name, n, g))
+
+        # --- keypoints, read (and undistorted) only for the images of pairs being re-estimated
+        keypoints: dict[int, np.ndarray] = {}
+
+        def kp(image_id: int) -> np.ndarray:
+            if image_id not in keypoints:
+                xy = np.asarray(db.read_keypoints(image_id), dtype=float)[:, :2]
+                info = cameras[image_cam[image_id]]
+                if info.undistorted_with:
+                    xy = _undistort_pixels(cam_by_id[info.camera_id], xy, info.K)
+                keypoints[image_id] = xy
+            return keypoints[image_id]
+
+        def job_of(c: _Candidate):
+            try:
+                matches = np.asarray(c.geometry.inlier_matches).reshape(-1, 2)
+                p1, p2 = kp(c.image_id1)[matches[:, 0]], kp(c.image_id2)[matches[:, 1]]
+            except (IndexError, RuntimeError, ValueError):
+                return None
+            ok = np.isfinite(p1).all(axis=1) & np.isfinite(p2).all(axis=1)
+            return (p1[ok], p2[ok]) if not ok.all() else (p1, p2)
+
+        # --- selection and re-estimation, in rounds: failed pairs are replaced by the next selection
+        result_F: dict[int, dict[int, tuple[np.ndarray, str]]] = {cid: {} for cid in cameras}
+        failed: dict[int, set[int]] = {cid: set() for cid in cameras}
+        n_reest: Counter[int] = Counter()
+        cap = int(max_pairs_per_camera or 0)
+        try:
+            while True:
+                todo: list[tuple[int, int]] = []  # (camera, candidate index) to re-estimate this round
+                for cid, cands in candidates.items():
+                    done = result_F[cid]
+                    pool = [j for j in range(len(cands)) if j not in failed[cid]]
+                    pos = {j: k for k, j in enumerate(pool)}
+                    sel = select_pairs([(cands[j].image_id1, cands[j].image_id2) for j in pool],
+                                       [cands[j].num_inliers for j in pool], cap,
+                                       preselected=[pos[j] for j in done])
+                    new = [pool[k] for k in sel if pool[k] not in done]
+                    for j in new:
+                        c = cands[j]
+                        if not reestimate and not cameras[cid].undistorted_with:
+                            F, source = _stored_F(c, cameras[cid])
+                            if F is not None:
+                                done[j] = (F, source)
+                                continue
+                        todo.append((cid, j))
+                if not todo:
+                    break
+                jobs = [job_of(candidates[cid][j]) for cid, j in todo]
+                t0 = time.perf_counter()
+                runnable = [k for k, jb in enumerate(jobs) if jb is not None]
+                out = reestimator.run([jobs[k] for k in runnable])
+                t_re += time.perf_counter() - t0
+                Fs: list = [None] * len(jobs)
+                for k, F in zip(runnable, out):
+                    Fs[k] = F
+                for (cid, j), F in zip(todo, Fs):
+                    n_reest[cid] += 1
+                    if F is None or not _valid_rank2(F):
+                        skipped["invalid_F"] += 1
+                        failed[cid].add(j)
+                    else:
+                        result_F[cid][j] = (F, "reestimated")
+        finally:
+            reestimator.close()
+
+    pairs: dict[int, list[PairGeometry]] = {}
+    for cid, cands in candidates.items():
+        pairs[cid] = [
+            PairGeometry(
+                image_id1=cands[j].image_id1,
+                image_id2=cands[j].image_id2,
+                camera_id=cid,
+                F=_unit(np.asarray(F, dtype=float)),
+                num_inliers=cands[j].num_inliers,
+                config_name=cands[j].config_name,
+                source=source,
             )
+            for j, (F, source) in sorted(result_F[cid].items())
+        ]
     skipped_dict = dict(sorted(skipped.items()))
+    total = {cid: len(c) for cid, c in candidates.items()}
+    selected = {cid: len(p) for cid, p in pairs.items()}
     log.info(
-        "%s: %d usable pairs over %d cameras; skipped %s",
-        path,
-        sum(len(v) for v in pairs.values()),
-        len(cameras),
-        skipped_dict or "none",
+        "%s: %d usable pairs over %d cameras (selected %s of %s candidates per camera; %d F re-estimations in "
+        "%.2f s, %d worker(s)); skipped %s",
+        path, sum(selected.values()), len(cameras), selected, total, sum(n_reest.values()), t_re,
+        reestimator.used_workers, skipped_dict or "none",
     )
-    return DatabaseReadResult(cameras, pairs, skipped_dict)
+    return DatabaseReadResult(
+        cameras=cameras,
+        pairs=pairs,
+        skipped=skipped_dict,
+        total=total,
+        selected=selected,
+        reestimated={cid: int(n_reest[cid]) for cid in cameras},
+        reestimate_time_s=float(t_re),
+        read_time_s=float(time.perf_counter() - t_start),
+        num_workers=int(reestimator.used_workers),
+    )
