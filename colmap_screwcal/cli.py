@@ -11,8 +11,9 @@ Full-K self-calibration of a COLMAP database by intersecting screw-transform man
   screwcal-colmap --database db.db --images dir [--output out] ...
   screwcal-colmap demo [--output dir] [--size WxH]     (renders a synthetic three-wall scene and runs the chain)
 
-Outputs: out/sparse/0, out/points.ply, out/report.json, out/calibration.png. The database gets PINHOLE
-cameras with the calibrated K (a backup is kept as <db>.screwcal-backup)."""
+Outputs: out/sparse/0, out/points.ply, out/report.json, out/calibration.png. A trusted calibration is
+written to the database's camera (its distortion family kept; a backup is kept as <db>.screwcal-backup);
+an untrusted one leaves the database as it was and says so on stderr (--strict: exit 2)."""
 
 
 def _quiet_glog() -> None:
@@ -49,8 +50,8 @@ def _verbosity(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .features import CAMERA_MODES
-    from .pipeline import DEFAULT_REFINE
+    from . import features, mapping
+    from .options import CAMERA_MODELS, DEFAULT_MAX_PAIRS, REFINES
 
     p = argparse.ArgumentParser(prog="screwcal-colmap", description=_DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -58,15 +59,27 @@ def build_parser() -> argparse.ArgumentParser:
                                       "default with --images: OUTPUT/database.db)")
     p.add_argument("--images", help="folder of the images (needed for mapping and for creating a database)")
     p.add_argument("--output", default="screwcal-out", help="output folder (default: %(default)s)")
-    p.add_argument("--mapper", choices=("incremental", "global"), default="incremental",
+    p.add_argument("--mapper", choices=mapping.MAPPERS, default="incremental",
                    help="pycolmap mapper (default: %(default)s)")
-    p.add_argument("--refine", choices=("auto", "none", "focal", "all"), default=DEFAULT_REFINE,
-                   help="intrinsics refined by bundle adjustment (default: %(default)s, chosen by measurement)")
+    p.add_argument("--refine", choices=REFINES, default="auto",
+                   help="intrinsics refined by bundle adjustment; auto: a trusted calibration is the mapping's "
+                        "start, an untrusted one leaves COLMAP's camera, and all the evidence on K is fused "
+                        "after mapping (default: %(default)s)")
+    p.add_argument("--camera-model", choices=CAMERA_MODELS, default="auto",
+                   help="camera model written back (default: %(default)s: keep the stored distortion family)")
     p.add_argument("--camera-id", type=_positive_int, help="calibrate only this camera")
+    p.add_argument("--max-pairs", type=int, default=DEFAULT_MAX_PAIRS,
+                   help="image pairs per camera used by the calibration, 0 for all (default: %(default)s)")
     p.add_argument("--dry-run", action="store_true", help="print K, write nothing")
-    p.add_argument("--camera-mode", choices=CAMERA_MODES, default="single",
+    p.add_argument("--no-mapping", action="store_true",
+                   help="calibrate and write the database only (then map with colmap or glomap)")
+    p.add_argument("--no-figure", action="store_true", help="do not draw calibration.png")
+    p.add_argument("--strict", action="store_true",
+                   help="exit with status 2, database untouched, when a calibration is not trusted")
+    p.add_argument("--camera-mode", choices=features.CAMERA_MODES, default="single",
                    help="cameras when creating a database from --images (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("--seed", type=int, default=0, help="random seed of the calibration and the mapper "
+                                                        "(default: %(default)s)")
     _verbosity(p)
     return p
 
@@ -79,6 +92,16 @@ def build_demo_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=_size, default=(1024, 768), help="image size WxH (default: 1024x768)")
     _verbosity(p)
     return p
+
+
+def _options(args: argparse.Namespace, verbosity: int):
+    from .options import PipelineOptions
+
+    return PipelineOptions(
+        database=args.database, images=args.images, output=args.output, mapper=args.mapper, refine=args.refine,
+        camera_id=args.camera_id, camera_model=args.camera_model, dry_run=args.dry_run,
+        mapping=not args.no_mapping, strict=args.strict, figure=not args.no_figure, max_pairs=args.max_pairs,
+        camera_mode=args.camera_mode, seed=args.seed, verbosity=verbosity)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,16 +123,14 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         with warnings.catch_warnings():
-            # calibration warnings are reported by the pipeline (one line each)
+            # the pipeline reports its warnings itself (console.py), once each; library noise is muted
             warnings.simplefilter("ignore")
             from . import pipeline
 
             if argv and argv[0] == "demo":
                 pipeline.run_demo(args.output, image_size=args.size, verbosity=verbosity)
             else:
-                pipeline.run(args.database, args.images, args.output, mapper=args.mapper, refine=args.refine,
-                             camera_id=args.camera_id, dry_run=args.dry_run, camera_mode=args.camera_mode,
-                             verbosity=verbosity, seed=args.seed)
+                pipeline.run(_options(args, verbosity))
     except ScrewcalError as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2

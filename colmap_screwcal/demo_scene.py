@@ -496,8 +496,11 @@ def render_demo(
     image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE,
     seed: int = 0,
     jpeg_quality: int = 90,
+    ground_truth_path: str | os.PathLike | None = None,
 ) -> DemoScene:
-    """Render the demo into ``output_dir`` (``view_00.jpg`` ... and ``ground_truth.json``).
+    """Render the demo views into ``output_dir`` (``view_00.jpg`` ...) and the ground truth to
+    ``ground_truth_path`` (default ``output_dir/../ground_truth.json``: beside the images folder, never inside
+    it, so that COLMAP's feature extractor sees images only).
 
     Returns the :class:`DemoScene` ground truth (identical to :func:`demo_ground_truth` with the
     same arguments, with ``output_dir`` set).  Deterministic for a given seed.
@@ -516,7 +519,7 @@ def render_demo(
         if not cv2.imwrite(str(out / name), image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]):
             raise ScrewcalError(f"cannot write image {out / name}")
     scene.output_dir = out
-    scene.save(out / "ground_truth.json")
+    scene.save(Path(ground_truth_path) if ground_truth_path is not None else out.parent / "ground_truth.json")
     return scene
 
 

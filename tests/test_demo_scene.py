@@ -115,7 +115,8 @@ def test_render_deterministic_and_seed_dependent(tmp_path):
         ib = cv2.imread(str(tmp_path / "b" / name))
         assert ia.shape == (SMALL[1], SMALL[0], 3)
         assert np.array_equal(ia, ib)
-    gt = DemoScene.load(tmp_path / "a" / "ground_truth.json")
+    gt = DemoScene.load(tmp_path / "ground_truth.json")
+    assert not (tmp_path / "a" / "ground_truth.json").exists()  # nothing but images in the images folder
     ref = demo_ground_truth(3, SMALL, 3)
     assert np.allclose(gt.R, ref.R) and np.allclose(gt.K, ref.K)
     s0 = demo_ground_truth(3, SMALL, 0)

@@ -1,0 +1,316 @@
+"""One camera of a database: model selection, the principal-point and focal priors, and the trust decision.
+
+:func:`calibrate_camera` is the public camera-level entry; the pipeline and Python users call the same
+function. The steps:
+
+1. The five-parameter calibration (fx, fy, skew, cx, cy) from the camera's fundamental matrices
+   (:func:`manifold_intersection.calibrate`), with a Gaussian focal prior where the database holds one
+   (``has_prior_focal_length``, from EXIF).
+2. Model selection: where the skew is within ``model_selection_sigmas``·σ of 0, or the aspect fy/fx within as
+   many σ of 1, the camera is re-calibrated with that constraint (the data cannot tell the difference).
+3. COLMAP's assumption that the principal point is the image centre joins as a weak Gaussian prior where the
+   data do not contradict it (a χ² test, :mod:`intrinsics_fusion`): on narrow fields of view the F's say
+   little about the principal point and the centre is the better guess; on crops they contradict it.
+4. Trust: the calibration is trusted when no degeneracy is detected and its stated focal accuracy
+   ``trust_sigmas``·σ_f/f is within ``trust_max_focal_error`` (defaults 3 and 2 %: a trusted focal length is
+   within 2 % at three standard deviations). Degenerate motions are named: fewer than 3 usable pairs, a
+   direction of K the F's do not determine, rotation angles near zero (pure translation, e.g. forward
+   driving), all rotation axes parallel (orbit and turntable captures), a plane-dominated scene.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from . import intrinsics_fusion as fusion
+from .colmap_io import CameraInfo, PairGeometry
+from .errors import ScrewcalError
+from .manifold_intersection import Calibration, calibrate
+from .priors import FocalLength, UnitAspect, ZeroSkew
+
+__all__ = ["CameraCalibrationOptions", "CameraCalibration", "calibrate_camera", "stored_focal_prior",
+           "WEIGHTS"]
+
+WEIGHTS = ("inliers", "none")
+
+
+@dataclass
+class CameraCalibrationOptions:
+    """Settings of :func:`calibrate_camera` (defaults documented at each field).
+
+    weights: pair weights, "inliers" (the inlier count; measured better once F's are re-estimated) or "none".
+    min_pairs: fewest usable pairs for a calibration without priors (3: five unknowns, two equations a pair).
+    model_selection_sigmas: skew / aspect are constrained to 0 / 1 where the estimate is within this many σ
+        (3).
+    trust_max_focal_error, trust_sigmas: trusted when trust_sigmas·σ_f/f ≤ trust_max_focal_error (3, 0.02).
+    exif_focal_sigma: relative σ of a focal prior stored in the database (0.05: EXIF focal lengths and
+        sensor sizes are typically good to a few %).
+    min_rotation_deg: the motion counts as pure translation when the median rotation angle of the used pairs
+        is below this (1°; the screw constraint on K vanishes as θ → 0).
+    max_axis_spread_deg: the rotation axes count as parallel (orbit / turntable) when every pair's axis is
+        within this angle of their mean direction (5°).
+    planar_fraction: the scene counts as plane-dominated when at least this fraction of the verified pairs
+        is PLANAR / PANORAMIC / PLANAR_OR_PANORAMIC (0.5).
+    fusion: :class:`intrinsics_fusion.FusionOptions` (the centre prior's σ and the χ² level).
+    seed: seed of the calibration's random draws (0).
+    """
+
+    weights: str = "inliers"
+    min_pairs: int = 3
+    model_selection_sigmas: float = 3.0
+    trust_max_focal_error: float = 0.02
+    trust_sigmas: float = 3.0
+    exif_focal_sigma: float = 0.05
+    min_rotation_deg: float = 1.0
+    max_axis_spread_deg: float = 5.0
+    planar_fraction: float = 0.5
+    fusion: fusion.FusionOptions = field(default_factory=fusion.FusionOptions)
+    seed: int = 0
+
+    def check(self) -> "CameraCalibrationOptions":
+        if self.weights not in WEIGHTS:
+            raise ScrewcalError(f"unknown weights {self.weights!r}: use one of {', '.join(WEIGHTS)}")
+        if int(self.min_pairs) < 2:
+            raise ScrewcalError(f"min_pairs must be at least 2, got {self.min_pairs}")
+        for name in ("model_selection_sigmas", "trust_max_focal_error", "trust_sigmas", "exif_focal_sigma",
+                     "min_rotation_deg", "max_axis_spread_deg", "planar_fraction"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ScrewcalError(f"CameraCalibrationOptions.{name} must be a positive number, got {v}")
+        self.fusion.check()
+        return self
+
+
+@dataclass
+class CameraCalibration:
+    """The calibration of one camera and the decision taken on it.
+
+    K / K_std / covariance: the estimate (pixels), its standard deviations and 5×5 covariance over
+    (fx, fy, skew, cx, cy). trusted: whether it may act as a calibration (written and used as the mapping's
+    start); trust_reasons: why not (empty when trusted). degeneracies: named degenerate motions or scenes.
+    """
+
+    camera_id: int
+    image_size: tuple[int, int]
+    K: np.ndarray
+    K_std: np.ndarray
+    covariance: np.ndarray
+    confidence: float
+    trusted: bool
+    trust_reasons: list[str]
+    degeneracies: list[str]
+    focal_rel_std: float
+    principal_point_std: float
+    principal_point_source: str  # "data", "data + centre prior"
+    model_constraints: list[str]
+    K_full: np.ndarray
+    K_full_std: np.ndarray
+    focal_prior: dict | None
+    num_pairs: int
+    pairs_used: int
+    pairs_rejected: int
+    calibration: Calibration
+    fundamentals: np.ndarray
+    image_pairs: list[tuple[int, int]]
+    camera: CameraInfo
+    warnings: list[str] = field(default_factory=list)
+    time_s: float = 0.0
+
+    def line(self) -> str:
+        K = self.K
+        state = "trusted" if self.trusted else "NOT trusted"
+        return (f"camera {self.camera_id}: fx={K[0, 0]:.2f} fy={K[1, 1]:.2f} cx={K[0, 2]:.2f} cy={K[1, 2]:.2f} "
+                f"(σ_f {100 * self.focal_rel_std:.2g} %) {state}; {self.pairs_used} pairs, "
+                f"{self.pairs_rejected} rejected")
+
+    def summary(self) -> dict:
+        K, S = self.K, self.K_std
+        return {
+            "camera_id": self.camera_id, "image_size": list(self.image_size), "K": K.tolist(),
+            "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
+            "skew": float(K[0, 1]),
+            "std": {"fx": float(S[0, 0]), "fy": float(S[1, 1]), "skew": float(S[0, 1]),
+                    "cx": float(S[0, 2]), "cy": float(S[1, 2])},
+            "covariance": self.covariance.tolist(),
+            "confidence": self.confidence,
+            "trusted": self.trusted, "trust_reasons": list(self.trust_reasons),
+            "degeneracies": list(self.degeneracies),
+            "focal_rel_std": self.focal_rel_std, "principal_point_std_px": self.principal_point_std,
+            "principal_point_source": self.principal_point_source,
+            "model_constraints": list(self.model_constraints),
+            "K_full": self.K_full.tolist(), "K_full_std": self.K_full_std.tolist(),
+            "focal_prior": self.focal_prior,
+            "num_pairs": self.num_pairs, "pairs_used": self.pairs_used, "pairs_rejected": self.pairs_rejected,
+            "rejected_image_pairs": [list(self.image_pairs[i]) for i in self.calibration.pairs_rejected.tolist()],
+            "K_stored": self.camera.K.tolist(), "model_stored": self.camera.model_name,
+            "warnings": list(self.warnings), "time_s": self.time_s,
+        }
+
+
+def stored_focal_prior(database_path: str | Path, camera_id: int) -> float | None:
+    """The focal length a database camera holds as a prior (``prior_focal_length`` set, e.g. from EXIF).
+
+    Read with SQLite in read-only mode (pycolmap would migrate the file). Where screwcal's backup exists the
+    camera is read from it: that is the camera as COLMAP made it, before screwcal wrote its own K.
+    Returns None when the camera holds no prior.
+    """
+    path = Path(database_path)
+    backup = Path(str(path) + ".screwcal-backup")
+    src = backup if backup.is_file() else path
+    try:
+        con = sqlite3.connect(f"file:{src}?mode=ro", uri=True)
+        try:
+            row = con.execute("SELECT model, params, prior_focal_length FROM cameras WHERE camera_id = ?",
+                              (int(camera_id),)).fetchone()
+        finally:
+            con.close()
+    except sqlite3.Error as exc:
+        raise ScrewcalError(f"cannot read the cameras of {src}: {exc}") from None
+    if row is None or not row[2]:
+        return None
+    params = np.frombuffer(row[1], dtype="<f8")
+    return float(params[0]) if params.size else None
+
+
+def _run(Fs, size, ids, weights, priors, seed, start_K=None) -> Calibration:
+    return calibrate(Fs, size, pairs=ids, weights=weights, priors=tuple(priors), seed=seed, start_K=start_K)
+
+
+def _select_model(full: Calibration, sigmas: float) -> dict[str, bool]:
+    S = full.K_std
+    return {"zero_skew": bool(abs(full.K[0, 1]) < sigmas * S[0, 1]),
+            "unit_aspect": bool(abs(full.K[0, 0] - full.K[1, 1]) < sigmas * np.hypot(S[0, 0], S[1, 1]))}
+
+
+def _motion_degeneracies(cal: Calibration, K: np.ndarray, opt: CameraCalibrationOptions) -> list[str]:
+    used = np.asarray(cal.pairs_used, int)
+    theta = np.asarray(cal.theta, float)[used]
+    theta = theta[np.isfinite(theta)]
+    out = []
+    if theta.size and np.degrees(np.median(theta)) < opt.min_rotation_deg:
+        out.append(f"near-pure translation: median rotation between views {np.degrees(np.median(theta)):.2f}° "
+                   "(forward motion is critical for self-calibration)")
+    h = np.asarray(cal.axis_vanishing_point, float)[used]
+    h = h[np.all(np.isfinite(h), axis=1)]
+    if len(h) >= 3:
+        d = (np.linalg.inv(K) @ h.T).T
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        d *= np.sign(d @ d[0])[:, None]  # an axis has no sign
+        mean = d.mean(axis=0)
+        mean /= np.linalg.norm(mean)
+        spread = float(np.degrees(np.arccos(np.clip(np.abs(d @ mean), 0, 1))).max())
+        if spread < opt.max_axis_spread_deg:
+            out.append(f"rotation axes all parallel (within {spread:.1f}°): orbit or turntable capture, "
+                       "the focal length is not determined by the fundamental matrices")
+    return out
+
+
+def _planar(skipped: dict[str, int], num_pairs: int, opt: CameraCalibrationOptions) -> list[str]:
+    planar = sum(v for k, v in skipped.items() if k in ("config_PLANAR", "config_PANORAMIC",
+                                                        "config_PLANAR_OR_PANORAMIC"))
+    total = planar + num_pairs
+    if total and planar / total >= opt.planar_fraction:
+        return [f"plane-dominated scene: {planar} of {total} verified pairs are planar or panoramic"]
+    return []
+
+
+def _with_centre_prior(cal: Calibration, size, opt: CameraCalibrationOptions):
+    """Fuse the calibration with COLMAP's principal-point-at-centre prior where the two agree (χ² test).
+
+    Returns (K, covariance5, source)."""
+    w, h = size
+    scale = float(max(w, h))
+    ref = fusion.screwcal_observation(cal.K, cal.covariance)
+    centre = fusion.centre_observation(w, h, opt.fusion.centre_prior_sigma * scale)
+    res = fusion.fuse(ref, [centre], scale=scale, options=opt.fusion)
+    if "centre_prior" not in res.used:
+        return cal.K, cal.covariance, "data"
+    K = cal.K.copy()
+    K[0, 0], K[1, 1], K[0, 2], K[1, 2] = res.x
+    cov = cal.covariance.copy()
+    sel = [0, 1, 3, 4]
+    cov[np.ix_(sel, sel)] = res.cov
+    return K, cov, "data + centre prior"
+
+
+def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipped: dict[str, int] | None = None,
+                     focal_prior: float | None = None,
+                     options: CameraCalibrationOptions | None = None) -> CameraCalibration:
+    """Calibrate one camera from its verified pairs and decide whether the result can be trusted.
+
+    Args:
+        pairs: the camera's pair geometries (colmap_io.read_database), F in pixels.
+        camera: the camera as stored in the database.
+        skipped: the database read's skipped-pair counts (for the plane-dominated test).
+        focal_prior: a focal length in pixels the database holds as a prior (EXIF), or None.
+        options: :class:`CameraCalibrationOptions`.
+
+    Returns:
+        :class:`CameraCalibration`. Raises ScrewcalError for fewer than ``options.min_pairs`` pairs.
+    """
+    opt = (options or CameraCalibrationOptions()).check()
+    t0 = time.perf_counter()
+    cid = camera.camera_id
+    if len(pairs) < opt.min_pairs:
+        raise ScrewcalError(f"camera {cid}: only {len(pairs)} usable image pair(s), calibration needs at least "
+                            f"{opt.min_pairs}")
+    Fs = np.stack([p.F for p in pairs])
+    ids = [(p.image_id1, p.image_id2) for p in pairs]
+    wts = np.array([p.num_inliers for p in pairs], float) if opt.weights == "inliers" else None
+    size = camera.image_size
+    base = [FocalLength(focal_prior, opt.exif_focal_sigma * focal_prior)] if focal_prior else []
+    full = _run(Fs, size, ids, wts, base, opt.seed)
+    square = _select_model(full, opt.model_selection_sigmas)
+    constraints = [k for k, v in square.items() if v]
+    cal = full
+    if constraints:
+        extra = ([ZeroSkew()] if square["zero_skew"] else []) + ([UnitAspect()] if square["unit_aspect"] else [])
+        cal = _run(Fs, size, ids, wts, base + extra, opt.seed, start_K=full.K)
+        cal.diagnostics.update({k: full.diagnostics[k] for k in
+                                ("levels", "votes", "region_half_width", "K_voting", "voting_pairs")})
+        cal.diagnostics["voting_of"] = "the five-parameter calibration (skew and aspect free)"
+    msgs = list(dict.fromkeys(list(full.warnings) + list(cal.warnings)))
+    K, cov, pp_source = _with_centre_prior(cal, size, opt)
+    std = np.sqrt(np.clip(np.diag(cov), 0, None))
+    K_std = np.zeros((3, 3))
+    K_std[0, 0], K_std[1, 1], K_std[0, 1], K_std[0, 2], K_std[1, 2] = std
+    f_rel = float(std[0] / K[0, 0]) if np.isfinite(std[0]) else float("inf")
+
+    degeneracies = []
+    if getattr(cal, "degenerate", False):
+        degeneracies.append(str(getattr(cal, "degeneracy", None) or "a direction of K is not determined"))
+    degeneracies += _motion_degeneracies(cal, K, opt)
+    named = list(degeneracies)
+    degeneracies += _planar(skipped or {}, len(pairs), opt)
+    reasons = [f"degenerate: {d}" for d in named]
+    if not (opt.trust_sigmas * f_rel <= opt.trust_max_focal_error):
+        reasons.append(f"focal length not determined to {100 * opt.trust_max_focal_error:.0f} % at "
+                       f"{opt.trust_sigmas:.0f}σ (σ_f = {100 * f_rel:.2g} %)")
+    prior_info = None
+    if focal_prior:
+        sigma_prior = opt.exif_focal_sigma * focal_prior
+        rests = bool(std[0] >= 0.5 * sigma_prior)
+        prior_info = {"focal_px": float(focal_prior), "sigma_px": float(sigma_prior),
+                      "posterior_sigma_px": float(std[0]), "rests_on_prior": rests}
+        if rests:
+            msgs.append(f"the focal length rests on the database's focal prior ({focal_prior:.1f} px): "
+                        "the fundamental matrices leave it open")
+    for k in constraints:
+        msgs.append(f"{k.replace('_', ' ')} assumed: the data do not tell it apart")
+    if pp_source != "data":
+        msgs.append("principal point drawn towards the image centre: the data do not contradict COLMAP's "
+                    "centred principal point and determine it less well")
+    return CameraCalibration(
+        camera_id=cid, image_size=tuple(size), K=np.asarray(K, float), K_std=K_std, covariance=cov,
+        confidence=float(cal.confidence), trusted=not reasons, trust_reasons=reasons, degeneracies=degeneracies,
+        focal_rel_std=f_rel, principal_point_std=float(max(std[3], std[4])), principal_point_source=pp_source,
+        model_constraints=constraints, K_full=np.asarray(full.K, float), K_full_std=np.asarray(full.K_std, float),
+        focal_prior=prior_info, num_pairs=len(pairs), pairs_used=len(cal.pairs_used),
+        pairs_rejected=len(cal.pairs_rejected), calibration=cal, fundamentals=Fs, image_pairs=ids, camera=camera,
+        warnings=msgs, time_s=time.perf_counter() - t0)

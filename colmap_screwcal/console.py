@@ -1,0 +1,73 @@
+"""Console output of the pipeline: one line per stage with its time, warnings on stderr.
+
+The only module that prints. Warnings reach the user once, here: a calibration that is not trusted is
+reported on stderr even when quiet (``-q``).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from typing import Any, Callable
+
+__all__ = ["Console"]
+
+
+class Console:
+    """Stage timer and printer.
+
+    Args:
+        verbosity: 0 quiet (errors and the warnings flagged ``always`` only), 1 normal, 2 verbose.
+    """
+
+    def __init__(self, verbosity: int = 1):
+        self.verbosity = int(verbosity)
+        self.timings: dict[str, float] = {}
+
+    def say(self, msg: str, level: int = 1) -> None:
+        if self.verbosity >= level:
+            print(msg, flush=True)
+
+    def warn(self, msg: str, *, always: bool = False) -> None:
+        """One warning line on stderr (also under ``-q`` when ``always``)."""
+        if always or self.verbosity >= 1:
+            print(f"warning: {' '.join(str(msg).split())}", file=sys.stderr, flush=True)
+
+    def stage(self, name: str, fn: Callable[[], Any], describe: Callable[[Any], Any] | None = None,
+              long: bool = False) -> Any:
+        """Run ``fn``, add its time to ``timings[name]`` and print ``[name] description  t s``."""
+        t0 = time.perf_counter()
+        stop = threading.Event()
+        thread = self._ticker(name, stop) if long else None
+        try:
+            value = fn()
+        finally:
+            stop.set()
+            if thread is not None:
+                thread.join()
+        dt = time.perf_counter() - t0
+        self.timings[name] = self.timings.get(name, 0.0) + dt
+        lines = describe(value) if describe else ""
+        for line in ([lines] if isinstance(lines, str) else lines):
+            self.say(f"[{name}] {line}  {dt:.1f} s".replace("]   ", "] "))
+        return value
+
+    def _ticker(self, name: str, stop: threading.Event):
+        """A tqdm elapsed-time line for long stages, on a terminal only."""
+        if self.verbosity < 1 or not sys.stderr.isatty():
+            return None
+        try:
+            from tqdm import tqdm
+        except ImportError:  # pragma: no cover
+            return None
+        bar = tqdm(desc=f"[{name}]", bar_format="{desc} {elapsed}", leave=False, file=sys.stderr)
+
+        def tick():
+            while not stop.wait(0.5):
+                bar.refresh()
+            bar.close()
+
+        thread = threading.Thread(target=tick, daemon=True)
+        thread.start()
+        return thread

@@ -1,0 +1,319 @@
+"""After mapping: let all the evidence on K decide, by Gaussian fusion tested for consistency.
+
+Three sources of information on the pinhole part x = (fx, fy, cx, cy) of a camera, each a linear Gaussian
+observation z = H x + e, e ~ N(0, Σ):
+
+* **bundle adjustment** of the mapped reconstruction with the focal length(s), principal point and distortion
+  free (:func:`information_bundle_adjustment`): its estimate and covariance (``pycolmap.estimate_ba_covariance``
+  on the camera block, scaled by the residual variance σ̂² = 2·cost / (residuals − effective parameters));
+  single-focal models observe the mean focal (fx + fy)/2 only;
+* **screwcal's calibration** from the fundamental matrices (its 5×5 covariance, skew dropped);
+* **COLMAP's assumption** that the principal point is the image centre, as a weak prior
+  (σ = ``FusionOptions.centre_prior_sigma`` · max(w, h)).
+
+Bundle adjustment sees every match, so it is the reference: each other source joins the fusion only if its
+innovation against bundle adjustment passes a χ² test at level ``FusionOptions.alpha`` (a source the data
+contradict is left out and the report says so). The fused K is the information-weighted mean (the MAP
+estimate under the linearised model); a last bundle adjustment then holds it fixed (distortion still free).
+Where nothing joins, bundle adjustment's own K stands.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pycolmap
+from scipy.stats import chi2
+
+from .errors import ScrewcalError
+
+__all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "information_bundle_adjustment",
+           "bundle_adjust", "pinhole_of_params", "fuse_camera"]
+
+_X_NAMES = ("fx", "fy", "cx", "cy")
+
+
+@dataclass
+class FusionOptions:
+    """Settings of the post-mapping fusion.
+
+    alpha: significance level of the χ² consistency test of each source against bundle adjustment
+        (default 0.01: a source is rejected when its innovation is beyond the 99 % quantile).
+    centre_prior_sigma: σ of COLMAP's principal-point-at-the-centre assumption, as a fraction of max(w, h)
+        (default 0.05: real, uncropped cameras have their principal point within a few % of the centre).
+    regulariser_sigma: σ, as a fraction of max(w, h), of the very broad prior that keeps directions no source
+        observes finite in the consistency tests (default 1.0; it has no effect on observed directions).
+    min_change_sigma: the last bundle adjustment is skipped when the fused K is within this many of bundle
+        adjustment's standard deviations of its own K in every entry (default 0.05).
+    """
+
+    alpha: float = 0.01
+    centre_prior_sigma: float = 0.05
+    regulariser_sigma: float = 1.0
+    min_change_sigma: float = 0.05
+
+    def check(self) -> "FusionOptions":
+        if not 0 < self.alpha < 1:
+            raise ScrewcalError(f"FusionOptions.alpha must lie in (0, 1), got {self.alpha}")
+        for name in ("centre_prior_sigma", "regulariser_sigma", "min_change_sigma"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ScrewcalError(f"FusionOptions.{name} must be a positive number, got {v}")
+        return self
+
+
+@dataclass
+class GaussianObservation:
+    """z = H x + e, e ~ N(0, cov), over x = (fx, fy, cx, cy) in pixels.
+
+    Attributes:
+        name: the source ("bundle_adjustment", "screwcal", "centre_prior").
+        z: (k,) observed values.
+        H: (k, 4) observation matrix.
+        cov: (k, k) covariance, pixels².
+    """
+
+    name: str
+    z: np.ndarray
+    H: np.ndarray
+    cov: np.ndarray
+
+    def information(self) -> tuple[np.ndarray, np.ndarray]:
+        """(Hᵀ Σ⁻¹ H, Hᵀ Σ⁻¹ z), with Σ's eigenvalues floored at 1e-12 of its largest (a constraint such as
+        fx = fy gives a singular Σ: the floor turns it into a very strong, finite observation)."""
+        w, V = np.linalg.eigh(0.5 * (self.cov + self.cov.T))
+        w = np.maximum(w, max(float(w.max()), 1e-300) * 1e-12)
+        Si = (V / w) @ V.T
+        return self.H.T @ Si @ self.H, self.H.T @ Si @ self.z
+
+
+@dataclass
+class FusionResult:
+    """The fused pinhole parameters and how each source fared.
+
+    Attributes:
+        x: (4,) fused (fx, fy, cx, cy).
+        cov: (4, 4) its covariance.
+        used: names of the sources in the fusion.
+        rejected: {name: "χ² = … > …"} for the sources the consistency test left out.
+        tests: {name: (statistic, threshold, dof)} for every tested source.
+    """
+
+    x: np.ndarray
+    cov: np.ndarray
+    used: list[str]
+    rejected: dict[str, str] = field(default_factory=dict)
+    tests: dict[str, tuple[float, float, int]] = field(default_factory=dict)
+
+
+def _regulariser(scale: float, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    return np.eye(4) / (sigma * scale) ** 2, np.zeros(4)
+
+
+def fuse(reference: GaussianObservation, others: list[GaussianObservation], *, scale: float,
+         options: FusionOptions | None = None) -> FusionResult:
+    """Fuse the reference observation with each other one that is consistent with it.
+
+    Args:
+        reference: bundle adjustment's observation (always used).
+        others: candidate sources, each tested on its own against the reference (innovation χ² with as many
+            degrees of freedom as the source has rows).
+        scale: max(w, h) in pixels (units of the broad regulariser).
+        options: :class:`FusionOptions`.
+
+    Returns:
+        :class:`FusionResult`.
+    """
+    opt = (options or FusionOptions()).check()
+    I_reg, b_reg = _regulariser(scale, opt.regulariser_sigma)
+    I_ref, b_ref = reference.information()
+    I_ref = I_ref + I_reg
+    cov_ref = np.linalg.inv(I_ref)
+    x_ref = cov_ref @ (b_ref + b_reg)
+    I_sum, b_sum = I_ref.copy(), b_ref + b_reg
+    used, rejected, tests = [reference.name], {}, {}
+    for obs in others:
+        innovation = obs.z - obs.H @ x_ref
+        S = obs.cov + obs.H @ cov_ref @ obs.H.T
+        stat = float(innovation @ np.linalg.pinv(S) @ innovation)
+        dof = len(obs.z)
+        threshold = float(chi2.ppf(1 - opt.alpha, dof))
+        tests[obs.name] = (stat, threshold, dof)
+        if stat <= threshold:
+            I_o, b_o = obs.information()
+            I_sum, b_sum = I_sum + I_o, b_sum + b_o
+            used.append(obs.name)
+        else:
+            rejected[obs.name] = f"chi2 = {stat:.3g} > {threshold:.3g} ({dof} dof)"
+    cov = np.linalg.inv(I_sum)
+    return FusionResult(x=cov @ b_sum, cov=cov, used=used, rejected=rejected, tests=tests)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# pycolmap side
+
+
+def pinhole_of_params(camera: "pycolmap.Camera") -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """The pinhole part of a camera's parameters as an observation matrix.
+
+    Returns:
+        (z, H, idx): z the focal and principal-point parameters in the model's order, H (k, 4) mapping
+        x = (fx, fy, cx, cy) onto them (a single focal length observes (fx + fy)/2), idx their indices in
+        ``camera.params``.
+    """
+    f_idx, pp_idx = list(camera.focal_length_idxs()), list(camera.principal_point_idxs())
+    rows = []
+    if len(f_idx) == 1:
+        rows.append([0.5, 0.5, 0, 0])
+    else:
+        rows += [[1, 0, 0, 0], [0, 1, 0, 0]]
+    rows += [[0, 0, 1, 0], [0, 0, 0, 1]]
+    idx = f_idx + pp_idx
+    return np.asarray(camera.params, float)[idx], np.asarray(rows, float), idx
+
+
+def _ba_config(rec: "pycolmap.Reconstruction") -> "pycolmap.BundleAdjustmentConfig":
+    cfg = pycolmap.BundleAdjustmentConfig()
+    for image_id in rec.reg_image_ids():
+        cfg.add_image(image_id)
+    return cfg
+
+
+def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_principal_point: bool,
+                  refine_extra: bool, num_threads: int = 2, covariance: bool = False):
+    """One global bundle adjustment of ``rec`` in place (pycolmap's Ceres adjuster, COLMAP's defaults).
+
+    Returns:
+        (sigma2, covariances): the residual variance per coordinate, px², and with ``covariance`` the
+        {camera_id: (cov, variable_indices)} of each camera's variable parameters, scaled by sigma2
+        (empty when pycolmap cannot estimate it).
+    """
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_focal_length = bool(refine_focal)
+    opts.refine_principal_point = bool(refine_principal_point)
+    opts.refine_extra_params = bool(refine_extra)
+    opts.ceres.solver_options.num_threads = int(num_threads)
+    adjuster = pycolmap.create_default_ceres_bundle_adjuster(opts, _ba_config(rec), rec)
+    summary = adjuster.solve()
+    cs = summary.ceres_summary
+    dof = max(int(cs.num_residuals) - int(cs.num_effective_parameters), 1)
+    sigma2 = 2.0 * float(cs.final_cost) / dof
+    covs: dict[int, tuple[np.ndarray, list[int]]] = {}
+    if covariance:
+        ba_cov = pycolmap.estimate_ba_covariance(pycolmap.BACovarianceOptions(), rec, adjuster)
+        for cid, cam in rec.cameras.items():
+            c = None if ba_cov is None else ba_cov.get_other_params_cov(cam.params)
+            if c is None:
+                continue
+            var = []
+            if refine_focal:
+                var += list(cam.focal_length_idxs())
+            if refine_principal_point:
+                var += list(cam.principal_point_idxs())
+            if refine_extra:
+                var += list(cam.extra_params_idxs())
+            var = sorted(var)
+            if np.asarray(c).shape == (len(var), len(var)):
+                covs[int(cid)] = (np.asarray(c, float) * sigma2, var)
+    return sigma2, covs
+
+
+def information_bundle_adjustment(rec: "pycolmap.Reconstruction", *, num_threads: int = 2):
+    """Bundle adjustment of a copy of ``rec`` with focal length(s), principal point and distortion free.
+
+    Returns:
+        (adjusted copy, sigma2, {camera_id: GaussianObservation of its pinhole part}).
+    """
+    work = pycolmap.Reconstruction(rec)
+    sigma2, covs = bundle_adjust(work, refine_focal=True, refine_principal_point=True, refine_extra=True,
+                                 num_threads=num_threads, covariance=True)
+    obs = {}
+    for cid, (cov, var) in covs.items():
+        cam = work.cameras[cid]
+        z, H, idx = pinhole_of_params(cam)
+        pos = [var.index(i) for i in idx]
+        obs[cid] = GaussianObservation("bundle_adjustment", z, H, cov[np.ix_(pos, pos)])
+    return work, sigma2, obs
+
+
+def screwcal_observation(K: np.ndarray, covariance5: np.ndarray) -> GaussianObservation:
+    """screwcal's calibration as an observation of x (its 5×5 covariance over fx, fy, skew, cx, cy)."""
+    sel = [0, 1, 3, 4]
+    K = np.asarray(K, float)
+    z = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+    return GaussianObservation("screwcal", z, np.eye(4), np.asarray(covariance5, float)[np.ix_(sel, sel)])
+
+
+def centre_observation(width: int, height: int, sigma_px: float) -> GaussianObservation:
+    """COLMAP's assumption: the principal point is the image centre, with σ = sigma_px."""
+    H = np.array([[0, 0, 1.0, 0], [0, 0, 0, 1.0]])
+    return GaussianObservation("centre_prior", np.array([width / 2.0, height / 2.0]), H,
+                               np.eye(2) * float(sigma_px) ** 2)
+
+
+def fuse_camera(camera: "pycolmap.Camera", fusion: FusionResult) -> np.ndarray:
+    """Camera parameters with the pinhole part set to the fused x (a single focal length gets (fx + fy)/2)."""
+    params = np.asarray(camera.params, float).copy()
+    fx, fy, cx, cy = fusion.x
+    f_idx, pp_idx = list(camera.focal_length_idxs()), list(camera.principal_point_idxs())
+    if len(f_idx) == 1:
+        params[f_idx[0]] = 0.5 * (fx + fy)
+    else:
+        params[f_idx[0]], params[f_idx[1]] = fx, fy
+    params[pp_idx[0]], params[pp_idx[1]] = cx, cy
+    return params
+
+
+def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,
+                        num_threads: int = 2):
+    """All the evidence on each camera's K, after mapping.
+
+    Args:
+        rec: the mapped reconstruction (not modified).
+        screwcal: {camera_id: GaussianObservation from :func:`screwcal_observation`, or None where the
+            calibration is degenerate and carries no information}.
+        options: :class:`FusionOptions`.
+        num_threads: Ceres threads.
+
+    Returns:
+        (final reconstruction, {camera_id: dict with the bundle-adjustment K, the tests, the sources used and
+        rejected and the fused K}). The final reconstruction is bundle adjustment's (intrinsics free) where
+        the fusion changes nothing, else a last bundle adjustment with the fused pinhole parameters held
+        fixed and the distortion free.
+    """
+    opt = (options or FusionOptions()).check()
+    adjusted, sigma2, ba_obs = information_bundle_adjustment(rec, num_threads=num_threads)
+    info: dict[int, dict] = {}
+    new_params: dict[int, np.ndarray] = {}
+    for cid, cam in adjusted.cameras.items():
+        cid = int(cid)
+        if cid not in ba_obs:
+            info[cid] = {"status": "no bundle-adjustment covariance: intrinsics as bundle adjustment left them"}
+            continue
+        w, h = int(cam.width), int(cam.height)
+        scale = float(max(w, h))
+        others = [o for o in (screwcal.get(cid),) if o is not None]
+        others.append(centre_observation(w, h, opt.centre_prior_sigma * scale))
+        res = fuse(ba_obs[cid], others, scale=scale, options=opt)
+        ref = ba_obs[cid]
+        x_ba = np.linalg.lstsq(ref.H, ref.z, rcond=None)[0]
+        sd_ba = np.sqrt(np.clip(np.diag(ref.H.T @ ref.cov @ ref.H), 1e-300, None))
+        change = np.abs(ref.H @ res.x - ref.z) / np.sqrt(np.clip(np.diag(ref.cov), 1e-300, None))
+        info[cid] = {"sigma2_px2": sigma2, "K_bundle_adjustment": dict(zip(_X_NAMES, x_ba.tolist())),
+                     "std_bundle_adjustment": dict(zip(_X_NAMES, sd_ba.tolist())),
+                     "used": res.used, "rejected": res.rejected,
+                     "tests": {k: {"chi2": v[0], "threshold": v[1], "dof": v[2]} for k, v in res.tests.items()},
+                     "K_fused": dict(zip(_X_NAMES, res.x.tolist())),
+                     "std_fused": dict(zip(_X_NAMES, np.sqrt(np.diag(res.cov)).tolist()))}
+        if float(change.max()) > opt.min_change_sigma:
+            new_params[cid] = fuse_camera(cam, res)
+    if not new_params:
+        return adjusted, info
+    final = pycolmap.Reconstruction(adjusted)
+    for cid, params in new_params.items():
+        final.cameras[cid].params = params
+        info[cid]["held_fixed"] = True
+    bundle_adjust(final, refine_focal=False, refine_principal_point=False, refine_extra=True,
+                  num_threads=num_threads)
+    return final, info

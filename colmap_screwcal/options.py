@@ -1,0 +1,91 @@
+"""The pipeline's settings: one :class:`PipelineOptions`, built by the CLI or by Python users, and the one home
+of the names the pipeline accepts (refine modes, camera models; mapper names live in :mod:`mapping`, camera
+modes in :mod:`features`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import features, mapping
+from .camera_calibration import CameraCalibrationOptions
+from .errors import ScrewcalError
+
+__all__ = ["PipelineOptions", "REFINES", "CAMERA_MODELS", "DEFAULT_MAX_PAIRS"]
+
+#: What bundle adjustment refines. "auto" (default): the policy of :mod:`stages` — a trusted calibration is
+#: the mapping's start and bundle adjustment refines fx, fy, cx, cy and distortion; an untrusted one leaves
+#: the database as COLMAP made it and the mapping runs with COLMAP's default refinement; afterwards all the
+#: evidence on K is fused (:mod:`intrinsics_fusion`). The other names are :data:`mapping.REFINES`, applied as
+#: given with the calibrated K written whatever its trust (and no fusion).
+REFINES = ("auto",) + tuple(mapping.REFINES)
+
+#: Camera models written back. "auto": keep the database's distortion family (SIMPLE_RADIAL / RADIAL where
+#: fx = fy, OPENCV where the aspect is not 1; PINHOLE where the stored model has no distortion).
+CAMERA_MODELS = ("auto", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV")
+
+#: Pairs per camera re-estimated and used by the calibration (0: all).
+DEFAULT_MAX_PAIRS = 200
+
+
+@dataclass
+class PipelineOptions:
+    """Every setting of :func:`pipeline.run` with its default.
+
+    database: COLMAP database (created from ``images`` when it does not exist; default with images:
+        ``output/database.db``). images: folder of the images (mapping and database creation need it).
+    output: output folder ("screwcal-out"). mapper: one of :data:`mapping.MAPPERS` ("incremental").
+    refine: one of :data:`REFINES` ("auto"). camera_id: calibrate only this camera (None: all).
+    camera_model: one of :data:`CAMERA_MODELS` ("auto"). dry_run: calibrate and print, write nothing.
+    mapping: map after the calibration (True; False: calibration and write-back only, for COLMAP CLI users).
+    strict: exit with an error, database untouched, when a calibration is not trusted (False).
+    figure: write ``calibration.png`` (True). max_pairs: pairs per camera used (:data:`DEFAULT_MAX_PAIRS`).
+    camera_mode: cameras when creating a database (:data:`features.CAMERA_MODES`, "single").
+    min_inliers: fewest inlier matches of a usable pair (30). max_num_features / max_image_size: SIFT settings
+    when creating a database (8192, 3200). num_threads: threads of pycolmap (2). seed: random seed of the
+    calibration and the mapper (0). verbosity: 0 quiet, 1 normal, 2 verbose. calibration: the camera-level
+    settings (:class:`camera_calibration.CameraCalibrationOptions`).
+    """
+
+    database: str | Path | None = None
+    images: str | Path | None = None
+    output: str | Path = "screwcal-out"
+    mapper: str = "incremental"
+    refine: str = "auto"
+    camera_id: int | None = None
+    camera_model: str = "auto"
+    dry_run: bool = False
+    mapping: bool = True
+    strict: bool = False
+    figure: bool = True
+    max_pairs: int = DEFAULT_MAX_PAIRS
+    camera_mode: str = "single"
+    min_inliers: int = 30
+    max_num_features: int = 8192
+    max_image_size: int = 3200
+    num_threads: int = 2
+    seed: int = 0
+    verbosity: int = 1
+    calibration: CameraCalibrationOptions = field(default_factory=CameraCalibrationOptions)
+
+    def check(self) -> "PipelineOptions":
+        """Validate the names and numbers (the paths are checked by the pipeline); returns self."""
+        for name, value, allowed in (("mapper", self.mapper, mapping.MAPPERS), ("refine", self.refine, REFINES),
+                                     ("camera mode", self.camera_mode, features.CAMERA_MODES),
+                                     ("camera model", self.camera_model, CAMERA_MODELS)):
+            if value not in allowed:
+                raise ScrewcalError(f"unknown {name} {value!r}: use one of {', '.join(allowed)}")
+        for name in ("min_inliers", "max_num_features", "max_image_size"):
+            if int(getattr(self, name)) < 1:
+                raise ScrewcalError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        if int(self.max_pairs) < 0:
+            raise ScrewcalError(f"max_pairs must be 0 (all) or a positive integer, got {self.max_pairs}")
+        if int(self.num_threads) == 0 or int(self.num_threads) < -1:
+            raise ScrewcalError(f"num_threads must be a positive integer or -1, got {self.num_threads}")
+        if self.camera_id is not None and int(self.camera_id) < 1:
+            raise ScrewcalError(f"camera id must be a positive integer, got {self.camera_id}")
+        if self.database is None and self.images is None:
+            raise ScrewcalError("give --database, --images or both")
+        self.calibration.seed = int(self.seed)
+        self.calibration.check()
+        return self

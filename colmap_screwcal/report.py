@@ -1,0 +1,79 @@
+"""``report.json``: what the pipeline did, per camera, with versions and stage timings."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pycolmap
+
+__all__ = ["versions", "new_report", "add_mapping", "write_report", "jsonable"]
+
+
+def versions() -> dict:
+    """Versions of the package and of what it ran with."""
+    from . import __version__
+
+    import scipy
+
+    return {"colmap_screwcal": __version__, "pycolmap": pycolmap.__version__, "numpy": np.__version__,
+            "scipy": scipy.__version__, "python": platform.python_version()}
+
+
+def new_report(opts, paths, timings: dict) -> dict[str, Any]:
+    """The report's header: inputs, settings, versions; ``cameras`` filled by the stages."""
+    return {"database": str(paths.database), "images": str(paths.images) if paths.images else None,
+            "output": str(paths.output), "mapper": opts.mapper, "refine": opts.refine,
+            "camera_model": opts.camera_model, "weights": opts.calibration.weights, "dry_run": opts.dry_run,
+            "seed": opts.seed, "max_pairs": opts.max_pairs, "versions": versions(), "cameras": {},
+            "timings": timings}
+
+
+def add_mapping(report: dict, rec: "pycolmap.Reconstruction", calibrations: dict, fusion_info: dict | None) -> None:
+    """Per camera: K before and after mapping, registered images, the fusion; and the model's summary."""
+    from . import mapping
+
+    summ = mapping.reconstruction_summary(rec)
+    for cid, cc in calibrations.items():
+        entry = report["cameras"][str(cid)]
+        entry["K_before_mapping"] = cc.K.tolist()
+        entry["num_images"] = len(cc.camera.image_ids)
+        entry["registered_images"] = sum(1 for im in rec.images.values()
+                                         if int(im.camera_id) == cid and im.has_pose)
+        if cid in rec.cameras:
+            cam = rec.cameras[cid]
+            entry["K_after_mapping"] = mapping.camera_K(cam).tolist()
+            entry["model_after_mapping"] = cam.model.name
+            entry["params_after_mapping"] = [float(v) for v in cam.params]
+        if fusion_info is not None and cid in fusion_info:
+            entry["fusion"] = fusion_info[cid]
+    report["reconstruction"] = {k: v for k, v in summ.items() if k != "cameras"}
+    report["registered_images"] = summ["num_registered_images"]
+    report["mean_reprojection_error"] = summ["mean_reprojection_error"]
+
+
+def jsonable(obj):
+    """Plain JSON types of numpy arrays and scalars, paths, tuples."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def write_report(report: dict, path: Path) -> Path:
+    """Atomically write the report as JSON."""
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(jsonable(report), indent=2))
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,259 @@
+"""The pipeline's stages (hloc style: plain functions over paths and results), composed by :mod:`pipeline`.
+
+inputs → database (SIFT, when none exists) → calibration of each camera → decision and write-back →
+mapping → fusion of all the evidence on K → PLY.
+
+The policy (``refine="auto"``), by construction no riskier than COLMAP's own self-calibration:
+
+* a **trusted** calibration (:mod:`camera_calibration`) is written to the database and is the mapping's
+  start; bundle adjustment refines fx, fy, cx, cy and the distortion;
+* an **untrusted** one leaves the database exactly as COLMAP made it, and the mapping is COLMAP's default
+  (focal length and distortion refined, principal point at the centre);
+* after mapping, bundle adjustment's own information on K (its covariance) is fused with screwcal's and with
+  COLMAP's centred-principal-point assumption, each admitted only where a χ² test says the data do not
+  contradict it (:mod:`intrinsics_fusion`); the fused K is held fixed in a last bundle adjustment.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+
+from . import colmap_io, database_write, features, intrinsics_fusion, mapping
+from .camera_calibration import CameraCalibration, calibrate_camera, stored_focal_prior
+from .errors import ScrewcalError
+from .options import PipelineOptions
+
+__all__ = ["Paths", "resolve_paths", "build_database", "calibrate_database", "camera_parameters", "decide",
+           "write_back", "map_database", "fuse_intrinsics", "export_ply"]
+
+
+@dataclass
+class Paths:
+    """Resolved inputs: the database (``build``: to be created from the images), images folder, output."""
+
+    database: Path
+    images: Path | None
+    output: Path
+    build: bool
+
+
+def _check_output_dir(output: Path) -> None:
+    """Output folder: usable as a directory and writable (checked before anything is created)."""
+    probe = output
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise ScrewcalError(f"output folder {output} cannot be created: {probe} is not a directory")
+    if probe != output and not os.access(probe, os.W_OK | os.X_OK):
+        raise ScrewcalError(f"output folder {output} cannot be created: {probe} is not writable")
+    try:  # os.access is not enough (root, read-only mounts): try to create a file
+        fd, name = tempfile.mkstemp(prefix=".screwcal-probe-", dir=probe)
+        os.close(fd)
+        os.unlink(name)
+    except OSError as exc:
+        raise ScrewcalError(f"output folder {output} is not writable: {exc.strerror or exc}") from None
+
+
+def resolve_paths(opts: PipelineOptions) -> Paths:
+    """Validate every path before anything is touched; returns the resolved :class:`Paths`."""
+    output = Path(opts.output)
+    images = Path(opts.images) if opts.images is not None else None
+    if images is not None and not images.exists():
+        raise ScrewcalError(f"images folder not found: {images}")
+    if images is not None and not images.is_dir():
+        raise ScrewcalError(f"images path is not a folder: {images}")
+    db = Path(opts.database) if opts.database is not None else output / "database.db"
+    if db.exists() and not db.is_file():
+        raise ScrewcalError(f"database path is not a file: {db}")
+    build = not db.exists()
+    if build and images is None:
+        raise ScrewcalError(f"database not found: {db}")
+    if build and opts.dry_run:
+        raise ScrewcalError(f"database not found: {db} (--dry-run does not create one)")
+    if build and not features.list_images(images):
+        raise ScrewcalError(f"no images in {images}")
+    if not opts.dry_run:
+        _check_output_dir(output)
+        if build:
+            _check_output_dir(db.parent)
+    return Paths(database=db, images=images, output=output, build=build)
+
+
+def build_database(paths: Paths, opts: PipelineOptions) -> str:
+    """SIFT features and exhaustive matching into a new database; returns a one-line description."""
+    paths.output.mkdir(parents=True, exist_ok=True)
+    paths.database.parent.mkdir(parents=True, exist_ok=True)
+    features.build_database(paths.images, paths.database, camera_mode=opts.camera_mode,
+                            max_num_features=opts.max_num_features, max_image_size=opts.max_image_size,
+                            num_threads=opts.num_threads)
+    with pycolmap.Database.open(str(paths.database)) as db:  # our own, freshly built database
+        return (f"{db.num_images()} images, {db.num_cameras()} camera(s), {db.num_keypoints()} keypoints, "
+                f"{db.num_verified_image_pairs()} verified pairs -> {paths.database}")
+
+
+def calibrate_database(database: str | Path, opts: PipelineOptions) -> dict[int, CameraCalibration]:
+    """Calibrate every camera of a database (or only ``opts.camera_id``); writes nothing.
+
+    Every camera is checked (enough usable pairs) before any is calibrated, so errors come early.
+    """
+    path = Path(database)
+    read = colmap_io.read_database(path, min_inliers=opts.min_inliers, reestimate=True,
+                                   **_read_caps(opts))
+    cameras, pairs = read.cameras, read.pairs
+    if opts.camera_id is not None:
+        if int(opts.camera_id) not in cameras:
+            known = ", ".join(map(str, sorted(cameras))) or "none"
+            raise ScrewcalError(f"database {path} has no camera {opts.camera_id} with images (cameras: {known})")
+        todo = [int(opts.camera_id)]
+    else:
+        todo = sorted(cameras)
+    need = opts.calibration.min_pairs
+    for cid in todo:
+        n = len(pairs.get(cid, []))
+        if n < need:
+            skipped = ", ".join(f"{k}: {v}" for k, v in read.skipped.items()) or "none"
+            raise ScrewcalError(f"camera {cid}: only {n} usable image pair(s) with its images, calibration needs "
+                                f"at least {need} (skipped pairs: {skipped})")
+    return {cid: calibrate_camera(pairs[cid], cameras[cid], skipped=read.skipped,
+                                  focal_prior=stored_focal_prior(path, cid), options=opts.calibration)
+            for cid in todo}
+
+
+def _read_caps(opts: PipelineOptions) -> dict:
+    """The pair cap and worker count, for a read_database that supports them."""
+    import inspect
+
+    params = inspect.signature(colmap_io.read_database).parameters
+    out = {}
+    if "max_pairs_per_camera" in params:
+        out["max_pairs_per_camera"] = int(opts.max_pairs) or None
+    if "num_workers" in params:
+        out["num_workers"] = max(int(opts.num_threads), 1)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------
+# decision and write-back
+
+_NO_DISTORTION = ("SIMPLE_PINHOLE", "PINHOLE")
+
+
+def camera_parameters(cc: CameraCalibration, requested: str = "auto") -> tuple[str, list[float]]:
+    """The COLMAP model and parameters that store a calibration.
+
+    "auto" keeps the stored camera's distortion family: none where it stores none (the images are then
+    taken to be undistorted: PINHOLE), SIMPLE_RADIAL / RADIAL where the aspect was found to be 1, OPENCV
+    where it was not; distortion coefficients start from the stored ones of the same family, else 0.
+    """
+    K = cc.K
+    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    f = 0.5 * (fx + fy)
+    stored, p = cc.camera.model_name, [float(v) for v in cc.camera.params]
+    model = requested
+    if requested == "auto":
+        if stored in _NO_DISTORTION:
+            model = "PINHOLE"
+        elif "unit_aspect" in cc.model_constraints:
+            model = "RADIAL" if stored in ("RADIAL", "RADIAL_FISHEYE") else "SIMPLE_RADIAL"
+        else:
+            model = "OPENCV"
+    k = {"SIMPLE_RADIAL": p[3:4], "RADIAL": p[3:5], "OPENCV": p[4:8]}.get(stored, [])
+    if model == "PINHOLE":
+        return model, [fx, fy, cx, cy]
+    if model == "SIMPLE_RADIAL":
+        return model, [f, cx, cy, (k + [0.0])[0]]
+    if model == "RADIAL":
+        return model, [f, cx, cy] + (k + [0.0, 0.0])[:2]
+    return "OPENCV", [fx, fy, cx, cy] + (k[:2] + [0.0, 0.0])[:2] + (k[2:4] if len(k) == 4 else [0.0, 0.0])
+
+
+@dataclass
+class Decision:
+    """What is done with one camera's calibration: written or not, and the mapping's refinement."""
+
+    camera_id: int
+    write: bool
+    model: str | None
+    params: list[float] | None
+    mapping_refine: str
+    reason: str
+
+    def summary(self) -> dict:
+        return {"written": self.write, "model_written": self.model, "params_written": self.params,
+                "mapping_refine": self.mapping_refine, "reason": self.reason}
+
+
+def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) -> dict[int, Decision]:
+    """The policy: which calibrations are written and what bundle adjustment refines during mapping."""
+    out = {}
+    for cid, cc in calibrations.items():
+        if opts.refine != "auto":
+            model, params = camera_parameters(cc, opts.camera_model)
+            out[cid] = Decision(cid, True, model, params, opts.refine, f"refine={opts.refine} requested")
+        elif cc.trusted:
+            model, params = camera_parameters(cc, opts.camera_model)
+            out[cid] = Decision(cid, True, model, params, "all", "trusted: the mapping starts from it")
+        else:
+            out[cid] = Decision(cid, False, None, None, "default",
+                                "not trusted (" + "; ".join(cc.trust_reasons) + "): the database keeps COLMAP's "
+                                "camera and the mapping runs with COLMAP's default refinement")
+    return out
+
+
+def write_back(database: Path, decisions: dict[int, Decision]) -> Path | None:
+    """Write the decided cameras into the database (one transaction, with a backup); returns the backup."""
+    todo = {cid: (d.model, d.params) for cid, d in decisions.items() if d.write}
+    if not todo:
+        return None
+    if hasattr(database_write, "write_cameras"):
+        return database_write.write_cameras(database, todo, backup=True)
+    Ks = {}
+    for cid, (model, p) in todo.items():  # PINHOLE-only writer
+        Ks[cid] = np.array([[p[0], 0, p[2]], [0, p[1], p[3]], [0, 0, 1]]) if model in ("PINHOLE", "OPENCV") else \
+            np.array([[p[0], 0, p[1]], [0, p[0], p[2]], [0, 0, 1]])
+    return database_write.write_intrinsics(database, Ks, backup=True)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# mapping and fusion
+
+
+def _mapping_refine(decisions: dict[int, Decision]) -> str:
+    """One refinement for the mapper (its switches are global): the most cautious of the cameras'."""
+    order = ("none", "focal", "default", "all")
+    wanted = {d.mapping_refine for d in decisions.values()}
+    if wanted <= set(order):
+        return "default" if "default" in wanted else min(wanted, key=order.index)
+    return next(iter(wanted))
+
+
+def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOptions) -> "pycolmap.Reconstruction":
+    """pycolmap's mapper on the database, with the refinement the decisions ask for."""
+    return mapping.run_mapping(paths.database, paths.images, paths.output, mapper=opts.mapper,
+                               refine=_mapping_refine(decisions), num_threads=opts.num_threads, seed=opts.seed)
+
+
+def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, CameraCalibration],
+                    opts: PipelineOptions):
+    """The fusion of all the evidence on K (refine="auto" only); returns (reconstruction, per-camera info)."""
+    screwcal = {}
+    for cid, cc in calibrations.items():
+        degenerate = any(r.startswith("degenerate") for r in cc.trust_reasons)
+        ok = np.all(np.isfinite(cc.covariance)) and cc.focal_rel_std > 0
+        screwcal[cid] = None if degenerate or not ok else intrinsics_fusion.screwcal_observation(cc.K, cc.covariance)
+    return intrinsics_fusion.fuse_reconstruction(rec, screwcal, options=opts.calibration.fusion,
+                                                 num_threads=opts.num_threads)
+
+
+def export_ply(rec: "pycolmap.Reconstruction", output: Path) -> Path:
+    """The sparse model to ``output/sparse/0`` and its coloured points to ``output/points.ply``."""
+    sparse = output / "sparse" / "0"
+    sparse.mkdir(parents=True, exist_ok=True)
+    rec.write(sparse)
+    return mapping.export_ply(rec, output / "points.ply")
