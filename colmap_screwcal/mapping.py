@@ -1,10 +1,12 @@
-"""Run COLMAP's incremental or global (GLOMAP) mapper on a database with a chosen intrinsics refinement.
+"""Run COLMAP's incremental, global (GLOMAP) or hierarchical mapper on a database with a chosen intrinsics
+refinement.
 
-refine = "none": intrinsics stay exactly as stored in the database (BA and absolute-pose registration
-         refine nothing of the camera);
-refine = "focal": bundle adjustment refines the focal length(s) only;
-refine = "all":   focal length(s), principal point and extra (distortion) parameters;
-refine = "default": COLMAP's own default, focal length(s) and extra parameters, principal point fixed.
+This module is the one home of the mapper names (:data:`MAPPERS`, described in :data:`MAPPER_DOCS`) and of
+the refine names (:data:`REFINES`, described in :data:`REFINE_DOCS`); the CLI and the pipeline import them.
+Every mapper honours the same refine flags (bundle adjustment and, where the mapper has it, absolute-pose
+registration): with "none" the calibrated K written to the database stays exactly as it is.
+
+pycolmap's logging is not configured here: the entry points (CLI, scripts) do it once.
 """
 
 from __future__ import annotations
@@ -19,11 +21,32 @@ import pycolmap
 
 from .errors import ScrewcalError
 
-pycolmap.logging.logtostderr = True
-pycolmap.logging.minloglevel = 2
+#: Mapper name → what it runs (one line each, for --help texts).
+MAPPER_DOCS: Dict[str, str] = {
+    "incremental": "COLMAP's incremental mapper (pycolmap.incremental_mapping): register images one by one, "
+                   "bundle adjustment as it grows; the reference, slowest on large databases",
+    "global": "GLOMAP's global mapper (pycolmap.global_mapping): rotation averaging and global positioning, then "
+              "one bundle adjustment; fast, less robust to bad pairs",
+    "hierarchical": "COLMAP's hierarchical mapper (pycolmap.hierarchical_mapping): partition the view graph into "
+                    "overlapping clusters, map each incrementally (in parallel), merge; for large databases",
+}
+#: The mapper names run_mapping accepts (the keys of MAPPER_DOCS).
+MAPPERS = tuple(MAPPER_DOCS)
 
-MAPPERS = ("incremental", "global")
-REFINES = ("none", "focal", "all", "default")
+#: Refine name → what bundle adjustment may change of the cameras (one line each, for --help texts).
+REFINE_DOCS: Dict[str, str] = {
+    "auto": "chosen from the calibration by the pipeline (pipeline.choose_refine) before mapping; "
+            "run_mapping itself needs one of the others",
+    "none": "intrinsics stay exactly as stored in the database (bundle adjustment and absolute-pose "
+            "registration refine nothing of the camera)",
+    "focal": "bundle adjustment refines the focal length(s) only",
+    "all": "focal length(s), principal point and extra (distortion) parameters",
+    "default": "COLMAP's own default: focal length(s) and extra parameters, principal point fixed",
+}
+#: All refine names (the CLI's choices), "auto" first.
+REFINES = tuple(REFINE_DOCS)
+#: The refine names run_mapping / mapper_options accept directly ("auto" resolved beforehand).
+MAPPING_REFINES = tuple(r for r in REFINES if r != "auto")
 _REFINE_FLAGS = {  # (focal, principal point, extra params)
     "none": (False, False, False),
     "focal": (True, False, False),
@@ -72,18 +95,35 @@ def _global_options(refine: str, num_threads: int, seed: int) -> "pycolmap.Globa
     return opts
 
 
+def _hierarchical_options(refine: str, num_threads: int, seed: int) -> "pycolmap.HierarchicalPipelineOptions":
+    """Hierarchical mapper: the incremental options (same refine flags) for every cluster; clustering as
+    COLMAP's defaults (leaf clusters of at most 500 images, 50 images of overlap)."""
+    opts = pycolmap.HierarchicalPipelineOptions()
+    opts.num_threads = num_threads
+    # clusters mapped concurrently; each cluster's mapper gets the threads too (as COLMAP's own default -1)
+    opts.num_workers = num_threads if num_threads > 0 else -1
+    opts.incremental_options = _incremental_options(refine, num_threads, seed)
+    return opts
+
+
 def mapper_options(mapper: str = "incremental", refine: str = "focal", *, num_threads: int = 2, seed: int = 0) -> Any:
-    """The pycolmap pipeline options run_mapping uses (IncrementalPipelineOptions or GlobalPipelineOptions)."""
+    """The pycolmap pipeline options run_mapping uses (IncrementalPipelineOptions, GlobalPipelineOptions or
+    HierarchicalPipelineOptions)."""
     if mapper not in MAPPERS:
         raise ScrewcalError(f"unknown mapper {mapper!r}; expected one of {', '.join(MAPPERS)}")
-    if refine not in REFINES:
-        raise ScrewcalError(f"unknown refine {refine!r}; expected one of {', '.join(REFINES)}")
+    if refine == "auto":
+        raise ScrewcalError("refine 'auto' is chosen from the calibration (pipeline.choose_refine) before "
+                            f"mapping: run_mapping needs one of {', '.join(MAPPING_REFINES)}")
+    if refine not in MAPPING_REFINES:
+        raise ScrewcalError(f"unknown refine {refine!r}; expected one of {', '.join(MAPPING_REFINES)}")
     if not isinstance(num_threads, (int, np.integer)) or num_threads == 0 or num_threads < -1:
         raise ScrewcalError(f"num_threads must be a positive integer or -1, got {num_threads!r}")
     if not isinstance(seed, (int, np.integer)) or seed < -1:
         raise ScrewcalError(f"seed must be a non-negative integer (or -1 for random), got {seed!r}")
     if mapper == "incremental":
         return _incremental_options(refine, int(num_threads), int(seed))
+    if mapper == "hierarchical":
+        return _hierarchical_options(refine, int(num_threads), int(seed))
     return _global_options(refine, int(num_threads), int(seed))
 
 
@@ -99,8 +139,9 @@ def run_mapping(
 ) -> "pycolmap.Reconstruction":
     """Map a database and return the largest model, also written to ``output_dir/sparse/0``.
 
-    Intrinsics start from the cameras stored in the database; `refine` chooses what bundle adjustment
-    may change (see the module docstring). Raises ScrewcalError when no image registers.
+    ``mapper``: one of :data:`MAPPERS`; intrinsics start from the cameras stored in the database; ``refine``
+    (one of :data:`MAPPING_REFINES`) chooses what bundle adjustment may change, the same for every mapper
+    (:data:`REFINE_DOCS`). Raises ScrewcalError when no image registers.
     """
     database_path = Path(database_path)
     if not database_path.is_file():
@@ -116,6 +157,10 @@ def run_mapping(
     work.mkdir(parents=True)
     if mapper == "incremental":
         models = pycolmap.incremental_mapping(database_path, image_dir, work, options=opts)
+    elif mapper == "hierarchical":
+        opts.image_path = str(image_dir)
+        opts.incremental_options.image_path = str(image_dir)
+        models = pycolmap.hierarchical_mapping(database_path, image_dir, work, options=opts)
     else:
         opts.image_path = str(image_dir)
         opts.mapper.image_path = str(image_dir)

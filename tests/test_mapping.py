@@ -298,3 +298,61 @@ def test_mapper_options_refine_flags():
         mapper_options("incremental", "focal", num_threads=0)
     with pytest.raises(ScrewcalError):
         mapper_options("incremental", "focal", seed=-5)
+
+
+# ---------------------------------------------------------------- mapper and refine names, hierarchical
+
+
+def test_mapper_and_refine_names_have_docs():
+    from colmap_screwcal import mapping
+
+    assert mapping.MAPPERS == ("incremental", "global", "hierarchical")
+    assert set(mapping.MAPPER_DOCS) == set(mapping.MAPPERS)
+    assert mapping.REFINES[0] == "auto" and set(mapping.REFINE_DOCS) == set(mapping.REFINES)
+    assert set(mapping.MAPPING_REFINES) == {"none", "focal", "all", "default"}
+    assert all(isinstance(d, str) and d for d in list(mapping.MAPPER_DOCS.values()) + list(mapping.REFINE_DOCS.values()))
+    with pytest.raises(ScrewcalError, match="choose_refine"):
+        mapping.mapper_options("incremental", "auto")
+
+
+@pytest.mark.parametrize("refine", ["none", "focal", "all", "default"])
+def test_hierarchical_options_honour_refine_flags(refine):
+    from colmap_screwcal.mapping import _REFINE_FLAGS, mapper_options
+
+    o = mapper_options("hierarchical", refine, num_threads=2, seed=4)
+    assert isinstance(o, pycolmap.HierarchicalPipelineOptions)
+    inc = o.incremental_options
+    focal, pp, extra = _REFINE_FLAGS[refine]
+    assert (inc.ba_refine_focal_length, inc.ba_refine_principal_point, inc.ba_refine_extra_params) == (focal, pp, extra)
+    assert (inc.mapper.abs_pose_refine_focal_length, inc.mapper.abs_pose_refine_extra_params) == (focal, extra)
+    assert inc.random_seed == 4 and o.num_threads == 2
+
+
+def test_run_mapping_hierarchical_on_conftest_database(synthetic_database, tmp_path):
+    """The conftest database (6 images, stored K = COLMAP's guess) with the true K written: the hierarchical
+    mapper registers every image and, with refine none, leaves the calibrated K exactly as written."""
+    from colmap_screwcal.database_write import write_intrinsics
+
+    s = synthetic_database
+    K = s.K[1]
+    write_intrinsics(s.database_path, {1: K}, backup=False)
+    image_dir = tmp_path / "images"
+    image_dir.mkdir()
+    rec = run_mapping(s.database_path, image_dir, tmp_path / "out", mapper="hierarchical", refine="none")
+    assert rec.num_reg_images() == 6
+    assert rec.compute_mean_reprojection_error() < 0.5
+    (cam,) = rec.cameras.values()
+    np.testing.assert_allclose(cam.params, [K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+    assert (tmp_path / "out" / "sparse" / "0").is_dir()
+    rec = run_mapping(s.database_path, image_dir, tmp_path / "out2", mapper="hierarchical", refine="focal")
+    assert rec.num_reg_images() == 6
+    (cam,) = rec.cameras.values()
+    np.testing.assert_allclose(cam.params[2:], [K[0, 2], K[1, 2]])  # principal point fixed under "focal"
+
+
+def test_run_mapping_hierarchical_synthetic(tmp_path):
+    db_path, image_dir, _ = _synthetic(tmp_path)
+    rec = run_mapping(db_path, image_dir, tmp_path / "out", mapper="hierarchical", refine="none")
+    assert rec.num_reg_images() == 8
+    (cam,) = rec.cameras.values()
+    np.testing.assert_allclose(cam.params, K_TRUE)
