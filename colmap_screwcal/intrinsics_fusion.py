@@ -194,7 +194,10 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
     opts.refine_principal_point = bool(refine_principal_point)
     opts.refine_extra_params = bool(refine_extra)
     opts.ceres.solver_options.num_threads = int(num_threads)
-    adjuster = pycolmap.create_default_ceres_bundle_adjuster(opts, _ba_config(rec), rec)
+    config = _ba_config(rec)
+    if covariance:  # the intrinsics' covariance is gauge-invariant; a fixed gauge makes the Schur system regular
+        config.fix_gauge(pycolmap.BundleAdjustmentGauge.THREE_POINTS)
+    adjuster = pycolmap.create_default_ceres_bundle_adjuster(opts, config, rec)
     summary = adjuster.solve()
     cs = summary.ceres_summary
     dof = max(int(cs.num_residuals) - int(cs.num_effective_parameters), 1)

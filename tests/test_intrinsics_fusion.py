@@ -1,0 +1,91 @@
+"""The post-mapping fusion: known answers of the Gaussian fusion, the χ² gate, and a real bundle adjustment."""
+
+from __future__ import annotations
+
+import numpy as np
+import pycolmap
+import pytest
+
+from colmap_screwcal import intrinsics_fusion as fz
+from colmap_screwcal.errors import ScrewcalError
+
+
+def _obs(name, z, cov, H=None):
+    z = np.asarray(z, float)
+    return fz.GaussianObservation(name, z, np.eye(4) if H is None else np.asarray(H, float), np.asarray(cov, float))
+
+
+def test_two_consistent_sources_give_the_information_weighted_mean():
+    a = _obs("bundle_adjustment", [1000, 1010, 500, 400], np.diag([4.0, 4, 1, 1]))
+    b = _obs("screwcal", [1002, 1012, 501, 399], np.diag([4.0, 4, 9, 9]))
+    res = fz.fuse(a, [b], scale=1000.0, options=fz.FusionOptions(regulariser_sigma=1e6))
+    assert res.used == ["bundle_adjustment", "screwcal"] and not res.rejected
+    np.testing.assert_allclose(res.x, [1001, 1011, 500.1, 399.9], atol=1e-6)
+    np.testing.assert_allclose(np.diag(res.cov), [2, 2, 0.9, 0.9], rtol=1e-6)
+
+
+def test_a_contradicted_source_is_left_out():
+    a = _obs("bundle_adjustment", [1000, 1000, 500, 400], np.eye(4))
+    wrong = _obs("screwcal", [1050, 1050, 500, 400], np.eye(4))  # 50σ off
+    res = fz.fuse(a, [wrong], scale=1000.0)
+    assert res.used == ["bundle_adjustment"] and "screwcal" in res.rejected
+    stat, threshold, dof = res.tests["screwcal"]
+    assert dof == 4 and stat > threshold
+    np.testing.assert_allclose(res.x, a.z, atol=1e-3)
+
+
+def test_single_focal_and_missing_principal_point_observations():
+    # bundle adjustment of a single-focal model observes (fx + fy) / 2 only and here nothing of the principal
+    # point: the screwcal source supplies the rest, the centre prior is tested on what it observes
+    H = np.array([[0.5, 0.5, 0, 0]])
+    a = fz.GaussianObservation("bundle_adjustment", np.array([1000.0]), H, np.array([[1.0]]))
+    sc = _obs("screwcal", [990, 1010, 520, 380], np.diag([25.0, 25, 4, 4]))
+    centre = fz.centre_observation(1024, 768, 51.2)
+    res = fz.fuse(a, [sc, centre], scale=1024.0)
+    assert res.used == ["bundle_adjustment", "screwcal", "centre_prior"]
+    assert abs(0.5 * (res.x[0] + res.x[1]) - 1000) < 0.5
+    assert abs(res.x[1] - res.x[0] - 20) < 1.0  # the aspect comes from screwcal alone
+    assert abs(res.x[2] - 520) < 1 and abs(res.x[3] - 380) < 1
+
+
+def test_unit_aspect_constraint_is_a_strong_finite_observation():
+    cov = np.full((4, 4), 0.0)
+    cov[:2, :2] = 4.0  # fx and fy perfectly correlated: fy = fx
+    cov[2:, 2:] = np.eye(2)
+    info, _ = _obs("screwcal", [1000, 1000, 500, 400], cov).information()
+    assert np.all(np.isfinite(info))
+    d = np.array([1.0, -1.0, 0, 0]) / np.sqrt(2)
+    assert d @ info @ d > 1e6 * (np.array([1.0, 1, 0, 0]) / np.sqrt(2)) @ info @ (np.array([1.0, 1, 0, 0]) / np.sqrt(2))
+
+
+@pytest.mark.parametrize("field,value", [("alpha", 0.0), ("alpha", 1.5), ("centre_prior_sigma", -1.0),
+                                         ("regulariser_sigma", float("nan")), ("min_change_sigma", 0.0)])
+def test_options_check(field, value):
+    with pytest.raises(ScrewcalError, match=field):
+        fz.FusionOptions(**{field: value}).check()
+
+
+def test_bundle_adjustment_information_and_fusion_on_a_real_reconstruction(synthetic_database):
+    s = synthetic_database
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    cid = s.camera_ids[0]
+    # bundle adjustment's own information: the true K (noise-free keypoints) within a few of its σ
+    work, sigma2, obs = fz.information_bundle_adjustment(rec)
+    o = obs[cid]
+    K = s.K[cid]
+    x_true = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+    sd = np.sqrt(np.diag(o.cov))
+    assert o.H.shape == (4, 4) and np.all(sd > 0) and np.all(np.isfinite(sd))
+    assert np.all(np.abs(o.z - x_true) < np.maximum(5 * sd, 0.05)), (o.z, x_true, sd)
+    # a correct screwcal K joins, a confidently wrong one is rejected and changes nothing
+    good = fz.screwcal_observation(K, np.diag([1.0, 1, 0, 1, 1]))
+    final, info = fz.fuse_reconstruction(rec, {cid: good})
+    assert "screwcal" in info[cid]["used"]
+    bad_K = K.copy()
+    bad_K[:2, :2] *= 1.05
+    bad = fz.screwcal_observation(bad_K, np.diag([0.25, 0.25, 0, 0.25, 0.25]))
+    final, info = fz.fuse_reconstruction(rec, {cid: bad})
+    assert "screwcal" in info[cid]["rejected"]
+    Kf = np.asarray(final.cameras[cid].calibration_matrix())
+    assert abs(Kf[0, 0] / K[0, 0] - 1) < 0.005
+    assert rec.cameras[cid].params.tolist() == s.reconstruction.cameras[cid].params.tolist()  # input untouched
