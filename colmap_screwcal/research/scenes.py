@@ -1,0 +1,1067 @@
+"""Benchmark scene families with exact ground truth (issues 9 item 4 and 10 item 3).
+
+Every scene is written as a folder in the ground-truth layout of ``../shared/data`` (Strecha's)::
+
+    NAME/images/*.jpg
+    NAME/gt/K.txt                       3x3 intrinsic matrix (pixels)
+    NAME/gt/cameras/IMAGE.camera        9 lines: K (3), "k1 k2 0", R world_from_cam (3), centre C, "w h"
+    NAME/gt/distortion.txt              "RADIAL k1 k2" (COLMAP's RADIAL, focal-normalised) or "NONE"
+    NAME/gt/README.txt                  one paragraph: what the scene is, which failure family it represents
+
+so :func:`colmap_screwcal.research.evaluation.read_strecha_ground_truth` reads them.
+
+Families (one function each, parameters as keyword arguments):
+
+- :func:`orbit` (``orbit``, ``orbit-long``): boxes on a ground plane, cameras on a horizontal ring all
+  looking at one point (every optical axis through that point: object photogrammetry's degenerate layout).
+- :func:`facade` (``facade``, ``facade-crop``, ``facade-barrel``): one large wall with shallow relief seen from
+  a line of cameras (plane-dominated scene); its top-left crop (principal point far off-centre); a copy with
+  barrel distortion.
+- :func:`forward` (``forward``): forward motion along a street (KITTI-like wide images, one gentle turn).
+- :func:`courtyard` (``courtyard``, ``courtyard-crop``): four walls seen from inside with general motion.
+- :func:`distorted_photos` (``NAME-barrel``, ``NAME-pincushion``, ``NAME-barrel-strong``): real photographs
+  (Strecha, DTU) re-rendered with radial distortion.
+
+Rendering (:func:`render_view`) is exact pinhole projection of textured planar rectangles: each rectangle is
+warped into the (supersampled) image with its own homography ``K [R u, R v, R o + t]``, a per-pixel depth test
+(depth of the ray/plane intersection) decides visibility, and the supersampled image is reduced with area
+averaging. Pixel convention of the synthetic scenes: COLMAP's (the centre of pixel (col, row) is at
+(col + 0.5, row + 0.5)). The distorted photographs keep the convention of their source K.txt (treated as
+integer pixel centres, as :func:`evaluation.crop_K` does for its 2x downscale).
+
+Distortion (:func:`distort_normalized` / :func:`undistort_normalized`): COLMAP's RADIAL model on
+focal-normalised coordinates ``x_u = K^-1 [u, v, 1]``: ``x_d = x_u (1 + k1 r^2 + k2 r^4)``, ``r^2 = |x_u|^2``.
+A distorted image samples, for each output pixel, the undistorted image at the undistorted position (radial
+Newton inversion) with bicubic ``cv2.remap``.
+
+Every random generator is seeded; output is deterministic for given parameters.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple
+
+import cv2
+import numpy as np
+
+from ..errors import ScrewcalError
+
+__all__ = [
+    "Rect",
+    "Camera",
+    "look_at",
+    "make_texture",
+    "box_rects",
+    "render_view",
+    "distort_normalized",
+    "undistort_normalized",
+    "distort_pixels",
+    "undistort_pixels",
+    "distortion_maps",
+    "distort_image",
+    "SceneVariant",
+    "write_scene",
+    "orbit",
+    "facade",
+    "forward",
+    "courtyard",
+    "distorted_photos",
+    "FAMILIES",
+    "ALL_SCENES",
+    "make_scene",
+    "make_all",
+    "DEFAULT_OUT",
+]
+
+DEFAULT_OUT = Path("/work/bench_scenes")
+
+# ---------------------------------------------------------------------------------------------
+# Geometry primitives
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Rect:
+    """A textured planar rectangle: points ``origin + s * axis_u + t * axis_v``, ``s, t`` in [0, 1].
+
+    ``texture`` (H x W x 3 uint8, BGR): column index runs along ``axis_u``, row index along ``axis_v``; texel
+    (a, b) covers the point at ``s = (a + 0.5) / W``, ``t = (b + 0.5) / H``. ``alpha`` (H x W uint8, optional):
+    texels with alpha < 128 are holes.
+    """
+
+    origin: np.ndarray
+    axis_u: np.ndarray
+    axis_v: np.ndarray
+    texture: np.ndarray
+    alpha: Optional[np.ndarray] = None
+    name: str = ""
+    _mips: Dict[int, np.ndarray] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        self.origin = np.asarray(self.origin, float)
+        self.axis_u = np.asarray(self.axis_u, float)
+        self.axis_v = np.asarray(self.axis_v, float)
+        n = np.cross(self.axis_u, self.axis_v)
+        if np.linalg.norm(n) < 1e-12:
+            raise ScrewcalError(f"rectangle {self.name!r} is degenerate")
+        if self.texture.ndim != 3 or self.texture.shape[2] != 3 or self.texture.dtype != np.uint8:
+            raise ScrewcalError(f"rectangle {self.name!r}: texture must be H x W x 3 uint8")
+
+    @property
+    def normal(self) -> np.ndarray:
+        n = np.cross(self.axis_u, self.axis_v)
+        return n / np.linalg.norm(n)
+
+    @property
+    def corners(self) -> np.ndarray:
+        o, u, v = self.origin, self.axis_u, self.axis_v
+        return np.stack([o, o + u, o + u + v, o + v])
+
+    def point(self, s: float, t: float) -> np.ndarray:
+        return self.origin + s * self.axis_u + t * self.axis_v
+
+    def rgba(self, level: int) -> np.ndarray:
+        """BGRA texture at mip level ``level`` (each level halves the size)."""
+        if level not in self._mips:
+            a = self.alpha if self.alpha is not None else np.full(self.texture.shape[:2], 255, np.uint8)
+            img = np.dstack([self.texture, a])
+            for _ in range(level):
+                if min(img.shape[:2]) < 8:
+                    break
+                img = cv2.resize(img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_AREA)
+            self._mips[level] = img
+        return self._mips[level]
+
+
+@dataclass
+class Camera:
+    """Pinhole camera: ``x ~ K (R X + t)`` with ``R`` = cam_from_world rotation, ``t = -R C``."""
+
+    K: np.ndarray
+    R: np.ndarray
+    C: np.ndarray
+    size: Tuple[int, int]
+
+    @property
+    def t(self) -> np.ndarray:
+        return -self.R @ self.C
+
+    @property
+    def world_from_cam(self) -> np.ndarray:
+        return self.R.T
+
+    @property
+    def axis(self) -> np.ndarray:
+        """Optical axis direction in world coordinates."""
+        return self.R[2]
+
+    def project(self, X: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Pixel coordinates (n, 2) and depths (n,) of world points (n, 3) (COLMAP pixel convention)."""
+        X = np.atleast_2d(np.asarray(X, float))
+        Xc = X @ self.R.T + self.t
+        x = Xc @ self.K.T
+        return x[:, :2] / x[:, 2:3], Xc[:, 2]
+
+
+def look_at(C: Sequence[float], target: Sequence[float], roll_deg: float = 0.0,
+            up: Sequence[float] = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """cam_from_world rotation of a camera at ``C`` whose optical axis passes through ``target``.
+
+    Camera axes: x right, y down, z forward (``up`` is world up); ``roll_deg`` rotates about the optical axis,
+    which keeps the axis through ``target``.
+    """
+    C, target, up = (np.asarray(v, float) for v in (C, target, up))
+    f = target - C
+    f /= np.linalg.norm(f)
+    right = np.cross(f, up)
+    if np.linalg.norm(right) < 1e-9:
+        raise ScrewcalError("look_at: viewing direction parallel to up")
+    right /= np.linalg.norm(right)
+    down = np.cross(f, right)
+    R = np.stack([right, down, f])
+    c, s = np.cos(np.radians(roll_deg)), np.sin(np.radians(roll_deg))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R
+
+
+def _rot_z(deg: float) -> np.ndarray:
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _intrinsics(size: Tuple[int, int], focal: float, pp_offset: Sequence[float]) -> np.ndarray:
+    w, h = size
+    return np.array([[focal, 0.0, w / 2.0 + pp_offset[0]], [0.0, focal, h / 2.0 + pp_offset[1]], [0.0, 0.0, 1.0]])
+
+
+# ---------------------------------------------------------------------------------------------
+# Textures
+# ---------------------------------------------------------------------------------------------
+
+
+def make_texture(width: int, height: int, seed: int | Sequence[int], tint: Sequence[float] = (1.0, 1.0, 1.0),
+                 contrast: float = 1.0) -> np.ndarray:
+    """Rich non-repeating texture (BGR uint8, height x width), the recipe of ``demo_scene``'s textures.
+
+    Multi-scale coloured noise plus random discs, triangles and small dark/bright dots (densities per texel
+    area as in ``demo_scene``), tinted by ``tint``. Deterministic for ``seed``.
+    """
+    width, height = int(width), int(height)
+    if width < 4 or height < 4:
+        raise ScrewcalError(f"texture size must be at least 4x4, got {width}x{height}")
+    rng = np.random.default_rng(seed)
+    tint = np.asarray(tint, np.float32)
+    img = np.zeros((height, width, 3), np.float32)
+    for cell, weight in ((3, 0.35), (8, 0.6), (20, 0.8), (48, 0.9), (128, 0.7)):
+        nx, ny = max(2, width // cell + 3), max(2, height // cell + 3)
+        layer = rng.standard_normal((ny, nx, 1)).astype(np.float32) + 0.45 * rng.standard_normal((ny, nx, 3)).astype(np.float32)
+        big = cv2.resize(layer, (nx * cell, ny * cell), interpolation=cv2.INTER_CUBIC)
+        img += weight * big[cell: cell + height, cell: cell + width]
+    img = 128.0 + 32.0 * contrast * img / max(float(img.std()), 1e-6)
+    img = np.ascontiguousarray(np.clip(img * tint[None, None, :], 0, 255).astype(np.uint8))
+    area = width * height / 1024.0**2
+    n_discs = int(round(420 * area))
+    radii = np.exp(rng.uniform(np.log(3.0), np.log(40.0), n_discs))
+    centres = rng.uniform(0, 1, (n_discs, 2)) * (width, height)
+    grey = rng.uniform(15, 240, (n_discs, 1)) * tint[None, :]
+    colours = np.clip(0.55 * grey + 0.45 * rng.integers(0, 256, (n_discs, 3)), 0, 255)
+    for i in np.argsort(-radii):
+        cv2.circle(img, (int(centres[i, 0] * 16), int(centres[i, 1] * 16)), int(radii[i] * 16),
+                   tuple(int(v) for v in colours[i]), -1, cv2.LINE_AA, 4)
+    n_tri = int(round(120 * area))
+    c0 = rng.uniform(0, 1, (n_tri, 2)) * (width, height)
+    offs = rng.uniform(-30, 30, (n_tri, 3, 2))
+    tri_grey = rng.uniform(15, 240, n_tri)
+    tri_col = rng.integers(0, 256, (n_tri, 3))
+    for i in range(n_tri):
+        pts = ((c0[i] + offs[i]) * 16).astype(np.int32).reshape(-1, 1, 2)
+        c = np.clip(0.6 * tri_grey[i] * tint + 0.4 * tri_col[i], 0, 255)
+        cv2.fillPoly(img, [pts], tuple(int(v) for v in c), cv2.LINE_AA, 4)
+    n_dots = int(round(1500 * area))
+    dots = rng.uniform(0, 1, (n_dots, 2)) * (width, height)
+    dark = rng.random(n_dots) < 0.5
+    rad = rng.uniform(1.2, 2.5, n_dots)
+    for (x, y), dk, r in zip(dots, dark, rad):
+        v = (20, 20, 20) if dk else (235, 235, 235)
+        cv2.circle(img, (int(x * 16), int(y * 16)), int(r * 16), v, -1, cv2.LINE_AA, 4)
+    return img
+
+
+class _TextureFactory:
+    """Textures at a fixed density (texels per metre), each with its own seed."""
+
+    def __init__(self, seed: int, px_per_m: float, max_side: int = 8192):
+        self.seed, self.px_per_m, self.max_side, self.count = int(seed), float(px_per_m), max_side, 0
+
+    def __call__(self, w_m: float, h_m: float, tint: Sequence[float], contrast: float = 1.0) -> np.ndarray:
+        self.count += 1
+        tw = int(np.clip(round(w_m * self.px_per_m), 4, self.max_side))
+        th = int(np.clip(round(h_m * self.px_per_m), 4, self.max_side))
+        return make_texture(tw, th, (self.seed, 104729, self.count), tint, contrast)
+
+
+def box_rects(lo: Sequence[float], hi: Sequence[float], tex: Callable, tints: Sequence[Sequence[float]],
+              yaw_deg: float = 0.0, faces: str = "xXyYZ", name: str = "box") -> List[Rect]:
+    """Faces of an axis-aligned box [lo, hi] (rotated by ``yaw_deg`` about its vertical centre line).
+
+    ``faces``: any of x (-x face), X (+x), y, Y, z (bottom), Z (top). ``tex(w_m, h_m, tint)`` makes textures.
+    """
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    c = (lo + hi) / 2.0
+    Rz = _rot_z(yaw_deg)
+    d = hi - lo
+    ex, ey, ez = np.eye(3)
+    specs = {
+        "x": (np.array([lo[0], hi[1], lo[2]]), -d[1] * ey, d[2] * ez),
+        "X": (np.array([hi[0], lo[1], lo[2]]), d[1] * ey, d[2] * ez),
+        "y": (np.array([lo[0], lo[1], lo[2]]), d[0] * ex, d[2] * ez),
+        "Y": (np.array([hi[0], hi[1], lo[2]]), -d[0] * ex, d[2] * ez),
+        "z": (np.array([lo[0], lo[1], lo[2]]), d[1] * ey, d[0] * ex),
+        "Z": (np.array([lo[0], lo[1], hi[2]]), d[0] * ex, d[1] * ey),
+    }
+    out = []
+    for k, f in enumerate(faces):
+        o, u, v = specs[f]
+        o = c + Rz @ (o - c)
+        u, v = Rz @ u, Rz @ v
+        out.append(Rect(o, u, v, tex(np.linalg.norm(u), np.linalg.norm(v), tints[k % len(tints)]), name=f"{name}.{f}"))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Renderer
+# ---------------------------------------------------------------------------------------------
+
+
+def _background(w: int, h: int, top=(205, 180, 150), bottom=(150, 150, 150)) -> np.ndarray:
+    y = np.linspace(0.0, 1.0, h, dtype=np.float32)[:, None, None]
+    img = (1 - y) * np.asarray(top, np.float32) + y * np.asarray(bottom, np.float32)
+    return np.ascontiguousarray(np.broadcast_to(img, (h, w, 3)).astype(np.uint8))
+
+
+def _clip_near(P: np.ndarray, znear: float) -> np.ndarray:
+    """Sutherland-Hodgman clip of a polygon (n, 3) in camera coordinates against z >= znear."""
+    out = []
+    n = len(P)
+    for i in range(n):
+        a, b = P[i], P[(i + 1) % n]
+        ina, inb = a[2] >= znear, b[2] >= znear
+        if ina:
+            out.append(a)
+        if ina != inb:
+            s = (znear - a[2]) / (b[2] - a[2])
+            out.append(a + s * (b - a))
+    return np.array(out).reshape(-1, 3)
+
+
+def render_view(rects: Sequence[Rect], cam: Camera, supersample: int = 2, background: np.ndarray | None = None,
+                return_coverage: bool = False):
+    """Render ``rects`` seen by ``cam`` (BGR uint8 image of ``cam.size``), COLMAP pixel convention.
+
+    With ``return_coverage`` also returns the boolean mask (image size, pixel centres) of pixels that show no
+    rectangle (background).
+    """
+    ss = int(supersample)
+    w, h = cam.size
+    W, H = w * ss, h * ss
+    K, R, t = cam.K, cam.R, cam.t
+    Kinv = np.linalg.inv(K)
+    # COLMAP pixel coordinate u -> supersampled array coordinate ss * u - 0.5
+    to_array = np.array([[ss, 0.0, -0.5], [0.0, ss, -0.5], [0.0, 0.0, 1.0]])
+    if background is None:
+        out = _background(W, H)
+    else:
+        out = cv2.resize(background, (W, H), interpolation=cv2.INTER_LINEAR)
+    best = np.full((H, W), np.inf, np.float32)
+    us = ((np.arange(W, dtype=np.float64) + 0.5) / ss)
+    vs = ((np.arange(H, dtype=np.float64) + 0.5) / ss)
+    znear = 1e-3
+    for rect in rects:
+        Pc = rect.corners @ R.T + t
+        poly = _clip_near(Pc, znear)
+        if len(poly) < 3:
+            continue
+        q = poly @ (to_array @ K).T
+        q = q[:, :2] / q[:, 2:3]
+        x0, y0 = np.floor(q.min(axis=0)).astype(np.int64) - 2
+        x1, y1 = np.ceil(q.max(axis=0)).astype(np.int64) + 3
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        # mip level: texels per array pixel (area ratio over the near-clipped projected polygon)
+        area = 0.5 * abs(np.dot(q[:, 0], np.roll(q[:, 1], -1)) - np.dot(q[:, 1], np.roll(q[:, 0], -1)))
+        th, tw = rect.texture.shape[:2]
+        ratio = th * tw / max(area, 1e-9)
+        level = int(max(0, np.floor(0.5 * np.log2(max(ratio, 1e-12))) - 1)) if ratio > 16 else 0
+        level = min(level, 10)
+        tex = rect.rgba(level)
+        th, tw = tex.shape[:2]
+        o = rect.origin + 0.5 * rect.axis_u / tw + 0.5 * rect.axis_v / th
+        M = np.column_stack([R @ rect.axis_u / tw, R @ rect.axis_v / th, R @ o + t])
+        Hm = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ to_array @ K @ M
+        warped = cv2.warpPerspective(tex, Hm, (int(x1 - x0), int(y1 - y0)), flags=cv2.INTER_LINEAR,
+                                     borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0, 0))
+        n_c = R @ rect.normal
+        d_c = -rect.normal @ rect.origin - n_c @ t
+        a, b, c = n_c @ Kinv
+        denom = (a * us[None, x0:x1] + b * vs[y0:y1, None] + c).astype(np.float32)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            depth = np.float32(-d_c) / denom
+        sub_best = best[y0:y1, x0:x1]
+        vis = (warped[..., 3] >= 128) & (depth > 0) & (depth < sub_best)
+        sub_best[vis] = depth[vis]
+        out[y0:y1, x0:x1][vis] = warped[..., :3][vis]
+    image = cv2.resize(out, (w, h), interpolation=cv2.INTER_AREA) if ss > 1 else out
+    if return_coverage:
+        return image, ~np.isfinite(best[ss // 2:: ss, ss // 2:: ss])
+    return image
+
+
+# ---------------------------------------------------------------------------------------------
+# Radial distortion (COLMAP RADIAL on focal-normalised coordinates)
+# ---------------------------------------------------------------------------------------------
+
+
+def distort_normalized(xu: np.ndarray, k1: float, k2: float = 0.0) -> np.ndarray:
+    """``x_d = x_u (1 + k1 r^2 + k2 r^4)``, ``r^2 = |x_u|^2``; ``xu`` is (..., 2)."""
+    xu = np.asarray(xu, float)
+    r2 = np.sum(xu * xu, axis=-1, keepdims=True)
+    return xu * (1.0 + k1 * r2 + k2 * r2 * r2)
+
+
+def undistort_normalized(xd: np.ndarray, k1: float, k2: float = 0.0, iterations: int = 30) -> np.ndarray:
+    """Inverse of :func:`distort_normalized` by Newton's method on the radius (exact to ~1e-15).
+
+    Raises if the distortion is not monotonic (``d r_d / d r_u <= 0``) at a solution.
+    """
+    xd = np.asarray(xd, float)
+    rd = np.sqrt(np.sum(xd * xd, axis=-1, keepdims=True))
+    ru = rd.copy()
+    for _ in range(int(iterations)):
+        r2 = ru * ru
+        f = ru * (1.0 + k1 * r2 + k2 * r2 * r2) - rd
+        df = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2
+        if np.any(df <= 0):
+            raise ScrewcalError("radial distortion is not invertible over this image (d r_d / d r_u <= 0)")
+        step = f / df
+        ru = ru - step
+        if np.max(np.abs(step)) < 1e-15:
+            break
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(rd > 0, ru / rd, 1.0)
+    return xd * scale
+
+
+def _to_norm(uv: np.ndarray, K: np.ndarray) -> np.ndarray:
+    uv = np.asarray(uv, float)
+    h = np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], axis=-1)
+    x = h @ np.linalg.inv(K).T
+    return x[..., :2] / x[..., 2:3]
+
+
+def _to_pix(x: np.ndarray, K: np.ndarray) -> np.ndarray:
+    h = np.concatenate([x, np.ones(x.shape[:-1] + (1,))], axis=-1) @ np.asarray(K, float).T
+    return h[..., :2] / h[..., 2:3]
+
+
+def distort_pixels(uv: np.ndarray, K: np.ndarray, k1: float, k2: float = 0.0) -> np.ndarray:
+    """Undistorted pixel coordinates (..., 2) -> distorted pixel coordinates (same K)."""
+    return _to_pix(distort_normalized(_to_norm(uv, K), k1, k2), K)
+
+
+def undistort_pixels(uv: np.ndarray, K: np.ndarray, k1: float, k2: float = 0.0) -> np.ndarray:
+    """Distorted pixel coordinates (..., 2) -> undistorted pixel coordinates (same K)."""
+    return _to_pix(undistort_normalized(_to_norm(uv, K), k1, k2), K)
+
+
+def distortion_maps(K: np.ndarray, size: Tuple[int, int], k1: float, k2: float = 0.0, pixel_offset: float = 0.5,
+                    src_offset: Tuple[float, float] = (0.0, 0.0)) -> Tuple[np.ndarray, np.ndarray]:
+    """cv2.remap maps: for each output (distorted) pixel, the source (undistorted image) array position.
+
+    ``pixel_offset``: pixel coordinate of array index 0 (0.5 for COLMAP's convention, 0 for integer pixel
+    centres). ``src_offset``: array position of pixel (0, 0)'s origin in the source image (for a source
+    rendered with a margin).
+    """
+    w, h = size
+    cols, rows = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    uv = np.stack([cols + pixel_offset, rows + pixel_offset], axis=-1)
+    uu = undistort_pixels(uv, K, k1, k2)
+    mx = (uu[..., 0] - pixel_offset + src_offset[0]).astype(np.float32)
+    my = (uu[..., 1] - pixel_offset + src_offset[1]).astype(np.float32)
+    return mx, my
+
+
+def distort_image(img: np.ndarray, K: np.ndarray, k1: float, k2: float = 0.0, pixel_offset: float = 0.5,
+                  src_offset: Tuple[float, float] = (0.0, 0.0), out_size: Tuple[int, int] | None = None,
+                  maps: Tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Re-render an undistorted image with RADIAL distortion (k1, k2): bicubic remap, black outside."""
+    if out_size is None:
+        out_size = (img.shape[1], img.shape[0])
+    if maps is None:
+        maps = distortion_maps(K, out_size, k1, k2, pixel_offset, src_offset)
+    return cv2.remap(img, maps[0], maps[1], interpolation=cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=(0, 0, 0))
+
+
+def _margin_for(K: np.ndarray, size: Tuple[int, int], k1: float, k2: float) -> Tuple[int, int]:
+    """Pixels the undistorted source must extend beyond the image on each side to fill a distorted image."""
+    w, h = size
+    border = np.concatenate([
+        np.stack([np.linspace(0, w, 200), np.zeros(200)], 1), np.stack([np.linspace(0, w, 200), np.full(200, h)], 1),
+        np.stack([np.zeros(200), np.linspace(0, h, 200)], 1), np.stack([np.full(200, w), np.linspace(0, h, 200)], 1)])
+    uu = undistort_pixels(border, K, k1, k2)
+    mx = max(0.0, -uu[:, 0].min(), uu[:, 0].max() - w)
+    my = max(0.0, -uu[:, 1].min(), uu[:, 1].max() - h)
+    return int(np.ceil(mx)) + 4, int(np.ceil(my)) + 4
+
+
+# ---------------------------------------------------------------------------------------------
+# Writing scenes
+# ---------------------------------------------------------------------------------------------
+
+
+def _fmt(v: float) -> str:
+    return f"{float(v):.12g}"
+
+
+def _camera_text(K: np.ndarray, R_world_from_cam: np.ndarray, C: np.ndarray, size: Tuple[int, int],
+                 dist: Tuple[float, float] | None) -> str:
+    k1, k2 = dist if dist is not None else (0.0, 0.0)
+    lines = [" ".join(_fmt(v) for v in row) for row in K]
+    lines.append(f"{_fmt(k1)} {_fmt(k2)} 0")
+    lines += [" ".join(_fmt(v) for v in row) for row in R_world_from_cam]
+    lines.append(" ".join(_fmt(v) for v in C))
+    lines.append(f"{int(size[0])} {int(size[1])}")
+    return "\n".join(lines) + "\n"
+
+
+class _SceneWriter:
+    """Writes one scene folder incrementally (images + gt)."""
+
+    def __init__(self, root: Path, name: str, K: np.ndarray, size: Tuple[int, int],
+                 dist: Tuple[float, float] | None, readme: str, jpeg_quality: int = 95):
+        self.dir = Path(root) / name
+        if self.dir.exists():
+            shutil.rmtree(self.dir)
+        (self.dir / "images").mkdir(parents=True)
+        (self.dir / "gt" / "cameras").mkdir(parents=True)
+        self.name, self.K, self.size, self.dist, self.q = name, np.asarray(K, float), tuple(size), dist, jpeg_quality
+        (self.dir / "gt" / "K.txt").write_text("\n".join(" ".join(_fmt(v) for v in row) for row in self.K) + "\n")
+        if dist is None or (dist[0] == 0 and dist[1] == 0):
+            (self.dir / "gt" / "distortion.txt").write_text("NONE\n")
+        else:
+            (self.dir / "gt" / "distortion.txt").write_text(f"RADIAL {_fmt(dist[0])} {_fmt(dist[1])}\n")
+        (self.dir / "gt" / "README.txt").write_text(" ".join(readme.split()) + "\n")
+        self.n = 0
+        self.t0 = time.perf_counter()
+
+    def add(self, image_name: str, image: np.ndarray, R_world_from_cam: np.ndarray, C: np.ndarray) -> None:
+        if (image.shape[1], image.shape[0]) != self.size:
+            raise ScrewcalError(f"{self.name}/{image_name}: image {image.shape[1]}x{image.shape[0]} != {self.size}")
+        path = self.dir / "images" / image_name
+        params = [cv2.IMWRITE_JPEG_QUALITY, self.q] if path.suffix.lower() in (".jpg", ".jpeg") else []
+        if not cv2.imwrite(str(path), image, params):
+            raise ScrewcalError(f"cannot write {path}")
+        (self.dir / "gt" / "cameras" / f"{image_name}.camera").write_text(
+            _camera_text(self.K, R_world_from_cam, C, self.size, self.dist))
+        self.n += 1
+
+    def info(self, extra_seconds: float = 0.0) -> dict:
+        K = self.K
+        return {
+            "name": self.name, "dir": str(self.dir), "images": self.n, "size": self.size,
+            "fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2],
+            "distortion": "NONE" if not self.dist or self.dist == (0.0, 0.0) else f"RADIAL {self.dist[0]:g} {self.dist[1]:g}",
+        }
+
+
+@dataclass
+class SceneVariant:
+    """An output scene derived from the rendering of a synthetic scene."""
+
+    name: str
+    readme: str
+    crop: Tuple[int, int] | None = None  # top-left crop (w, h)
+    dist: Tuple[float, float] | None = None
+
+
+def write_scene(out_root: str | os.PathLike, rects: Sequence[Rect], cameras: Sequence[Camera], variants: Sequence[SceneVariant],
+                supersample: int = 2, image_names: Sequence[str] | None = None, ext: str = ".jpg",
+                jpeg_quality: int = 95, verbose: bool = False) -> List[dict]:
+    """Render every camera once (with a margin when a distorted variant needs one) and write each variant."""
+    root = Path(out_root)
+    root.mkdir(parents=True, exist_ok=True)
+    K = cameras[0].K
+    size = cameras[0].size
+    for cam in cameras:
+        if not np.allclose(cam.K, K) or tuple(cam.size) != tuple(size):
+            raise ScrewcalError("write_scene: all cameras must share K and size")
+    w, h = size
+    mx = my = 0
+    for v in variants:
+        if v.dist is not None:
+            a, b = _margin_for(K, size, *v.dist)
+            mx, my = max(mx, a), max(my, b)
+    K_big = K.copy()
+    K_big[0, 2] += mx
+    K_big[1, 2] += my
+    names = list(image_names) if image_names is not None else [f"{i:04d}{ext}" for i in range(len(cameras))]
+    writers = []
+    for v in variants:
+        vsize = v.crop if v.crop is not None else size
+        writers.append(_SceneWriter(root, v.name, K, vsize, v.dist, v.readme, jpeg_quality))
+    maps = {}
+    t_render = 0.0
+    uncovered = []
+    t0 = time.perf_counter()
+    for i, cam in enumerate(cameras):
+        tr = time.perf_counter()
+        big_cam = Camera(K_big, cam.R, cam.C, (w + 2 * mx, h + 2 * my))
+        big, unc = render_view(rects, big_cam, supersample, return_coverage=True)
+        t_render += time.perf_counter() - tr
+        full = big[my: my + h, mx: mx + w]
+        unc = float(np.mean(unc[my: my + h, mx: mx + w]))
+        uncovered.append(unc)
+        for v, wr in zip(variants, writers):
+            if v.dist is not None:
+                if v.name not in maps:
+                    maps[v.name] = distortion_maps(K, size, v.dist[0], v.dist[1], 0.5, (mx, my))
+                img = distort_image(big, K, *v.dist, maps=maps[v.name])
+            else:
+                img = full
+            if v.crop is not None:
+                img = img[: v.crop[1], : v.crop[0]]
+            wr.add(names[i], np.ascontiguousarray(img), cam.R.T, cam.C)
+        if verbose:
+            print(f"  view {i + 1}/{len(cameras)} rendered in {time.perf_counter() - tr:.1f}s "
+                  f"(background {100 * unc:.1f}% of the image)", flush=True)
+    total = time.perf_counter() - t0
+    infos = []
+    for wr in writers:
+        d = wr.info()
+        d["seconds"] = total
+        d["background_fraction_max"] = max(uncovered)
+        infos.append(d)
+    return infos
+
+
+# ---------------------------------------------------------------------------------------------
+# Families
+# ---------------------------------------------------------------------------------------------
+
+
+def orbit(out_root: str | os.PathLike = DEFAULT_OUT, *, name: str = "orbit", n_views: int = 16,
+          image_size: Tuple[int, int] = (640, 480), focal_factor: float = 2.4,
+          pp_offset: Tuple[float, float] = (12.0, -9.0), elevation_deg: float = 25.0,
+          elevation_jitter_deg: float = 1.5, azimuth_jitter_deg: float = 2.0, distance_jitter: float = 0.03,
+          roll_jitter_deg: float = 3.0, object_fill: float = 0.6, seed: int = 0, supersample: int = 2,
+          texture_px_per_m: float | None = None, verbose: bool = False) -> List[dict]:
+    """Boxes on a textured ground; ``n_views`` cameras on a horizontal ring, every optical axis through one point.
+
+    The ring radius makes the object (~1.9 m across) fill ``object_fill`` of the image width at focal length
+    ``focal_factor * w``. Azimuths are evenly spaced (jittered), elevations ``elevation_deg`` +- jitter.
+    """
+    w, h = image_size
+    f = focal_factor * w
+    K = _intrinsics(image_size, f, pp_offset)
+    rng = np.random.default_rng([seed, 1])
+    dens = texture_px_per_m or 1.2 * object_fill * w / 1.9  # ~1.2x the image density at the object
+    tex = _TextureFactory(seed * 1000 + 11, dens)
+    tex_ground = _TextureFactory(seed * 1000 + 12, dens * 0.8, max_side=4096)
+    rects: List[Rect] = []
+    g = 20.0
+    n_tiles = 5
+    step = g / n_tiles
+    for i in range(n_tiles):
+        for j in range(n_tiles):
+            x0, y0 = -g / 2 + i * step, -g / 2 + j * step
+            rects.append(Rect([x0, y0, 0.0], [step, 0, 0], [0, step, 0],
+                              tex_ground(step, step, (0.75, 0.95, 1.05)), name=f"ground{i}{j}"))
+    rects += box_rects([-0.6, -0.4, 0.0], [0.6, 0.4, 1.1], tex, [(1.0, 0.8, 0.6), (0.6, 0.85, 1.0), (0.7, 1.0, 0.7),
+                       (1.0, 0.7, 0.9), (0.9, 0.9, 0.9)], yaw_deg=0.0, faces="xXyYZ", name="main")
+    rects += box_rects([0.75, 0.25, 0.0], [1.25, 0.75, 0.6], tex, [(0.6, 0.7, 1.0), (1.0, 0.95, 0.6)],
+                       yaw_deg=25.0, faces="xXyYZ", name="small1")
+    rects += box_rects([-1.1, -0.95, 0.0], [-0.6, -0.45, 0.45], tex, [(0.8, 1.0, 0.8), (1.0, 0.75, 0.75)],
+                       yaw_deg=-15.0, faces="xXyYZ", name="small2")
+    target = np.array([0.05, 0.0, 0.5])
+    radius = f * 1.9 / (object_fill * w)
+    az = np.radians(np.arange(n_views) * 360.0 / n_views + rng.uniform(-azimuth_jitter_deg, azimuth_jitter_deg, n_views))
+    el = np.radians(elevation_deg + rng.uniform(-elevation_jitter_deg, elevation_jitter_deg, n_views))
+    dist = radius * (1.0 + rng.uniform(-distance_jitter, distance_jitter, n_views))
+    roll = rng.uniform(-roll_jitter_deg, roll_jitter_deg, n_views)
+    cams = []
+    for i in range(n_views):
+        C = target + dist[i] * np.array([np.cos(el[i]) * np.cos(az[i]), np.cos(el[i]) * np.sin(az[i]), np.sin(el[i])])
+        cams.append(Camera(K, look_at(C, target, roll[i]), C, image_size))
+    readme = (f"Synthetic object capture '{name}': three textured boxes (the largest 1.2 x 0.8 x 1.1 m) on a textured "
+              f"20 x 20 m ground plane, {n_views} views {w}x{h} on a horizontal ring of radius ~{radius:.1f} m "
+              f"(elevation {elevation_deg:g} +- {elevation_jitter_deg:g} deg, azimuths evenly spaced) all looking at "
+              f"the point {tuple(float(v) for v in target)}: every optical axis passes through that one point, the "
+              f"degenerate layout of object photogrammetry (the focal length is not determined by the fundamental "
+              f"matrices; failure family 'orbit / common optical-axis point'). Pinhole, fx = fy = {f:g} px "
+              f"({focal_factor:g} w), principal point offset {pp_offset} px from the image centre, no skew, no "
+              f"distortion. Exact rendering of textured planes (per-plane homographies, depth test, "
+              f"{supersample}x supersampling); COLMAP pixel convention (pixel centres at +0.5); world units metres; "
+              f"seed {seed}. Generated by colmap_screwcal.research.scenes.orbit.")
+    return write_scene(out_root, rects, cams, [SceneVariant(name, readme)], supersample, verbose=verbose)
+
+
+def facade(out_root: str | os.PathLike = DEFAULT_OUT, *, name: str = "facade", n_views: int = 10,
+           image_size: Tuple[int, int] = (3072, 2048), focal_factor: float = 1.1,
+           pp_offset: Tuple[float, float] = (9.0, -6.0), distance_range: Tuple[float, float] = (15.0, 21.0),
+           x_range: Tuple[float, float] = (-8.0, 8.0), yaw_max_deg: float = 12.0, pitch_max_deg: float = 6.0,
+           roll_max_deg: float = 4.0, relief_depth: float = 0.45, crop: bool = True,
+           barrel_k1: float | None = -0.08, seed: int = 0, supersample: int = 2,
+           texture_px_per_m: float | None = None, verbose: bool = False) -> List[dict]:
+    """A 50 x 18 m wall with shallow relief (pilasters, window recesses, cornice) and a ground plane.
+
+    Cameras on the line y = -d, x in ``x_range``, at distances in ``distance_range`` (varying), height ~6 m,
+    each turned by up to ``yaw_max_deg`` / ``pitch_max_deg`` / ``roll_max_deg``. Relief depth
+    ``relief_depth`` m (~2-3 % of the viewing distance). Also writes ``NAME-crop`` (top-left 2/3 w x 3/4 h,
+    same K) and ``NAME-barrel`` (RADIAL k1 = ``barrel_k1``) when asked.
+    """
+    w, h = image_size
+    f = focal_factor * w
+    K = _intrinsics(image_size, f, pp_offset)
+    rng = np.random.default_rng([seed, 2])
+    # texture density ~ image density at the nearest distance at COLMAP's max_image_size 1600
+    dens = texture_px_per_m or min(w, 1600) * focal_factor / distance_range[0] * 1.1
+    tex = _TextureFactory(seed * 1000 + 21, dens)
+    W, Hh = 50.0, 18.0
+    x_lo = -W / 2
+    # window recesses: 3 rows x 10 columns, 1.4 x 2.0 m, recess depth relief_depth * 0.8
+    win_w, win_h, rec = 1.4, 2.0, relief_depth * 0.8
+    wall_tex = tex(W, Hh, (0.85, 0.95, 1.05))
+    th, tw = wall_tex.shape[:2]
+    alpha = np.full((th, tw), 255, np.uint8)
+    rects: List[Rect] = []
+    tex_small = _TextureFactory(seed * 1000 + 22, dens)
+    cols = [x_lo + 4.0 + 4.6 * k for k in range(10)]
+    rows = [2.5, 7.0, 11.5]
+    for zi, z0 in enumerate(rows):
+        for xi, xw in enumerate(cols):
+            xw += rng.uniform(-0.2, 0.2)
+            # hole in the wall texture (texel columns along +x, rows along +z)
+            a0, a1 = int(round((xw - x_lo) / W * tw)), int(round((xw + win_w - x_lo) / W * tw))
+            b0, b1 = int(round(z0 / Hh * th)), int(round((z0 + win_h) / Hh * th))
+            alpha[b0:b1, a0:a1] = 0
+            xa, xb = x_lo + a0 / tw * W, x_lo + a1 / tw * W
+            za, zb = b0 / th * Hh, b1 / th * Hh
+            # back panel at y = +rec and the four reveals
+            rects.append(Rect([xa, rec, za], [xb - xa, 0, 0], [0, 0, zb - za],
+                              tex_small(xb - xa, zb - za, (1.1, 0.8, 0.6)), name=f"win{zi}{xi}"))
+            rects.append(Rect([xa, 0, za], [0, rec, 0], [0, 0, zb - za], tex_small(rec, zb - za, (0.9, 0.9, 0.9)), name="rev"))
+            rects.append(Rect([xb, 0, za], [0, rec, 0], [0, 0, zb - za], tex_small(rec, zb - za, (0.9, 0.9, 0.9)), name="rev"))
+            rects.append(Rect([xa, 0, za], [xb - xa, 0, 0], [0, rec, 0], tex_small(xb - xa, rec, (0.8, 0.8, 0.9)), name="rev"))
+            rects.append(Rect([xa, 0, zb], [xb - xa, 0, 0], [0, rec, 0], tex_small(xb - xa, rec, (0.8, 0.8, 0.9)), name="rev"))
+    rects.append(Rect([x_lo, 0, 0], [W, 0, 0], [0, 0, Hh], wall_tex, alpha=alpha, name="wall"))
+    # pilasters: boxes in front of the wall between window columns
+    for k in range(11):
+        xp = x_lo + 2.4 + 4.6 * k + rng.uniform(-0.1, 0.1)
+        rects += box_rects([xp, -relief_depth, 0.0], [xp + 0.8, 0.0, 15.0], tex_small,
+                           [(1.0, 0.9, 0.8), (0.85, 0.85, 0.95)], faces="xXyZ", name=f"pil{k}")
+    # cornice
+    rects += box_rects([x_lo, -relief_depth * 1.3, 15.0], [x_lo + W, 0.0, 16.0], tex_small,
+                       [(0.8, 0.9, 1.0), (0.9, 0.8, 0.7), (1.0, 1.0, 0.9)], faces="yzZ", name="cornice")
+    # ground in front of the facade
+    tex_g = _TextureFactory(seed * 1000 + 23, dens * 0.5, max_side=8192)
+    for k in range(4):
+        rects.append(Rect([-35.0 + 17.5 * k, -40.0, 0.0], [17.5, 0, 0], [0, 40.0, 0],
+                          tex_g(17.5, 40.0, (0.7, 0.8, 0.9)), name=f"ground{k}"))
+    xs = np.linspace(x_range[0], x_range[1], n_views) + rng.uniform(-0.5, 0.5, n_views)
+    ds = rng.uniform(distance_range[0], distance_range[1], n_views)
+    ds[0], ds[-1] = distance_range[0], distance_range[1]
+    rng.shuffle(ds)
+    zs = 6.0 + rng.uniform(-1.0, 1.0, n_views)
+    yaw = rng.uniform(-yaw_max_deg, yaw_max_deg, n_views)
+    pitch = rng.uniform(-pitch_max_deg, pitch_max_deg, n_views) + 2.0
+    roll = rng.uniform(-roll_max_deg, roll_max_deg, n_views)
+    cams = []
+    for i in range(n_views):
+        C = np.array([xs[i], -ds[i], zs[i]])
+        dirn = _rot_z(yaw[i]) @ np.array([0.0, np.cos(np.radians(pitch[i])), np.sin(np.radians(pitch[i]))])
+        cams.append(Camera(K, look_at(C, C + dirn, roll[i]), C, image_size))
+    common = (f"Pinhole, fx = fy = {f:g} px ({focal_factor:g} w), no skew; COLMAP pixel convention (pixel centres at "
+              f"+0.5); world units metres; exact rendering of textured planes (per-plane homographies, depth test, "
+              f"{supersample}x supersampling), seed {seed}; generated by colmap_screwcal.research.scenes.facade.")
+    scene = (f"a 50 x 18 m textured wall with shallow relief (11 pilasters and a cornice {relief_depth:g} m proud of the "
+             f"wall, 30 window recesses {rec:g} m deep, i.e. 2-3 % of the {distance_range[0]:g}-{distance_range[1]:g} m "
+             f"viewing distance) above a textured ground, {n_views} views on a line parallel to the facade "
+             f"(x {x_range[0]:g}..{x_range[1]:g} m) at varying distance, yaw up to {yaw_max_deg:g} deg, pitch up to "
+             f"{pitch_max_deg:g}+2 deg, roll up to {roll_max_deg:g} deg")
+    variants = [SceneVariant(name, (
+        f"Synthetic plane-dominated scene '{name}': {scene}, images {w}x{h}, principal point {pp_offset} px from "
+        f"the centre. Failure family 'planar / plane-dominated scene' (near-homography views: F is close to "
+        f"degenerate and a plane-induced homography explains most matches). No distortion. " + common))]
+    if crop:
+        cw, ch = int(round(2 * w / 3)), int(round(3 * h / 4))
+        variants.append(SceneVariant(f"{name}-crop", (
+            f"Top-left crop ({cw}x{ch}, starting at pixel 0,0) of every image of the synthetic facade scene "
+            f"'{name}': {scene}. The crop keeps K unchanged in pixels (cx = {K[0, 2]:g}, cy = {K[1, 2]:g}), so the "
+            f"principal point is {K[0, 2] - cw / 2:+.0f}, {K[1, 2] - ch / 2:+.0f} px off the crop centre: failure "
+            f"family 'plane-dominated scene + principal point far off-centre' (methods that fix the principal point "
+            f"at the image centre fail). No distortion. " + common), crop=(cw, ch)))
+    if barrel_k1 is not None:
+        variants.append(SceneVariant(f"{name}-barrel", (
+            f"The synthetic facade scene '{name}' ({scene}) rendered with barrel distortion, COLMAP RADIAL k1 = "
+            f"{barrel_k1:g}, k2 = 0 on focal-normalised coordinates (x_d = x_u (1 + k1 r^2 + k2 r^4)); each image "
+            f"was rendered undistorted on a canvas with a margin, then resampled (bicubic remap, radial Newton "
+            f"inversion) so no border is black. Failure family 'lens distortion' (pinhole self-calibration biased "
+            f"by radial distortion). " + common), dist=(float(barrel_k1), 0.0)))
+    return write_scene(out_root, rects, cams, variants, supersample, verbose=verbose)
+
+
+def forward(out_root: str | os.PathLike = DEFAULT_OUT, *, name: str = "forward", n_frames: int = 40,
+            image_size: Tuple[int, int] = (1226, 370), focal_factor: float = 0.58,
+            pp_offset: Tuple[float, float] = (-6.0, 3.0), step_m: float = 0.8, street_width: float = 12.0,
+            turn_deg: float = 12.0, turn_frames: Tuple[int, int] | None = None, jitter_deg: float = 0.3,
+            camera_height: float = 1.65, seed: int = 0, supersample: int = 3,
+            texture_px_per_m: float = 100.0, verbose: bool = False) -> List[dict]:
+    """Forward motion along a street (two textured facades, textured road, end wall), one gentle turn.
+
+    ``n_frames`` frames ``step_m`` apart along the heading; the heading turns by ``turn_deg`` (left) smoothly
+    over ``turn_frames`` (default: the middle third). Small yaw/pitch/roll jitter (``jitter_deg``).
+    """
+    w, h = image_size
+    f = focal_factor * w
+    K = _intrinsics(image_size, f, pp_offset)
+    rng = np.random.default_rng([seed, 3])
+    dens = texture_px_per_m * (w / 1226.0 if w < 1226 else 1.0)
+    tex = _TextureFactory(seed * 1000 + 31, dens, max_side=4096)
+    half = street_width / 2
+    y_lo, y_hi, tile, wall_h = -10.0, 40.0 + n_frames * step_m * 1.5 + 30.0, 10.0, 16.0
+    n_t = int(np.ceil((y_hi - y_lo) / tile))
+    rects: List[Rect] = []
+    tints_l = [(0.7, 0.9, 1.1), (0.9, 1.0, 0.8), (1.05, 0.85, 0.7)]
+    for k in range(n_t):
+        y0 = y_lo + k * tile
+        rects.append(Rect([-half, y0 + tile, 0], [0, -tile, 0], [0, 0, wall_h], tex(tile, wall_h, tints_l[k % 3]), name=f"L{k}"))
+        rects.append(Rect([half, y0, 0], [0, tile, 0], [0, 0, wall_h], tex(tile, wall_h, tints_l[(k + 1) % 3]), name=f"R{k}"))
+        rects.append(Rect([-half, y0, 0], [street_width, 0, 0], [0, tile, 0],
+                          tex(street_width, tile, (0.8, 0.8, 0.85), 0.8), name=f"road{k}"))
+    y_end = y_lo + n_t * tile
+    rects.append(Rect([-half, y_end, 0], [street_width, 0, 0], [0, 0, wall_h], tex(street_width, wall_h, (1.0, 0.9, 0.9)), name="end"))
+    if turn_frames is None:
+        turn_frames = (n_frames // 3, 2 * n_frames // 3)
+    a, b = turn_frames
+    s = np.clip((np.arange(n_frames) - a) / max(b - a, 1), 0, 1)
+    heading = turn_deg * (0.5 - 0.5 * np.cos(np.pi * s))  # degrees, left (counter-clockwise about z)
+    pos = np.zeros((n_frames, 3))
+    pos[0] = [1.5 + rng.uniform(-0.1, 0.1), 0.0, camera_height]
+    for i in range(1, n_frames):
+        hd = np.radians(0.5 * (heading[i] + heading[i - 1]))
+        pos[i] = pos[i - 1] + step_m * np.array([-np.sin(hd), np.cos(hd), 0.0])
+    pos[:, 2] = camera_height + rng.uniform(-0.02, 0.02, n_frames)
+    jy, jp, jr = (rng.uniform(-jitter_deg, jitter_deg, n_frames) for _ in range(3))
+    cams = []
+    for i in range(n_frames):
+        yaw = np.radians(heading[i] + jy[i])
+        pit = np.radians(jp[i])
+        dirn = np.array([-np.sin(yaw) * np.cos(pit), np.cos(yaw) * np.cos(pit), np.sin(pit)])
+        cams.append(Camera(K, look_at(pos[i], pos[i] + dirn, jr[i]), pos[i].copy(), image_size))
+    readme = (f"Synthetic street '{name}' (KITTI-like): a {street_width:g} m wide street between two textured "
+              f"{wall_h:g} m facades with a textured road and a textured end wall, {n_frames} frames {w}x{h} moving "
+              f"forward {step_m:g} m per frame along the heading at {camera_height:g} m height, with one gentle "
+              f"{turn_deg:g} deg left turn between frames {a} and {b} and +-{jitter_deg:g} deg orientation jitter. "
+              f"Failure family 'forward motion' (translation along the optical axis: a critical motion for "
+              f"self-calibration; epipoles near the principal point). Pinhole, fx = fy = {f:g} px ({focal_factor:g} w, "
+              f"KITTI-like), principal point offset {pp_offset} px from the centre, no skew, no distortion. Exact "
+              f"rendering of textured planes (per-plane homographies, depth test, {supersample}x supersampling); COLMAP "
+              f"pixel convention; world units metres; seed {seed}; generated by colmap_screwcal.research.scenes.forward.")
+    return write_scene(out_root, rects, cams, [SceneVariant(name, readme)], supersample, verbose=verbose)
+
+
+def courtyard(out_root: str | os.PathLike = DEFAULT_OUT, *, name: str = "courtyard", n_views: int = 24,
+              image_size: Tuple[int, int] = (1600, 1200), focal_factor: float = 0.85,
+              pp_offset: Tuple[float, float] = (20.0, -15.0), size_m: float = 24.0, wall_h: float = 12.0,
+              path_radius: float = 5.0, crop: bool = True, seed: int = 0, supersample: int = 2,
+              texture_px_per_m: float | None = None, verbose: bool = False) -> List[dict]:
+    """Four textured walls of a square courtyard (and its ground), seen from inside with general motion.
+
+    Cameras walk around a loop of radius ~``path_radius`` at varying height (1.5-4 m), each looking outward at
+    a wall point that sweeps round the courtyard faster than the camera (so the views rotate and translate in
+    a general way, no common axis point). Also writes ``NAME-crop`` (top-left 2/3 w x 3/4 h, same K).
+    """
+    w, h = image_size
+    f = focal_factor * w
+    K = _intrinsics(image_size, f, pp_offset)
+    rng = np.random.default_rng([seed, 4])
+    dens = texture_px_per_m or min(w, 1600) * focal_factor / 7.0
+    tex = _TextureFactory(seed * 1000 + 41, dens, max_side=8192)
+    s = size_m / 2
+    tints = [(0.7, 0.9, 1.1), (0.9, 1.05, 0.8), (1.05, 0.85, 0.7), (0.95, 0.8, 1.0)]
+    rects = [
+        Rect([-s, s, 0], [0, -size_m, 0], [0, 0, wall_h], tex(size_m, wall_h, tints[0]), name="west"),
+        Rect([s, -s, 0], [0, size_m, 0], [0, 0, wall_h], tex(size_m, wall_h, tints[1]), name="east"),
+        Rect([-s, -s, 0], [size_m, 0, 0], [0, 0, wall_h], tex(size_m, wall_h, tints[2]), name="south"),
+        Rect([s, s, 0], [-size_m, 0, 0], [0, 0, wall_h], tex(size_m, wall_h, tints[3]), name="north"),
+    ]
+    half_g = _TextureFactory(seed * 1000 + 42, dens * 0.6, max_side=8192)
+    for i in range(2):
+        for j in range(2):
+            rects.append(Rect([-s + i * s, -s + j * s, 0], [s, 0, 0], [0, s, 0], half_g(s, s, (0.8, 0.85, 0.9)), name="ground"))
+    # a few boxes (benches, planters) for depth variety
+    rects += box_rects([-3.0, 6.0, 0.0], [1.0, 7.5, 1.0], tex, [(1.0, 0.9, 0.7)], faces="xXyYZ", name="planter")
+    rects += box_rects([6.5, -4.0, 0.0], [8.0, 2.0, 1.6], tex, [(0.8, 1.0, 0.9)], yaw_deg=10, faces="xXyYZ", name="kiosk")
+    phi = np.linspace(0, 2 * np.pi * (n_views - 1) / n_views, n_views) + rng.uniform(-0.08, 0.08, n_views)
+    rad = path_radius * (1 + rng.uniform(-0.25, 0.25, n_views))
+    z = rng.uniform(1.5, 4.0, n_views)
+    cams = []
+    for i in range(n_views):
+        C = np.array([rad[i] * np.cos(phi[i]), rad[i] * np.sin(phi[i]), z[i]])
+        psi = phi[i] + 0.9 + 0.35 * np.sin(3 * phi[i]) + rng.uniform(-0.1, 0.1)  # look ahead-outward
+        tgt = np.array([s * 1.0 * np.cos(psi), s * 1.0 * np.sin(psi), rng.uniform(2.0, 7.0)])
+        cams.append(Camera(K, look_at(C, tgt, rng.uniform(-6, 6)), C, image_size))
+    common = (f"Pinhole, fx = fy = {f:g} px ({focal_factor:g} w), no skew, no distortion; COLMAP pixel convention; "
+              f"world units metres; exact rendering of textured planes (depth test, {supersample}x supersampling), seed "
+              f"{seed}; generated by colmap_screwcal.research.scenes.courtyard.")
+    scene = (f"a {size_m:g} x {size_m:g} m courtyard of four textured {wall_h:g} m walls with a textured ground and two "
+             f"boxes, {n_views} views {w}x{h} from inside along a loop of radius ~{path_radius:g} m at 1.5-4 m height, "
+             f"looking outward at varying wall points (general motion: rotations about varying axes, no common "
+             f"optical-axis point)")
+    variants = [SceneVariant(name, f"Synthetic scene '{name}': {scene}; principal point {pp_offset} px from the centre. "
+                               f"The well-conditioned control family (general motion, several non-parallel planes). " + common)]
+    if crop:
+        cw, ch = int(round(2 * w / 3)), int(round(3 * h / 4))
+        variants.append(SceneVariant(f"{name}-crop", (
+            f"Top-left crop ({cw}x{ch}, from pixel 0,0) of every image of '{name}': {scene}. K unchanged in pixels "
+            f"(cx = {K[0, 2]:g}, cy = {K[1, 2]:g}), i.e. the principal point is {K[0, 2] - cw / 2:+.0f}, "
+            f"{K[1, 2] - ch / 2:+.0f} px off the crop centre: failure family 'principal point far off-centre' under "
+            f"otherwise general motion. " + common), crop=(cw, ch)))
+    return write_scene(out_root, rects, cams, variants, supersample, verbose=verbose)
+
+
+# ---------------------------------------------------------------------------------------------
+# Distorted copies of real photographs
+# ---------------------------------------------------------------------------------------------
+
+DISTORTION_VARIANTS: Dict[str, Tuple[float, float]] = {
+    "barrel": (-0.08, 0.0),
+    "pincushion": (0.06, 0.01),
+    "barrel-strong": (-0.15, 0.02),
+}
+
+_PHOTO_SOURCES = {
+    "fountain-P11": "Strecha's fountain-P11 (11 photographs of a fountain and a building wall, EPFL 2008)",
+    "herzjesu-P8": "Strecha's herzjesu-P8 (8 photographs of the Herz-Jesu church facade, EPFL 2008)",
+    "dtu-scan37": "DTU MVS scan37 (25 views of one object from a sphere section, Aanaes et al. 2016)",
+}
+
+
+def _shared_data() -> Path:
+    return Path(__file__).resolve().parents[2].parent / "shared" / "data"
+
+
+def distorted_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "fountain-P11",
+                     source_root: str | os.PathLike | None = None,
+                     variants: Dict[str, Tuple[float, float]] | None = None,
+                     downscale_to: Tuple[int, int] | None = (1536, 1024), max_images: int | None = None,
+                     jpeg_quality: int = 95, verbose: bool = False) -> List[dict]:
+    """Copies of a ground-truth photo folder whose images are re-rendered with RADIAL distortion.
+
+    Images are first downscaled by an integer factor to ``downscale_to`` when they are an integer multiple of it (box filter; K by
+    :func:`evaluation.crop_K`'s convention for a 2x downscale, integer pixel centres; ``None`` keeps the size),
+    then distorted for each variant ``NAME-VARIANT`` (k1, k2). Poses are copied from the source ``.camera``
+    files; K is scaled and the distortion line filled. Pixels whose undistorted position falls outside the
+    source photograph are black (barrel: corners).
+    """
+    from .evaluation import read_strecha_camera, read_strecha_ground_truth
+
+    src = Path(source_root) if source_root is not None else _shared_data()
+    src_dir = src / source
+    if not (src_dir / "gt" / "K.txt").is_file():
+        raise ScrewcalError(f"no ground-truth photo folder at {src_dir}")
+    variants = dict(DISTORTION_VARIANTS if variants is None else variants)
+    K0, gt = read_strecha_ground_truth(src_dir)
+    names = sorted(gt)
+    if max_images is not None:
+        names = names[: int(max_images)]
+    sizes = {gt[n][2] for n in names}
+    if len(sizes) != 1:
+        raise ScrewcalError(f"{source}: images do not share one size")
+    W0, H0 = sizes.pop()
+    factor = 1
+    if downscale_to is not None and W0 > downscale_to[0]:
+        f_ = W0 // downscale_to[0]
+        if W0 % f_ == 0 and H0 % f_ == 0 and (W0 // f_, H0 // f_) == tuple(downscale_to):
+            factor = f_  # otherwise (not an integer multiple, e.g. DTU's 1600x1200) the native size is kept
+    size = (W0 // factor, H0 // factor)
+    # box downscale by `factor`, integer pixel centres: x' = (x + 0.5) / factor - 0.5
+    S = np.array([[1 / factor, 0, 0.5 / factor - 0.5], [0, 1 / factor, 0.5 / factor - 0.5], [0, 0, 1]])
+    K = S @ K0
+    desc = _PHOTO_SOURCES.get(source, source)
+    t0 = time.perf_counter()
+    writers = {}
+    maps = {}
+    for vname, (k1, k2) in variants.items():
+        kind = "barrel" if k1 < 0 else "pincushion"
+        readme = (f"Real photographs with synthetic lens distortion: {desc}, {len(names)} images"
+                  + (f" downscaled {factor}x to {size[0]}x{size[1]} (box filter; K scaled as x' = (x + 0.5)/{factor} - 0.5)"
+                     if factor > 1 else f" at {size[0]}x{size[1]}")
+                  + f", then re-rendered with {kind} radial distortion in COLMAP's RADIAL convention, k1 = {k1:g}, "
+                  f"k2 = {k2:g}, on focal-normalised coordinates of the ground-truth K (x_d = x_u (1 + k1 r^2 + k2 r^4)): "
+                  f"each output pixel samples the photograph at its undistorted position (radial Newton inversion, "
+                  f"bicubic cv2.remap); pixels whose source falls outside the photograph are black"
+                  + (" (the corners, for barrel distortion)." if k1 < 0 else ".")
+                  + f" Ground-truth poses are the original ones (copied .camera files, K scaled, distortion line "
+                  f"filled). Pixel convention as the source K.txt (taken as integer pixel centres). Failure family "
+                  f"'lens distortion' on real images (pinhole self-calibration is biased by unmodelled radial "
+                  f"distortion). For benchmarks only; not to be copied into the project. Generated by "
+                  f"colmap_screwcal.research.scenes.distorted_photos.")
+        writers[vname] = _SceneWriter(Path(out_root), f"{source}-{vname}", K, size, (float(k1), float(k2)), readme, jpeg_quality)
+        maps[vname] = distortion_maps(K, size, k1, k2, pixel_offset=0.0)
+    for n in names:
+        img = cv2.imread(str(src_dir / "images" / n), cv2.IMREAD_COLOR)
+        if img is None:
+            raise ScrewcalError(f"cannot read {src_dir / 'images' / n}")
+        if factor > 1:
+            img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+        _, R, C, _ = read_strecha_camera(src_dir / "gt" / "cameras" / f"{n}.camera")
+        out_name = Path(n).stem + ".jpg"
+        for vname, (k1, k2) in variants.items():
+            writers[vname].add(out_name, distort_image(img, K, k1, k2, maps=maps[vname]), R, C)
+        if verbose:
+            print(f"  {source}/{n} done", flush=True)
+    total = time.perf_counter() - t0
+    infos = []
+    for vname, wr in writers.items():
+        d = wr.info()
+        d["seconds"] = total
+        infos.append(d)
+    return infos
+
+
+# ---------------------------------------------------------------------------------------------
+# Registry
+# ---------------------------------------------------------------------------------------------
+
+_REDUCED: Dict[str, dict] = {
+    "orbit": dict(n_views=4, image_size=(160, 120), supersample=2),
+    "orbit-long": dict(n_views=4, image_size=(160, 120), supersample=2),
+    "facade": dict(n_views=3, image_size=(384, 256), supersample=1),
+    "forward": dict(n_frames=4, image_size=(306, 92), supersample=2, turn_frames=(1, 3)),
+    "courtyard": dict(n_views=3, image_size=(200, 150), supersample=1),
+    "photos": dict(max_images=2, downscale_to=None),
+}
+
+
+def _orbit_long(out_root=DEFAULT_OUT, **kw):
+    kw.setdefault("name", "orbit-long")
+    kw.setdefault("focal_factor", 5.0)
+    return orbit(out_root, **kw)
+
+
+FAMILIES: Dict[str, Callable[..., List[dict]]] = {
+    "orbit": orbit,
+    "orbit-long": _orbit_long,
+    "facade": facade,  # also facade-crop, facade-barrel
+    "forward": forward,
+    "courtyard": courtyard,  # also courtyard-crop
+    "fountain-P11": lambda out_root=DEFAULT_OUT, **kw: distorted_photos(out_root, source="fountain-P11", **kw),
+    "herzjesu-P8": lambda out_root=DEFAULT_OUT, **kw: distorted_photos(out_root, source="herzjesu-P8", **kw),
+    "dtu-scan37": lambda out_root=DEFAULT_OUT, **kw: distorted_photos(out_root, source="dtu-scan37", **kw),
+}
+"""Family name -> generator; the photo families write NAME-barrel, NAME-pincushion, NAME-barrel-strong."""
+
+ALL_SCENES = ["orbit", "orbit-long", "facade", "facade-crop", "facade-barrel", "forward", "courtyard",
+              "courtyard-crop"] + [f"{s}-{v}" for s in _PHOTO_SOURCES for v in DISTORTION_VARIANTS]
+
+
+def make_scene(family: str, out_dir: str | os.PathLike = DEFAULT_OUT, reduced: bool = False, **kwargs) -> List[dict]:
+    """Write family ``family`` under ``out_dir``; ``reduced=True``: few small views (a few seconds, for tests).
+
+    Returns one info dict per scene folder written (name, dir, images, size, fx, fy, cx, cy, distortion,
+    seconds). Extra keyword arguments go to the family function.
+    """
+    if family not in FAMILIES:
+        raise ScrewcalError(f"unknown scene family {family!r}; expected one of {', '.join(FAMILIES)}")
+    kw = {}
+    if reduced:
+        if family in _PHOTO_SOURCES:
+            kw.update(_REDUCED["photos"])
+            kw["downscale_to"] = (400, 300) if family == "dtu-scan37" else (384, 256)
+        else:
+            kw.update(_REDUCED[family])
+    kw.update(kwargs)
+    t0 = time.perf_counter()
+    infos = FAMILIES[family](out_dir, **kw)
+    for d in infos:
+        d.setdefault("seconds", time.perf_counter() - t0)
+    return infos
+
+
+def make_all(out_dir: str | os.PathLike = DEFAULT_OUT, families: Iterable[str] | None = None, reduced: bool = False,
+             verbose: bool = False, skip_missing_photos: bool = True) -> List[dict]:
+    """Write every family (or ``families``) under ``out_dir``; returns the info dicts of all scene folders."""
+    infos = []
+    for fam in (list(FAMILIES) if families is None else list(families)):
+        if fam in _PHOTO_SOURCES and skip_missing_photos and not (_shared_data() / fam / "gt" / "K.txt").is_file():
+            print(f"skipping {fam}: no photographs at {_shared_data() / fam}")
+            continue
+        kw = {"verbose": verbose}
+        infos += make_scene(fam, out_dir, reduced=reduced, **kw)
+    return infos

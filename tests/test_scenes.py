@@ -1,0 +1,179 @@
+"""Benchmark scene families (colmap_screwcal.research.scenes): layout, renderer geometry, distortion, camera layouts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from colmap_screwcal.research import scenes
+from colmap_screwcal.research.evaluation import read_strecha_camera, read_strecha_ground_truth
+
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+SYNTHETIC = ["orbit", "orbit-long", "facade", "forward", "courtyard"]
+
+
+@pytest.fixture(scope="module")
+def reduced(tmp_path_factory):
+    """Every synthetic family's reduced scene, written once: {scene name: info dict}."""
+    out = tmp_path_factory.mktemp("scenes")
+    infos = {}
+    for fam in SYNTHETIC:
+        for d in scenes.make_scene(fam, out, reduced=True):
+            infos[d["name"]] = d
+    return infos
+
+
+def _axes_spread(scene_dir: Path) -> float:
+    """Max distance of the optical axes (from the written gt) to their least-squares common point."""
+    _, gt = read_strecha_ground_truth(scene_dir)
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    lines = []
+    for R_wc, C, _ in gt.values():
+        d = R_wc[:, 2] / np.linalg.norm(R_wc[:, 2])
+        P = np.eye(3) - np.outer(d, d)
+        A += P
+        b += P @ C
+        lines.append((C, P))
+    X = np.linalg.lstsq(A, b, rcond=None)[0]
+    return max(np.linalg.norm(P @ (X - C)) for C, P in lines)
+
+
+def test_reduced_families_are_read_by_the_gt_reader(reduced):
+    expected = {"orbit", "orbit-long", "facade", "facade-crop", "facade-barrel", "forward", "courtyard", "courtyard-crop"}
+    assert expected <= set(reduced)
+    for name, d in reduced.items():
+        scene = Path(d["dir"])
+        K, gt = read_strecha_ground_truth(scene)
+        images = sorted(p.name for p in (scene / "images").iterdir())
+        assert sorted(gt) == images and len(images) == d["images"] >= 3
+        for n in images:
+            im = cv2.imread(str(scene / "images" / n))
+            assert (im.shape[1], im.shape[0]) == tuple(d["size"]) == gt[n][2]
+            Kc, _, _, _ = read_strecha_camera(scene / "gt" / "cameras" / f"{n}.camera")
+            np.testing.assert_allclose(Kc, K)
+            dist_line = (scene / "gt" / "cameras" / f"{n}.camera").read_text().splitlines()[3].split()
+            assert len(dist_line) == 3 and float(dist_line[2]) == 0.0
+        dist = (scene / "gt" / "distortion.txt").read_text().split()
+        if name.endswith("-barrel"):
+            assert dist == ["RADIAL", "-0.08", "0"] and float(dist_line[0]) == -0.08
+        else:
+            assert dist == ["NONE"] and float(dist_line[0]) == 0.0
+        assert K[0, 0] == K[1, 1] and K[0, 1] == 0.0
+        assert len((scene / "gt" / "README.txt").read_text().strip().splitlines()) == 1
+    # no holes: the renderer reports the background fraction of each image
+    for fam in ("orbit", "facade", "courtyard"):
+        assert reduced[fam]["background_fraction_max"] < 1e-3
+    assert reduced["forward"]["background_fraction_max"] < 0.1  # some sky at the end of the street
+
+
+def test_crop_keeps_K_and_is_the_top_left_corner(reduced):
+    full, crop = Path(reduced["facade"]["dir"]), Path(reduced["facade-crop"]["dir"])
+    K, _ = read_strecha_ground_truth(full)
+    Kc, gtc = read_strecha_ground_truth(crop)
+    np.testing.assert_array_equal(K, Kc)
+    w, h = next(iter(gtc.values()))[2]
+    W, H = reduced["facade"]["size"]
+    assert (w, h) == (round(2 * W / 3), round(3 * H / 4))
+    a = cv2.imread(str(full / "images" / "0000.jpg")).astype(float)[:h, :w]
+    b = cv2.imread(str(crop / "images" / "0000.jpg")).astype(float)
+    assert np.abs(a - b).mean() < 3.0  # the same pixels up to JPEG re-encoding
+
+
+def test_optical_axes_orbit_common_point_others_not(reduced):
+    assert _axes_spread(Path(reduced["orbit"]["dir"])) < 1e-9
+    assert _axes_spread(Path(reduced["orbit-long"]["dir"])) < 1e-9
+    assert _axes_spread(Path(reduced["facade"]["dir"])) > 0.1
+    assert _axes_spread(Path(reduced["forward"]["dir"])) > 0.01
+    assert _axes_spread(Path(reduced["courtyard"]["dir"])) > 0.1
+
+
+def _disc_scene(X_tex=(0.37, 0.61)):
+    """A 2 x 1.5 m dark plane with one small bright disc at texture position X_tex; its 3-D centre."""
+    tw, th = 800, 600
+    tex = np.full((th, tw, 3), 30, np.uint8)
+    a, b = X_tex[0] * tw - 0.5, X_tex[1] * th - 0.5  # texel array position of the point (s, t) = X_tex
+    cv2.circle(tex, (int(round(a * 256)), int(round(b * 256))), 6 * 256, (255, 255, 255), -1, cv2.LINE_AA, 8)
+    rect = scenes.Rect([-1.0, 0.5, -0.75], [2.0, 0.0, 0.2], [0.0, 0.3, 1.5], tex)
+    return rect, rect.point(*X_tex)
+
+
+def _find_disc(img: np.ndarray, near: np.ndarray, win: int = 10) -> np.ndarray:
+    """Intensity centroid (COLMAP pixels) of the bright disc within +-win px of ``near`` (plane all around)."""
+    c0, r0 = int(near[0]), int(near[1])
+    g = img.astype(float).mean(axis=2)[r0 - win: r0 + win + 1, c0 - win: c0 + win + 1]
+    assert np.median(g) < 40  # the dark plane surrounds the window
+    g = np.clip(g - 30.0, 0, None)
+    g[g < 10] = 0
+    r, c = np.nonzero(g)
+    assert len(r) >= 4
+    wts = g[r, c]
+    return np.array([np.sum(wts * c) / wts.sum() + c0 - win + 0.5, np.sum(wts * r) / wts.sum() + r0 - win + 0.5])
+
+
+def test_rendered_disc_is_where_the_ground_truth_projects_it(tmp_path):
+    rect, X = _disc_scene()
+    K = np.array([[300.0, 0.0, 171.0], [0.0, 300.0, 113.0], [0.0, 0.0, 1.0]])
+    C = np.array([0.6, -2.6, 0.4])
+    cam = scenes.Camera(K, scenes.look_at(C, X + [1.1, 0.0, -0.7], 7.0), C, (320, 240))
+    variants = [scenes.SceneVariant("plain", "disc"), scenes.SceneVariant("barrel", "disc", dist=(-0.15, 0.02))]
+    scenes.write_scene(tmp_path, [rect], [cam], variants, supersample=2, ext=".png")
+    for name in ("plain", "barrel"):
+        Kg, gt = read_strecha_ground_truth(tmp_path / name)
+        R_wc, Cg, size = gt["0000.png"]
+        x = Kg @ (R_wc.T @ (X - Cg))
+        uv = x[:2] / x[2]
+        if name == "barrel":
+            uv_u = uv
+            uv = scenes.distort_pixels(uv, Kg, -0.15, 0.02)
+            assert np.linalg.norm(uv - uv_u) > 2.0  # the distortion moves the disc noticeably
+        img = cv2.imread(str(tmp_path / name / "images" / "0000.png"))
+        err = np.linalg.norm(_find_disc(img, uv) - uv)
+        assert err < 0.3, (name, err)
+    # the rectangle's corners project where the rendering stops showing texture
+    img = scenes.render_view([rect], cam, 2)
+    _, mask = scenes.render_view([rect], cam, 2, return_coverage=True)
+    uv_c, _ = cam.project(rect.corners)
+    for u, v in uv_c:
+        if 2 <= u < 318 and 2 <= v < 238:
+            inside = ~mask[int(v) - 2: int(v) + 3, int(u) - 2: int(u) + 3]
+            assert 0 < inside.sum() < 25  # a corner pixel neighbourhood is part plane, part background
+
+
+@pytest.mark.parametrize("k1,k2", [(-0.08, 0.0), (0.06, 0.01), (-0.15, 0.02)])
+def test_distortion_round_trip_is_exact(k1, k2):
+    K = np.array([[1380.0, 0.0, 760.0], [0.0, 1382.0, 503.0], [0.0, 0.0, 1.0]])
+    u, v = np.meshgrid(np.linspace(0, 1536, 41), np.linspace(0, 1024, 31))
+    grid = np.stack([u, v], -1)
+    back = scenes.undistort_pixels(scenes.distort_pixels(grid, K, k1, k2), K, k1, k2)
+    assert np.abs(back - grid).max() < 1e-6
+    fwd = scenes.distort_pixels(scenes.undistort_pixels(grid, K, k1, k2), K, k1, k2)
+    assert np.abs(fwd - grid).max() < 1e-6
+    # COLMAP's RADIAL convention: x_d = x_u (1 + k1 r^2 + k2 r^4) on focal-normalised coordinates
+    x = np.array([0.3, -0.2])
+    r2 = x @ x
+    np.testing.assert_allclose(scenes.distort_normalized(x, k1, k2), x * (1 + k1 * r2 + k2 * r2 * r2))
+
+
+def test_distorted_photo_copies(tmp_path):
+    src = SHARED_DATA / "herzjesu-P8"
+    if not (src / "gt" / "K.txt").is_file():
+        pytest.skip(f"no real photographs at {src}")
+    infos = scenes.make_scene("herzjesu-P8", tmp_path, reduced=True)
+    assert {d["name"] for d in infos} == {"herzjesu-P8-barrel", "herzjesu-P8-pincushion", "herzjesu-P8-barrel-strong"}
+    K0, gt0 = read_strecha_ground_truth(src)
+    for d in infos:
+        K, gt = read_strecha_ground_truth(d["dir"])
+        np.testing.assert_allclose(K[:2], (np.diag([1 / 8, 1 / 8, 1]) @ K0)[:2] + [[0, 0, 1 / 16 - 0.5], [0, 0, 1 / 16 - 0.5]])
+        assert len(gt) == 2
+        for n, (R, C, size) in gt.items():
+            assert size == (384, 256)
+            np.testing.assert_allclose(R, gt0[n][0])
+            np.testing.assert_allclose(C, gt0[n][1])
+        k1, k2 = (float(v) for v in (Path(d["dir"]) / "gt" / "distortion.txt").read_text().split()[1:])
+        assert (k1, k2) == scenes.DISTORTION_VARIANTS[d["name"][len("herzjesu-P8-"):]]
+        assert "downscaled 8x" in (Path(d["dir"]) / "gt" / "README.txt").read_text()
