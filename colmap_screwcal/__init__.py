@@ -1,7 +1,10 @@
 """colmap-screwcal: full-K self-calibration of COLMAP databases from screw-transform manifolds."""
 
+from .calibration_options import CalibrationOptions
 from .errors import ScrewcalError
-from .manifold_intersection import Calibration, Priors, ScrewcalWarning, calibrate
+from .manifold_intersection import Calibration, ScrewcalWarning, calibrate
+from .priors import FocalLength, PrincipalPoint, Prior, RotationAngles, UnitAspect, ZeroSkew
 
 __version__ = "0.1.0"
-__all__ = ["Calibration", "Priors", "ScrewcalError", "ScrewcalWarning", "calibrate", "__version__"]
+__all__ = ["Calibration", "CalibrationOptions", "FocalLength", "PrincipalPoint", "Prior", "RotationAngles",
+           "ScrewcalError", "ScrewcalWarning", "UnitAspect", "ZeroSkew", "calibrate", "__version__"]

@@ -16,13 +16,12 @@ from __future__ import annotations
 import argparse
 import json
 import time
-import warnings
 from datetime import date
 
 import numpy as np
 
 import colmap_screwcal
-from colmap_screwcal import ScrewcalWarning, calibrate
+from colmap_screwcal import calibrate
 from colmap_screwcal.research import synthetic as sy
 
 SIZE = (500, 500)
@@ -98,7 +97,6 @@ def main(argv=None):
     ap.add_argument("--json")
     ap.add_argument("--markdown")
     args = ap.parse_args(argv)
-    warnings.simplefilter("ignore", ScrewcalWarning)
     res = {"date": date.today().isoformat(), "version": colmap_screwcal.__version__,
            "exact": exactness(args.trials), "outliers": [outliers(args.trials, n) for n in (6, 7)],
            "speed": speed(args.speed_trials), "deterministic": determinism()}

@@ -5,7 +5,8 @@ import warnings
 import numpy as np
 import pytest
 
-from colmap_screwcal import Priors, ScrewcalWarning, calibrate
+from colmap_screwcal import (CalibrationOptions, PrincipalPoint, RotationAngles, ScrewcalWarning, UnitAspect,
+                             ZeroSkew, calibrate)
 from colmap_screwcal.research import synthetic as sy
 from colmap_screwcal.manifold_intersection import retract, sketch_manifolds
 from colmap_screwcal import screw_transform as st
@@ -67,7 +68,7 @@ def test_retraction_is_the_identity_on_the_manifold():
 
 def test_voting_alone_lands_near_the_truth():
     sc, Fs, _ = scene_fs(6)
-    cal = calibrate(Fs, SIZE, refine=False)
+    cal = calibrate(Fs, SIZE, options=CalibrationOptions(refine=False))
     assert sy.calibration_error(sc.K, cal.K) < 0.02
     votes = cal.diagnostics["votes"]
     assert votes[0] >= 0.8 * len(Fs)  # nearly every manifold passes through the first winning voxel
@@ -87,11 +88,11 @@ def test_noisy_fundamentals_give_a_close_K_with_its_uncertainty():
 def test_zero_skew_and_unit_aspect_priors():
     K = np.array([[900.0, 0, 260], [0, 900.0, 235], [0, 0, 1]])
     sc, Fs, _ = scene_fs(7, K=K)
-    cal = calibrate(Fs, SIZE, priors={"zero_skew": True, "unit_aspect": True})
+    cal = calibrate(Fs, SIZE, priors=[ZeroSkew(), UnitAspect()])
     assert cal.K[0, 1] == 0 and cal.K[0, 0] == pytest.approx(cal.K[1, 1], rel=1e-12)
     assert rel_err(cal.K, K) < 1e-6
     # with the priors three pairs suffice
-    cal3 = calibrate(Fs[:3], SIZE, priors=Priors(zero_skew=True, unit_aspect=True))
+    cal3 = calibrate(Fs[:3], SIZE, priors=[ZeroSkew(), UnitAspect()])
     assert rel_err(cal3.K, K) < 1e-5
 
 
@@ -99,7 +100,7 @@ def test_principal_point_prior_pulls_an_undetermined_principal_point():
     sc, Fs, _ = scene_fs(8, n_points=30, noise=2.0)
     free = calibrate(Fs, SIZE)
     pp = (sc.K[0, 2], sc.K[1, 2])
-    cal = calibrate(Fs, SIZE, priors=Priors(principal_point=pp, principal_point_sigma=1.0))
+    cal = calibrate(Fs, SIZE, priors=[PrincipalPoint(*pp, sigma_px=1.0)])
     assert np.hypot(cal.K[0, 2] - pp[0], cal.K[1, 2] - pp[1]) < 2.0
     assert np.hypot(cal.K[0, 2] - pp[0], cal.K[1, 2] - pp[1]) <= np.hypot(free.K[0, 2] - pp[0], free.K[1, 2] - pp[1]) + 1e-9
 
@@ -108,11 +109,13 @@ def test_known_rotation_angle_prior():
     sc, Fs, pairs = scene_fs(9)
     i, j = pairs[0]
     theta = st.screw_from_poses(sc.R[i], sc.t[i], sc.R[j], sc.t[j]).theta
-    cal = calibrate(Fs, SIZE, priors=Priors(rotation_angles={0: theta}))
+    cal = calibrate(Fs, SIZE, priors=[RotationAngles({0: theta})])
     assert rel_err(cal.K, sc.K) < 1e-6
     assert cal.theta[0] == pytest.approx(theta, abs=1e-9)
     with pytest.raises(ValueError, match="rotation-angle prior"):
-        calibrate(Fs, SIZE, priors=Priors(rotation_angles={99: 0.3}))
+        calibrate(Fs, SIZE, priors=[RotationAngles({99: 0.3})])
+    with pytest.raises(ValueError, match="rotation-angle prior"):
+        RotationAngles({0: 4.0})
 
 
 def test_outliers_are_rejected_and_do_not_move_K():
@@ -145,9 +148,10 @@ def turntable_fs(K):
 
 def test_pure_turntable_motion_is_flagged_not_answered():
     K = np.array([[700.0, 0, 240], [0, 720, 260], [0, 0, 1]])
-    with pytest.warns(ScrewcalWarning, match="degenerate"):
-        cal = calibrate(turntable_fs(K), SIZE)
+    cal = calibrate(turntable_fs(K), SIZE)
+    assert any("degenerate" in w for w in cal.warnings)
     assert cal.confidence == 0.0
+    assert cal.degenerate and cal.degeneracy == "no manifold reached the search volume"
 
 
 def test_axes_through_one_point_never_give_a_confident_wrong_K():
@@ -155,18 +159,17 @@ def test_axes_through_one_point_never_give_a_confident_wrong_K():
     estimate may be poor, but then its confidence must say so."""
     for seed in range(4):
         sc, Fs, _ = scene_fs(20 + seed, n_points=60, noise=1.0, target_radius=0.0)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ScrewcalWarning)
-            cal = calibrate(Fs, SIZE)
+        cal = calibrate(Fs, SIZE)
         if cal.confidence > 0.5:
             assert abs(cal.K[0, 0] / sc.K[0, 0] - 1) < 0.05
 
 
 def test_two_pairs_without_priors_warn_and_have_no_confidence():
     sc, Fs, _ = scene_fs(12)
-    with pytest.warns(ScrewcalWarning, match="usable pairs"):
-        cal = calibrate(Fs[:2], SIZE)
+    cal = calibrate(Fs[:2], SIZE)
+    assert any("usable pairs" in w for w in cal.warnings)
     assert cal.confidence == 0.0
+    assert cal.degenerate and cal.degeneracy == "fewer than 3 usable pairs"
 
 
 def test_deterministic_for_a_seed():
@@ -212,7 +215,7 @@ def test_bad_inputs_raise_value_errors_naming_the_problem(Fs, size, words):
 
 def test_many_pairs_vote_with_a_subset_spread_over_all_images():
     sc, Fs, pairs = scene_fs(16, n_cameras=12, n_points=40, noise=0.5)
-    cal = calibrate(Fs, SIZE, pairs=pairs, max_voting_pairs=10)
+    cal = calibrate(Fs, SIZE, pairs=pairs, options=CalibrationOptions(max_voting_pairs=10))
     voters = np.asarray(pairs)[cal.diagnostics["voting_pairs"]]
     assert len(voters) == 10 and len(np.unique(voters)) >= 10
     assert sy.calibration_error(sc.K, cal.K) < 0.02
@@ -224,5 +227,43 @@ def test_bad_weights_pairs_and_priors():
         calibrate(Fs, SIZE, pairs=[(0, 1)])
     with pytest.raises(ValueError, match="weights"):
         calibrate(Fs, SIZE, weights=[1.0])
-    with pytest.raises(ValueError, match="unknown prior"):
+    with pytest.raises(ValueError, match="priors must be a sequence of prior objects"):
         calibrate(Fs, SIZE, priors={"focal": 3})
+    with pytest.raises(ValueError, match="unknown prior"):
+        calibrate(Fs, SIZE, priors=["zero_skew"])
+    with pytest.raises(ValueError, match="options must be a CalibrationOptions"):
+        calibrate(Fs, SIZE, options={"bins": 5})
+    with pytest.raises(ValueError, match="start_K"):
+        calibrate(Fs, SIZE, start_K=np.eye(2))
+
+
+def test_calibrate_warns_nothing_and_prints_nothing(capsys):
+    """Side effects: the messages are returned in Calibration.warnings only; emit_warnings() emits them."""
+    K = np.array([[700.0, 0, 240], [0, 720, 260], [0, 0, 1]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        cal = calibrate(turntable_fs(K), SIZE)
+    assert cal.warnings
+    assert capsys.readouterr() == ("", "")
+    with pytest.warns(ScrewcalWarning, match="degenerate"):
+        cal.emit_warnings()
+
+
+def test_assessment_fields():
+    sc, Fs, _ = scene_fs(0)
+    cal = calibrate(Fs, SIZE)
+    assert not cal.degenerate and cal.degeneracy is None
+    assert cal.f_rel_std == pytest.approx(cal.K_std[0, 0] / cal.K[0, 0])
+    s = cal.summary()
+    assert {"degenerate", "degeneracy", "f_rel_std", "confidence"} <= set(s)
+    for key in ("levels", "votes", "region_half_width", "voting_pairs", "samples_per_level", "K_voting",
+                "hyperplane_manifolds", "flatness", "time_s", "normaliser"):
+        assert key in cal.diagnostics
+
+
+def test_start_K_skips_the_voting():
+    sc, Fs, _ = scene_fs(3)
+    K0 = sc.K * np.array([[1.05, 1, 1], [1, 0.97, 1], [1, 1, 1]])
+    cal = calibrate(Fs, SIZE, start_K=K0)
+    assert cal.diagnostics["votes"] == [] and not cal.degenerate
+    assert rel_err(cal.K, sc.K) < 1e-6

@@ -14,7 +14,7 @@ import numpy as np
 import scipy.optimize
 
 from ..errors import ScrewcalError
-from ..manifold_intersection import mc_residuals
+from ..kspace import mc_residuals
 from ..image_coords import check_image_size as _check_image_size, normalising_transform  # noqa: F401
 
 __all__ = [
