@@ -9,7 +9,11 @@ import numpy as np
 
 from .errors import ScrewcalError
 
-__all__ = ["plot_calibration"]
+__all__ = ["MAX_FIGURE_PAIRS", "figure_pair_sample", "plot_calibration"]
+
+#: Default number of pairs whose manifolds the figure draws: the cost is ~10 ms a pair, so drawing every
+#: pair of a large database (thousands) took longer than the calibration itself.
+MAX_FIGURE_PAIRS = 24
 
 
 def _ellipse(ax, mean, cov, nsig, **kw):
@@ -25,11 +29,44 @@ def _ellipse(ax, mean, cov, nsig, **kw):
                          fill=False, **kw))
 
 
+def figure_pair_sample(cal, num_pairs: int, max_pairs: int | None = MAX_FIGURE_PAIRS, *, seed: int = 0) -> np.ndarray:
+    """Indices (ascending) of at most ``max_pairs`` of the ``num_pairs`` pairs to draw (None or 0: all).
+
+    The calibration's voting pairs (``cal.diagnostics["voting_pairs"]``) first, then up to a quarter of the
+    sample from the rejected pairs (so that outliers stay visible), then a seeded random draw of the rest.
+    Deterministic for a given calibration and seed.
+    """
+    if not max_pairs or num_pairs <= max_pairs:
+        return np.arange(num_pairs)
+    diag = cal.diagnostics if isinstance(getattr(cal, "diagnostics", None), dict) else {}
+    chosen: list[int] = []
+    seen: set[int] = set()
+
+    def add(indices, limit):
+        for i in indices:
+            i = int(i)
+            if len(chosen) >= limit:
+                return
+            if 0 <= i < num_pairs and i not in seen:
+                seen.add(i)
+                chosen.append(i)
+
+    add(diag.get("voting_pairs", []), max_pairs)
+    rejected = np.asarray(getattr(cal, "pairs_rejected", []), dtype=int).ravel()
+    add(rejected[: max(1, max_pairs // 4)], max_pairs)
+    add(np.random.default_rng(seed).permutation(num_pairs), max_pairs)
+    return np.sort(np.asarray(chosen, dtype=int))
+
+
 def plot_calibration(cal, fundamentals, image_size, path: str | os.PathLike, *, relative_half_width: float = 0.08,
-                     n: int = 400, title: str | None = None) -> Path:
+                     n: int = 400, title: str | None = None, max_pairs: int | None = MAX_FIGURE_PAIRS,
+                     seed: int = 0) -> Path:
     """Write a 3-panel PNG: manifold samples (sketch_manifolds) near cal.K projected on (fx, fy) and on (cx, cy),
     one colour per pair (rejected pairs grey), the estimate with its 1σ/3σ ellipses from ``cal.covariance``,
-    and the winning voxel's votes per zoom level.  Returns the path."""
+    and the winning voxel's votes per zoom level.  Returns the path.
+
+    The cost is bounded: the manifolds of at most ``max_pairs`` pairs are drawn (:func:`figure_pair_sample`:
+    the voting pairs first; None or 0: all), ``n`` samples each; the title says how many of how many."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -38,13 +75,16 @@ def plot_calibration(cal, fundamentals, image_size, path: str | os.PathLike, *, 
     from .manifold_intersection import sketch_manifolds
 
     path = Path(path)
-    Fs = np.asarray(fundamentals, float)
+    Fs_all = np.asarray(fundamentals, float)
     K = np.asarray(cal.K, float)
+    shown = figure_pair_sample(cal, len(Fs_all), max_pairs, seed=seed)
+    Fs = Fs_all[shown]
     try:
-        S = sketch_manifolds(Fs, image_size, K, relative_half_width=relative_half_width, n=n)
+        S = sketch_manifolds(Fs, image_size, K, relative_half_width=relative_half_width, n=n, seed=seed)
     except ScrewcalError:
         S = np.full((len(Fs), 0, 5), np.nan)
-    rejected = set(int(i) for i in np.asarray(cal.pairs_rejected).ravel())
+    rejected_all = set(int(i) for i in np.asarray(cal.pairs_rejected).ravel())
+    rejected = {k for k, i in enumerate(shown) if int(i) in rejected_all}  # positions in the sample
     cov = np.asarray(cal.covariance, float)
     cmap = plt.get_cmap("tab20")
 
@@ -69,7 +109,9 @@ def plot_calibration(cal, fundamentals, image_size, path: str | os.PathLike, *, 
         ax.set_ylabel(yl)
         ax.legend(loc="upper right", fontsize=8)
         ax.grid(alpha=0.3)
-    axes[0].set_title(f"manifold samples near K ({S.shape[0] - len(rejected)} pairs used, {len(rejected)} rejected)")
+    drawn = "" if len(shown) == len(Fs_all) else f"; {len(shown)} of {len(Fs_all)} drawn"
+    axes[0].set_title(f"manifold samples near K ({len(Fs_all) - len(rejected_all)} pairs used, "
+                      f"{len(rejected_all)} rejected{drawn})")
     axes[1].set_title(f"principal point (image {image_size[0]}×{image_size[1]})")
     votes = list(cal.diagnostics.get("votes", [])) if isinstance(cal.diagnostics, dict) else []
     ax = axes[2]

@@ -11,12 +11,14 @@ The algorithm (:func:`select_pairs`), greedy and deterministic:
 1. Candidates are ranked by inlier count, descending (ties: the order given).
 2. Each step adds the not-yet-selected candidate with the lexicographically largest key
 
-   ``(coverage, connection, -load, inliers)``
+   ``(coverage, connection, quality quartile, -load, inliers)``
 
    * coverage: how many of its two images are still in fewer than ``min_pairs_per_image`` selected
      pairs (2, 1 or 0) — every image first gets k pairs, and a pair of two uncovered images covers two;
    * connection: 1 when it joins two different connected components of the selected view graph (component
      labels) — the selection grows towards one connected view graph, a spanning forest of strong pairs;
+   * quality quartile: which quarter of the candidates' inlier counts it falls in (0–3, by value) — a
+     strong pair beats a weak one whatever the load, so the spreading below happens among the strong pairs;
    * load: the number of selected pairs its two images already take part in — once every image is
      covered and the graph connected, the remaining budget goes to the least-used images, so the pairs
      spread evenly over the view graph instead of piling onto a few strongly matched images;
@@ -92,6 +94,8 @@ def select_pairs(
     rank = np.empty(m, np.int64)
     rank[order] = np.arange(m)
 
+    qbin = np.searchsorted(np.quantile(q, [0.25, 0.5, 0.75]), q, side="right").astype(np.int64)  # 0..3
+
     degree = np.zeros(n, np.int64)
     component = np.arange(n)  # component label of each image (relabelled on union)
     chosen = np.zeros(m, bool)
@@ -114,7 +118,7 @@ def select_pairs(
         coverage = (d0 < k).astype(np.int64) + (d1 < k)
         connect = (component[idx[:, 0]] != component[idx[:, 1]]).astype(np.int64)
         load = np.minimum(d0 + d1, max_load)
-        key = ((coverage * 2 + connect) * (max_load + 1) + (max_load - load)) * m + rank
+        key = ((((coverage * 2 + connect) * 4 + qbin) * (max_load + 1)) + (max_load - load)) * m + rank
         key[chosen] = -1
         j = int(np.argmax(key))
         if key[j] < 0:
