@@ -188,7 +188,10 @@ def _is_array_like(x) -> bool:
 
 
 def _fail(name: str, what: str, value) -> None:
-    raise ScrewcalError(f"CalibrationOptions.{name} must be {what}, got {value!r}")
+    shown = " ".join(repr(value).split())  # one line, also for arrays
+    if len(shown) > 80:
+        shown = shown[:77] + "..."
+    raise ScrewcalError(f"CalibrationOptions.{name} must be {what}, got {shown}")
 
 
 def _check_int(opts: CalibrationOptions, name: str, low: int) -> None:
@@ -208,5 +211,5 @@ def _check_float(opts: CalibrationOptions, name: str, low: float | None = None, 
     if not ok:
         lo = "" if low is None else f"{'>' if low_open else '>='} {low:g}"
         hi = "" if high is None else f"{'<' if high_open else '<='} {high:g}"
-        _fail(name, "a finite number" + (f" {lo}" if lo else "") + (" and" if lo and hi else "") + (f" {hi}" if hi else ""),
+        _fail(name, " ".join(["a finite number", lo, "and" if lo and hi else "", hi]).replace("  ", " ").strip(),
               value)

@@ -196,7 +196,8 @@ class RotationAngles(Prior):
 
     def __post_init__(self):
         if not isinstance(self.angles, Mapping):
-            raise ScrewcalError(f"RotationAngles takes a {{pair index: angle}} mapping, got {type(self.angles).__name__}")
+            raise ScrewcalError("RotationAngles takes a {pair index: angle} mapping, "
+                                f"got {type(self.angles).__name__}")
         clean = {}
         for k, th in self.angles.items():
             try:

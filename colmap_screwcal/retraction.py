@@ -41,7 +41,8 @@ def retract(parts: st.FundamentalParts, K: np.ndarray, theta_known=None, conic=N
 
     Kᵀ F K → nearest essential matrix (SVD) → relative pose X2 = R X1 + t (of the twisted pair, the smaller
     rotation) → screw: axis a and θ of Q = Rᵀ, h3 = K a (the vanishing point of the axis in image 1),
-    γ = rise / radius → h3 moved radially onto F's conic → §3.1 steps 1–4.  P(K) = K for every K on the manifold.
+    γ = rise / radius → h3 moved radially onto F's conic → §3.1 steps 1–4.  P(K) = K for every K on the
+    manifold.
 
     Args:
         parts: decomposed F's (normalised coordinates), batch shape broadcastable against K's.

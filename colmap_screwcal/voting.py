@@ -148,15 +148,24 @@ def _vote(vp: np.ndarray, ok: np.ndarray, lo: np.ndarray, hi: np.ndarray, free: 
     return in_win, int(counts[best]), inside
 
 
-def _sketch(vparts, vconic, vtheta, centre, half, prev, n, space: SearchSpace, options: CalibrationOptions, rng):
+@dataclass(frozen=True)
+class _Voters:
+    """The voting pairs, batch shape (mv, 1) against (mv, n) draws."""
+
+    parts: st.FundamentalParts
+    conic: tuple  # conic_frame(parts)
+    theta: np.ndarray  # (mv, 1) known rotation angles, NaN where unknown
+
+
+def _sketch(voters: _Voters, centre, half, prev, n, space: SearchSpace, options: CalibrationOptions, rng):
     """Sketch the voting manifolds in the volume centre ± half (§4 step 1, by retraction).
 
     Returns (vp (mv, n, 5) retracted samples in v, ok (mv, n) bool: valid, finite and on the fixed coordinates).
     """
     free, fixed = space.free, space.fixed_value
-    v_s = _draw_samples(rng, centre, half, prev, vparts.F.shape[0], n, options)
+    v_s = _draw_samples(rng, centre, half, prev, voters.parts.F.shape[0], n, options)
     v_s[..., ~free] = fixed[~free]
-    Kp, ok, _, _, _ = retract(vparts, K_of_v(v_s), theta_known=vtheta, conic=vconic,
+    Kp, ok, _, _, _ = retract(voters.parts, K_of_v(v_s), theta_known=voters.theta, conic=voters.conic,
                               min_theta=options.min_rotation_angle)
     vp = v_of_K(Kp)
     tol = np.where(free, np.inf, np.maximum(half[free].mean() / options.bins, options.fixed_tolerance_floor))
@@ -187,8 +196,7 @@ def vote_and_zoom(parts: st.FundamentalParts, space: SearchSpace, vote_idx: np.n
     """
     mv = len(vote_idx)
     vparts = select_parts(parts, vote_idx, add_axis=True)
-    vtheta = space.theta_known[vote_idx][:, None]
-    vconic = conic_frame(vparts)
+    voters = _Voters(parts=vparts, conic=conic_frame(vparts), theta=space.theta_known[vote_idx][:, None])
     voting = Voting(vote_idx=vote_idx, n_samples=samples_per_level(options, mv))
     free, fixed = space.free, space.fixed_value
     lo, hi = space.lower, space.upper
@@ -196,7 +204,7 @@ def vote_and_zoom(parts: st.FundamentalParts, space: SearchSpace, vote_idx: np.n
     prev = None
     for level in range(max_levels):
         n = voting.n_samples * (options.first_level_oversampling if level == 0 else 1)
-        vp, ok = _sketch(vparts, vconic, vtheta, centre, half, prev, n, space, options, rng)
+        vp, ok = _sketch(voters, centre, half, prev, n, space, options, rng)
         in_win, count, inside = _vote(vp, ok, centre - half, centre + half, free, options.bins)
         voting.levels.append({"level": level, "half_width": half.tolist(), "winner_votes": count, "manifolds": mv})
         voting.centres.append(centre.copy())
