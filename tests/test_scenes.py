@@ -135,7 +135,6 @@ def test_rendered_disc_is_where_the_ground_truth_projects_it(tmp_path):
         err = np.linalg.norm(_find_disc(img, uv) - uv)
         assert err < 0.3, (name, err)
     # the rectangle's corners project where the rendering stops showing texture
-    img = scenes.render_view([rect], cam, 2)
     _, mask = scenes.render_view([rect], cam, 2, return_coverage=True)
     uv_c, _ = cam.project(rect.corners)
     for u, v in uv_c:
