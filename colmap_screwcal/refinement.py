@@ -35,7 +35,7 @@ class Objective:
 
     def __init__(self, F: np.ndarray, sqrt_w: np.ndarray, space: SearchSpace, options: CalibrationOptions):
         self.F, self.sqrt_w, self.space, self.options = F, sqrt_w, space, options
-        self.unit = options.min_residual_scale  # the data residuals' robust scale, set once it is known
+        self.unit = 1.0  # the data residuals' robust scale: robust_refinement sets it before any prior row is used
 
     def data(self, x: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """Weighted residuals (k,) of the pairs idx (k,)."""
