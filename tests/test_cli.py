@@ -10,7 +10,7 @@ import numpy as np
 import pycolmap
 import pytest
 
-from colmap_screwcal import colmap_io
+from colmap_screwcal import colmap_io, database_write
 from colmap_screwcal.cli import main
 from colmap_screwcal.colmap_io import database_fingerprint
 
@@ -136,10 +136,10 @@ def test_ctrl_c_while_writing_leaves_database_intact(synthetic_database, tmp_pat
     db = synthetic_database.database_path
     before = database_fingerprint(db)
 
-    def interrupted_replace(src, dst):
+    def interrupted_update(conn, rows):  # inside the write-back transaction
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(colmap_io.os, "replace", interrupted_replace)
+    monkeypatch.setattr(database_write, "_update_rows", interrupted_update)
     code = main(["--database", str(db), "--output", str(tmp_path / "out"), "-q"])
     monkeypatch.undo()
     assert code == 130

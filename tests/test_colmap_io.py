@@ -1,10 +1,6 @@
-"""colmap_io (reading F/E from a COLMAP database, writing PINHOLE intrinsics) and features.build_database."""
+"""colmap_io (reading F/E from a COLMAP database) and features.build_database; writing: test_database_write.py."""
 
 from __future__ import annotations
-
-import os
-import shutil
-import warnings
 
 import pycolmap
 
@@ -16,12 +12,10 @@ import pytest  # noqa: E402
 
 from colmap_screwcal import colmap_io  # noqa: E402
 from colmap_screwcal.colmap_io import (  # noqa: E402
-    BACKUP_SUFFIX,
     check_camera_model,
     database_fingerprint,
     read_database,
 )
-from colmap_screwcal.database_write import write_intrinsics  # noqa: E402
 from colmap_screwcal.errors import ScrewcalError  # noqa: E402
 from colmap_screwcal.features import build_database  # noqa: E402
 
@@ -214,10 +208,6 @@ def test_missing_database(tmp_path):
         read_database(path)
     _assert_one_line_error(excinfo, "database not found", str(path))
     assert not path.exists()  # pycolmap would create it: we must not
-    with pytest.raises(ScrewcalError) as excinfo:
-        write_intrinsics(path, {1: np.eye(3)})
-    _assert_one_line_error(excinfo, "database not found")
-    assert not path.exists()
 
 
 @pytest.mark.parametrize("content", [b"random", b"text", b"header"])
@@ -235,9 +225,6 @@ def test_corrupt_database(tmp_path, content):
     with pytest.raises(ScrewcalError) as excinfo:
         read_database(path)
     _assert_one_line_error(excinfo, "not a readable COLMAP database", str(path))
-    with pytest.raises(ScrewcalError) as excinfo:
-        write_intrinsics(path, {1: np.diag([500.0, 500.0, 1.0])})
-    _assert_one_line_error(excinfo)
     assert database_fingerprint(path) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["corrupt.db"]
 
@@ -315,185 +302,6 @@ def test_distortion_message_names_value():
     _assert_one_line_error(excinfo, "camera 4 (OPENCV)", "limit 1%")
     value = 100 * colmap_io.max_corner_distortion(cam)
     assert f"{value:.3g}%" in str(excinfo.value)
-
-
-def test_unwritable_directory(synthetic_database, monkeypatch):
-    path = synthetic_database.database_path
-    before = database_fingerprint(path)
-    listing = sorted(p.name for p in path.parent.iterdir())
-    real_access = os.access
-    monkeypatch.setattr(
-        colmap_io.os, "access", lambda p, mode, **kw: False if str(p) == str(path.parent) else real_access(p, mode, **kw)
-    )
-    with pytest.raises(ScrewcalError) as excinfo:
-        write_intrinsics(path, {1: synthetic_database.K[1]})
-    _assert_one_line_error(excinfo, "cannot write to directory")
-    assert database_fingerprint(path) == before
-    assert sorted(p.name for p in path.parent.iterdir()) == listing
-
-
-def test_unwritable_directory_real_permissions(synthetic_database):
-    if os.geteuid() == 0:
-        pytest.skip("running as root: directory permissions are not enforced")
-    path = synthetic_database.database_path
-    before = database_fingerprint(path)
-    os.chmod(path.parent, 0o555)
-    try:
-        with pytest.raises(ScrewcalError) as excinfo:
-            write_intrinsics(path, {1: synthetic_database.K[1]})
-    finally:
-        os.chmod(path.parent, 0o755)
-    _assert_one_line_error(excinfo, "cannot write to directory")
-    assert database_fingerprint(path) == before
-
-
-@pytest.mark.parametrize(
-    "K,fragment",
-    [
-        (np.array([[800.0, 0, 320], [5.0, 800, 240], [0, 0, 1]]), "upper triangular"),
-        (np.array([[-800.0, 0, 320], [0, 800, 240], [0, 0, 1]]), "non-positive"),
-        (np.full((3, 3), np.nan), "finite"),
-        (np.eye(2), "3x3"),
-    ],
-)
-def test_write_rejects_bad_K(synthetic_database, K, fragment):
-    path = synthetic_database.database_path
-    before = database_fingerprint(path)
-    with pytest.raises(ScrewcalError) as excinfo:
-        write_intrinsics(path, {1: K})
-    _assert_one_line_error(excinfo, "camera 1", fragment)
-    assert database_fingerprint(path) == before
-    assert not os.path.exists(str(path) + BACKUP_SUFFIX)
-
-
-def test_write_rejects_unknown_camera(synthetic_database):
-    path = synthetic_database.database_path
-    before = database_fingerprint(path)
-    listing = sorted(p.name for p in path.parent.iterdir())
-    with pytest.raises(ScrewcalError) as excinfo:
-        write_intrinsics(path, {1: synthetic_database.K[1], 42: synthetic_database.K[1]})
-    _assert_one_line_error(excinfo, "no camera with id 42")
-    assert database_fingerprint(path) == before
-    assert sorted(p.name for p in path.parent.iterdir()) == listing
-
-
-# ------------------------------------------------------------------------------------------ writing
-
-
-def _cameras(path):
-    with pycolmap.Database.open(str(path)) as db:
-        return {c.camera_id: (c.model_name, list(c.params), c.has_prior_focal_length) for c in db.read_all_cameras()}
-
-
-def test_write_intrinsics_round_trip(synthetic_database_multi):
-    s = synthetic_database_multi
-    path = s.database_path
-    original = database_fingerprint(path)
-    pairs_before = read_database(path).pairs
-    backup = write_intrinsics(path, {1: s.K[1]})
-    assert backup == path.with_name(path.name + BACKUP_SUFFIX) and backup.is_file()
-    assert database_fingerprint(backup) == original
-    assert sorted(p.name for p in path.parent.iterdir()) == sorted([path.name, backup.name])
-
-    result = read_database(path)
-    assert result.cameras[1].model_name == "PINHOLE"
-    np.testing.assert_allclose(result.cameras[1].K, s.K[1])
-    assert result.cameras[2].model_name == "SIMPLE_RADIAL"  # untouched
-    cams = _cameras(path)
-    assert cams[1][2] is True
-    # the rest of the database is unchanged
-    for cid in (1, 2):
-        assert [(p.image_id1, p.image_id2) for p in result.pairs[cid]] == [
-            (p.image_id1, p.image_id2) for p in pairs_before[cid]
-        ]
-        for a, b in zip(result.pairs[cid], pairs_before[cid]):
-            np.testing.assert_array_equal(a.F, b.F)
-
-    # idempotent: same K again leaves the file byte-identical and the backup untouched
-    after_first = database_fingerprint(path)
-    assert write_intrinsics(path, {1: s.K[1]}) == backup
-    assert database_fingerprint(path) == after_first
-    assert database_fingerprint(backup) == original
-
-    # a second calibration keeps the true original in the backup
-    write_intrinsics(path, {1: s.K[1] * [[1.01], [1.0], [1.0]], 2: s.K[2]})
-    assert database_fingerprint(backup) == original
-    cams = _cameras(path)
-    assert cams[1][0] == cams[2][0] == "PINHOLE" and cams[1][2] and cams[2][2]
-    np.testing.assert_allclose(cams[2][1], [s.K[2][0, 0], s.K[2][1, 1], s.K[2][0, 2], s.K[2][1, 2]])
-
-    # the backup is a working database
-    shutil.copyfile(backup, path.parent / "restored.db")
-    assert read_database(path.parent / "restored.db").cameras[1].model_name == "SIMPLE_RADIAL"
-
-
-def test_write_without_backup(synthetic_database):
-    path = synthetic_database.database_path
-    assert write_intrinsics(path, {1: synthetic_database.K[1]}, backup=False) is None
-    assert not os.path.exists(str(path) + BACKUP_SUFFIX)
-    assert _cameras(path)[1][0] == "PINHOLE"
-
-
-def test_write_through_symlink_keeps_link(synthetic_database, tmp_path):
-    link = tmp_path / "link.db"
-    link.symlink_to(synthetic_database.database_path)
-    original = database_fingerprint(synthetic_database.database_path)
-    backup = write_intrinsics(link, {1: synthetic_database.K[1]})
-    assert link.is_symlink()
-    assert _cameras(synthetic_database.database_path)[1][0] == "PINHOLE"
-    assert backup == tmp_path / ("link.db" + BACKUP_SUFFIX) and database_fingerprint(backup) == original
-
-
-def test_skew_warning(synthetic_database):
-    K = synthetic_database.K[1].copy()
-    K[0, 1] = 5.0
-    with pytest.warns(UserWarning, match="skew"):
-        write_intrinsics(synthetic_database.database_path, {1: K})
-    model, params, prior = _cameras(synthetic_database.database_path)[1]
-    assert model == "PINHOLE" and prior
-    np.testing.assert_allclose(params, [K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
-    K[0, 1] = 1e-4 * K[0, 0]
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        write_intrinsics(synthetic_database.database_path, {1: K})
-
-
-@pytest.mark.parametrize("where", ["replace", "transaction"])
-def test_interrupted_write_leaves_original_intact(synthetic_database, monkeypatch, where):
-    path = synthetic_database.database_path
-    before = database_fingerprint(path)
-    if where == "replace":
-        real_replace = os.replace
-
-        def boom(src, dst, *a, **k):
-            if os.path.realpath(dst) == os.path.realpath(path):
-                raise KeyboardInterrupt
-            return real_replace(src, dst, *a, **k)
-
-        monkeypatch.setattr(colmap_io.os, "replace", boom)
-    else:
-
-        class Boom:
-            def __init__(self, db):
-                pass
-
-            def __enter__(self):
-                return self
-
-            def __exit__(self, *exc):
-                raise KeyboardInterrupt
-
-        monkeypatch.setattr(colmap_io.pycolmap, "DatabaseTransaction", Boom)
-    with pytest.raises(KeyboardInterrupt):
-        write_intrinsics(path, {1: synthetic_database.K[1]})
-    monkeypatch.undo()
-    assert database_fingerprint(path) == before
-    leftovers = sorted(p.name for p in path.parent.iterdir())
-    assert set(leftovers) <= {path.name, path.name + BACKUP_SUFFIX}, leftovers
-    # and a later run succeeds
-    write_intrinsics(path, {1: synthetic_database.K[1]})
-    assert database_fingerprint(str(path) + BACKUP_SUFFIX) == before
-    assert _cameras(path)[1][0] == "PINHOLE"
 
 
 # ------------------------------------------------------------------------------------------ features
