@@ -612,19 +612,19 @@ def main(argv=None) -> int:
         report["rows"] = [r for r in report["rows"] if r.get("ok") or r["scene"] not in names
                           or r["method"] not in methods]
     done = {row_key(r) for r in report["rows"]}
-    todo = [(m, s, seed) for m in methods for s in scenes for seed in args.seeds if (s.name, m, seed) not in done]
+    todo = [(m, s.name, seed) for m in methods for s in scenes for seed in args.seeds if (s.name, m, seed) not in done]
     print(f"{len(scenes)} scenes: {', '.join(s.name for s in scenes)}")
     print(f"methods: {', '.join(methods)}; seeds {args.seeds}; {len(todo)} runs to do")
     if args.dry_run:
         for m, s, seed in todo:
-            print(f"  {s.name} {m} seed {seed}")
+            print(f"  {s} {m} seed {seed}")
         return 0
 
     dbs = {}
     for s in scenes:
         report["scenes"][s.name] = s.to_json()
         db = args.cache / "db" / s.name / f"sift{args.max_image_size}" / "database.db"
-        if not any(t[1].name == s.name for t in todo):
+        if not any(t[1] == s.name for t in todo):
             dbs[s.name] = db
             continue
         try:

@@ -233,6 +233,25 @@ def test_read_scene_distortion_file(tmp_path):
     assert any("distortion.txt" in n for n in sc.notes)
 
 
+def test_read_scene_distortion_file_with_model_name(tmp_path):
+    sc = bm.read_scene(_write_scene(tmp_path / "s", "800 0 320\n0 810 240\n0 0 1\n",
+                                    distortion_txt="RADIAL -0.15 0.02\n"))
+    assert sc.distortion == [-0.15, 0.02]
+    sc = bm.read_scene(_write_scene(tmp_path / "t", "800 0 320\n0 810 240\n0 0 1\n", distortion_txt="NONE\n"))
+    assert sc.distortion is None
+    sc = bm.read_scene(_write_scene(tmp_path / "u", "800 0 320\n0 810 240\n0 0 1\nRADIAL 0.06 0.01\n"))
+    assert sc.distortion == [0.06, 0.01]
+
+
+def test_parse_distortion():
+    assert bm.parse_distortion("") == (None, None)
+    assert bm.parse_distortion("NONE") == ("NONE", None)
+    assert bm.parse_distortion("RADIAL -0.08 0") == ("RADIAL", [-0.08, 0.0])
+    assert bm.parse_distortion("0 0 0") == (None, None)
+    with pytest.raises(bm.BenchError):
+        bm.parse_distortion("-0.1 RADIAL")
+
+
 def test_read_scene_distortion_from_camera_files(tmp_path):
     sc = bm.read_scene(_write_scene(tmp_path / "s", "800 0 320\n0 810 240\n0 0 1\n", cam_dist="-0.1 0.01 0"))
     assert sc.distortion[:2] == [-0.1, 0.01]

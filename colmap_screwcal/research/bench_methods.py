@@ -56,18 +56,49 @@ def _K3(rows: Sequence[Sequence[float]], what: str) -> np.ndarray:
     return K / K[2, 2]
 
 
+def parse_distortion(text: str) -> Tuple[Optional[str], Optional[List[float]]]:
+    """Distortion text: "k1 k2 ...", "RADIAL k1 k2", "NONE" or empty -> (model name or None, coefficients or
+    None). Coefficients that are all zero count as none."""
+    model, vals = None, []
+    for tok in text.split():
+        try:
+            vals.append(float(tok))
+        except ValueError:
+            if vals:
+                raise BenchError(f"distortion {text!r}: a name after the coefficients") from None
+            model = tok.upper()
+    if model == "NONE" or not vals or not any(abs(v) > 0 for v in vals):
+        return model, None
+    return model, vals
+
+
 def read_K_file(path: Path) -> Tuple[np.ndarray, Optional[List[float]]]:
-    """gt/K.txt -> (K, distortion or None). The values are read as one stream: 9 numbers of K, then
-    any further numbers are distortion coefficients (an extra line), unless they repeat K (Strecha's
-    files hold K twice on some lines)."""
-    vals = [v for row in _numbers(path) for v in row]
+    """gt/K.txt -> (K, distortion or None). The first 9 numbers are K; what follows is a distortion line
+    ("k1 k2", "RADIAL k1 k2" or "NONE"), unless it repeats K (Strecha's files hold K twice)."""
+    text = path.read_text()
+    vals: List[float] = []
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    rest_tokens: List[str] = []
+    for ln in lines:
+        for tok in ln.split():
+            if len(vals) < 9 and not rest_tokens:
+                try:
+                    vals.append(float(tok))
+                    continue
+                except ValueError:
+                    raise BenchError(f"{path}: non-numeric value {tok!r} in K") from None
+            rest_tokens.append(tok)
     if len(vals) < 9:
         raise BenchError(f"{path}: fewer than 9 numbers")
     K = _K3(np.reshape(vals[:9], (3, 3)), str(path))
-    rest = vals[9:]
-    if len(rest) >= 9 and np.allclose(np.reshape(rest[:9], (3, 3)) / rest[8], K):
-        rest = rest[9:]
-    dist = [float(v) for v in rest] if rest else None
+    try:
+        rest = [float(t) for t in rest_tokens]
+    except ValueError:
+        rest = None
+    if rest is not None and len(rest) >= 9 and abs(rest[8]) > 1e-12 and np.allclose(
+            np.reshape(rest[:9], (3, 3)) / rest[8], K):
+        rest_tokens = rest_tokens[9:]
+    _, dist = parse_distortion(" ".join(rest_tokens))
     return K, dist
 
 
@@ -127,7 +158,7 @@ def read_scene(scene_dir: Path, name: Optional[str] = None) -> Scene:
     if dist is not None:
         notes.append("distortion from gt/K.txt")
     if dist is None and (gt_dir / "distortion.txt").is_file():
-        dist = [v for row in _numbers(gt_dir / "distortion.txt") for v in row] or None
+        _, dist = parse_distortion((gt_dir / "distortion.txt").read_text())
         if dist is not None:
             notes.append("distortion from gt/distortion.txt")
     cams = sorted((gt_dir / "cameras").glob("*.camera")) if (gt_dir / "cameras").is_dir() else []
@@ -400,10 +431,16 @@ def method_viewgraph_global(db, image_dir, run_dir, seed, *, num_threads=2, **_)
                  "times": {"prepare_s": t1 - t0, "mapping_s": t2 - t1, "pipeline_s": t2 - t0}}
 
 
-def method_oracle(db, image_dir, run_dir, seed, *, num_threads=2, K_gt=None, **_):
+def method_oracle(db, image_dir, run_dir, seed, *, num_threads=2, K_gt=None, distortion=None, **_):
+    """Ground-truth camera held fixed: PINHOLE with K_gt, or OPENCV (fx, fy, cx, cy, k1, k2, p1 = p2 = 0) with
+    the ground-truth radial distortion when the scene states one (same polynomial as COLMAP's RADIAL)."""
     K = np.asarray(K_gt, float)
     t0 = time.perf_counter()
-    _set_cameras(db, "PINHOLE", lambda c: [K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+    if distortion:
+        k = list(distortion) + [0.0, 0.0]
+        _set_cameras(db, "OPENCV", lambda c: [K[0, 0], K[1, 1], K[0, 2], K[1, 2], k[0], k[1], 0.0, 0.0])
+    else:
+        _set_cameras(db, "PINHOLE", lambda c: [K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
     cam0 = _read_cameras(db)[0]
     t1 = time.perf_counter()
     rec = _map(db, image_dir, run_dir, incremental_options(seed, num_threads, focal=False, pp=False, extra=False,
@@ -427,7 +464,7 @@ def _find_key(obj, names):
     return None
 
 
-TRUST_KEYS = ("trusted", "trust", "trust_status", "status", "calibration_trusted", "accepted")
+TRUST_KEYS = ("trusted", "trust", "trust_status", "calibration_trusted")
 
 
 def trust_of(report: dict) -> Any:
@@ -479,10 +516,15 @@ def method_screwcal(db, image_dir, run_dir, seed, *, num_threads=2, extra_args="
             cal = cam.get("calibration") or {}
             Kb = cam.get("K_before_mapping") or cal.get("K")
             info["K_before"] = Kb
-            info["std"] = cal.get("std")
+            info["std"] = cal.get("std") if isinstance(cal.get("std"), dict) else _find_key(cam, ("std", "K_std_dict"))
+            info["trust_reasons"] = _find_key(cam, ("trust_reasons",))
+            info["degeneracies"] = _find_key(cam, ("degeneracies",))
+            info["model_after_mapping"] = cam.get("model_after_mapping")
+            info["decision"] = cam.get("decision")
+            info["focal_rel_std"] = cal.get("focal_rel_std")
             info["confidence"] = cal.get("confidence")
             info["principal_point_determined"] = cal.get("principal_point_determined")
-        info["refine_used"] = report.get("refine_used")
+        info["refine_used"] = report.get("refine_used") or _find_key(report.get("cameras") or {}, ("mapping_refine",))
         info["trust"] = trust_of(report)
         info["trusted"] = is_trusted(info["trust"])
         tm = report.get("timings") or {}
@@ -615,6 +657,7 @@ def run_method(spec: dict) -> dict:
     try:
         rec, info = func(db, Path(scene["image_dir"]), run_dir, int(spec["seed"]),
                          num_threads=int(spec.get("num_threads", 2)), K_gt=scene["K_gt"],
+                         distortion=scene.get("distortion"),
                          extra_args=spec.get("extra_args", ""), timeout_s=spec.get("timeout_s"))
     except MethodFailed as e:
         row.update(e.info)
