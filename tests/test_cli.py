@@ -145,7 +145,7 @@ def test_ctrl_c_while_writing_leaves_database_intact(synthetic_database, tmp_pat
     assert code == 130
     assert capsys.readouterr().err.strip() == "interrupted"
     assert database_fingerprint(db) == before
-    cams, _ = colmap_io.read_database(db)
+    cams = colmap_io.read_database(db).cameras
     assert cams[1].model_name == "SIMPLE_RADIAL"  # still COLMAP's guess
     leftovers = [p.name for p in db.parent.iterdir() if p.name.startswith(f".{db.name}.")]
     assert not leftovers, leftovers
@@ -174,7 +174,7 @@ def test_calibrate_only_then_rerun_same_K(synthetic_database, tmp_path, capsys):
     np.testing.assert_allclose(K1, synthetic_database.K[1], rtol=1e-2, atol=0.01 * 640)
     backup = Path(str(db) + colmap_io.BACKUP_SUFFIX)
     assert database_fingerprint(backup) == original
-    cams, _ = colmap_io.read_database(db)
+    cams = colmap_io.read_database(db).cameras
     assert cams[1].model_name == "PINHOLE"
     np.testing.assert_allclose(cams[1].params, [K1[0, 0], K1[1, 1], K1[0, 2], K1[1, 2]])
     written = database_fingerprint(db)

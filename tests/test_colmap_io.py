@@ -74,7 +74,8 @@ def _assert_one_line_error(excinfo, *fragments):
 
 def test_read_synthetic_single_camera(synthetic_database):
     s = synthetic_database
-    cameras, pairs = result = read_database(s.database_path)
+    result = read_database(s.database_path)
+    cameras, pairs = result.cameras, result.pairs
     assert list(cameras) == [1] and list(pairs) == [1]
     cam = cameras[1]
     assert cam.model_name == "SIMPLE_RADIAL" and (cam.width, cam.height) == s.image_size
@@ -124,13 +125,13 @@ def test_calibrated_pairs_converted_from_E(synthetic_database):
         _set_all_geometries(db, fn)
 
     _modify(s.database_path, to_calibrated)
-    _, pairs = read_database(s.database_path)
+    pairs = read_database(s.database_path).pairs
     assert len(pairs[1]) == 15
     for p in pairs[1]:
         assert p.source == "E" and p.config_name == "CALIBRATED"
         assert _sign_free_dist(p.F, s.true_F(p.image_id1, p.image_id2)) < 1e-6
         assert _epipolar_distances(s.database_path, p).max() < 1e-3
-    _, pairs = read_database(s.database_path, reestimate=True)
+    pairs = read_database(s.database_path, reestimate=True).pairs
     for p in pairs[1]:
         assert p.source == "reestimated" and p.config_name == "CALIBRATED"
         assert _sign_free_dist(p.F, s.true_F(p.image_id1, p.image_id2)) < 1e-4
@@ -138,7 +139,7 @@ def test_calibrated_pairs_converted_from_E(synthetic_database):
 
 def test_reestimate_from_inlier_keypoints(synthetic_database):
     s = synthetic_database
-    _, pairs = read_database(s.database_path, reestimate=True)
+    pairs = read_database(s.database_path, reestimate=True).pairs
     assert len(pairs[1]) == 15
     for p in pairs[1]:
         assert p.source == "reestimated"
@@ -333,7 +334,8 @@ def test_build_database_per_image_size(shared_data, tmp_path):
             im = cv2.imread(str(src / name))
             cv2.imwrite(str(tmp_path / "images" / sub / name), cv2.resize(im, size, interpolation=cv2.INTER_AREA))
     db = build_database(tmp_path / "images", tmp_path / "db.db", camera_mode="per_image_size", max_num_features=1500)
-    cameras, pairs = read_database(db, min_inliers=15)
+    result = read_database(db, min_inliers=15)
+    cameras, pairs = result.cameras, result.pairs
     assert sorted((c.width, c.height) for c in cameras.values()) == [(420, 280), (480, 320)]
     for c in cameras.values():
         assert c.model_name == "SIMPLE_RADIAL" and len(c.image_ids) == 3
