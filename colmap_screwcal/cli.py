@@ -76,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figure", action="store_true", help="do not draw calibration.png")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 2, database untouched, when a calibration is not trusted")
+    p.add_argument("--untrusted-refine", choices=("all", "default"), default="all",
+                   help="with --refine auto, what bundle adjustment refines for an untrusted calibration, from "
+                        "COLMAP's own camera (default: %(default)s)")
     p.add_argument("--camera-mode", choices=features.CAMERA_MODES, default="single",
                    help="cameras when creating a database from --images (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the calibration and the mapper "
@@ -100,12 +103,18 @@ def _options(args: argparse.Namespace, verbosity: int):
     return PipelineOptions(
         database=args.database, images=args.images, output=args.output, mapper=args.mapper, refine=args.refine,
         camera_id=args.camera_id, camera_model=args.camera_model, dry_run=args.dry_run,
-        mapping=not args.no_mapping, strict=args.strict, figure=not args.no_figure, max_pairs=args.max_pairs,
+        mapping=not args.no_mapping, strict=args.strict, untrusted_refine=args.untrusted_refine,
+        figure=not args.no_figure, max_pairs=args.max_pairs,
         camera_mode=args.camera_mode, seed=args.seed, verbosity=verbosity)
 
 
 def main(argv: list[str] | None = None) -> int:
-    _quiet_glog()
+    try:
+        _quiet_glog()
+    except ImportError:
+        print('error: pycolmap is not installed: pip install "colmap-screwcal[cpu]" (or [cuda12] for '
+              "pycolmap-cuda12)", file=sys.stderr)
+        return 2
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         if argv and argv[0] == "demo":

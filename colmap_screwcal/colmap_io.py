@@ -316,8 +316,10 @@ class _Reestimator:
         if self.num_workers <= 1 or len(jobs) < MIN_PARALLEL_JOBS:
             return [_reestimate_job(j) for j in jobs]
         if self._pool is None:
+            # not "fork": the parent holds pycolmap's / OpenMP's threads, and a forked child can inherit one of
+            # their locks held and hang (seen here after feature extraction); forkserver workers start clean
             methods = multiprocessing.get_all_start_methods()
-            ctx = multiprocessing.get_context("fork" if "fork" in methods else None)
+            ctx = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
             try:
                 self._pool = ProcessPoolExecutor(self.num_workers, mp_context=ctx, initializer=_worker_init)
             except (OSError, ValueError, AssertionError):  # e.g. inside a daemon process

@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import features, mapping
+from . import colmap_io, features, mapping
 from .camera_calibration import CameraCalibrationOptions
 from .errors import ScrewcalError
 
@@ -15,17 +15,17 @@ __all__ = ["PipelineOptions", "REFINES", "CAMERA_MODELS", "DEFAULT_MAX_PAIRS"]
 
 #: What bundle adjustment refines. "auto" (default): the policy of :mod:`stages` — a trusted calibration is
 #: the mapping's start and bundle adjustment refines fx, fy, cx, cy and distortion; an untrusted one leaves
-#: the database as COLMAP made it and the mapping runs with COLMAP's default refinement; afterwards all the
-#: evidence on K is fused (:mod:`intrinsics_fusion`). The other names are :data:`mapping.REFINES`, applied as
+#: the database as COLMAP made it and the mapping starts from COLMAP's camera (``untrusted_refine``);
+#: afterwards all the evidence on K is fused (:mod:`intrinsics_fusion`). The other names are :data:`mapping.MAPPING_REFINES`, applied as
 #: given with the calibrated K written whatever its trust (and no fusion).
-REFINES = ("auto",) + tuple(mapping.REFINES)
+REFINES = ("auto",) + tuple(mapping.MAPPING_REFINES)
 
 #: Camera models written back. "auto": keep the database's distortion family (SIMPLE_RADIAL / RADIAL where
 #: fx = fy, OPENCV where the aspect is not 1; PINHOLE where the stored model has no distortion).
 CAMERA_MODELS = ("auto", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV")
 
-#: Pairs per camera re-estimated and used by the calibration (0: all).
-DEFAULT_MAX_PAIRS = 200
+#: Pairs per camera re-estimated and used by the calibration (0: all); chosen by measurement in colmap_io.
+DEFAULT_MAX_PAIRS = colmap_io.DEFAULT_MAX_PAIRS
 
 
 @dataclass
@@ -39,6 +39,10 @@ class PipelineOptions:
     camera_model: one of :data:`CAMERA_MODELS` ("auto"). dry_run: calibrate and print, write nothing.
     mapping: map after the calibration (True; False: calibration and write-back only, for COLMAP CLI users).
     strict: exit with an error, database untouched, when a calibration is not trusted (False).
+    untrusted_refine: with refine="auto", what bundle adjustment refines while mapping a camera whose
+        calibration is not trusted, starting from COLMAP's own camera: "all" (focal length(s), principal point,
+        distortion; default, chosen by docs/policy_bench.md: better than COLMAP's default refinement on every
+        scene family measured) or "default" (COLMAP's: principal point held at the centre).
     figure: write ``calibration.png`` (True). max_pairs: pairs per camera used (:data:`DEFAULT_MAX_PAIRS`).
     camera_mode: cameras when creating a database (:data:`features.CAMERA_MODES`, "single").
     min_inliers: fewest inlier matches of a usable pair (30). max_num_features / max_image_size: SIFT settings
@@ -57,6 +61,7 @@ class PipelineOptions:
     dry_run: bool = False
     mapping: bool = True
     strict: bool = False
+    untrusted_refine: str = "all"
     figure: bool = True
     max_pairs: int = DEFAULT_MAX_PAIRS
     camera_mode: str = "single"
@@ -72,7 +77,8 @@ class PipelineOptions:
         """Validate the names and numbers (the paths are checked by the pipeline); returns self."""
         for name, value, allowed in (("mapper", self.mapper, mapping.MAPPERS), ("refine", self.refine, REFINES),
                                      ("camera mode", self.camera_mode, features.CAMERA_MODES),
-                                     ("camera model", self.camera_model, CAMERA_MODELS)):
+                                     ("camera model", self.camera_model, CAMERA_MODELS),
+                                     ("untrusted refine", self.untrusted_refine, ("all", "default"))):
             if value not in allowed:
                 raise ScrewcalError(f"unknown {name} {value!r}: use one of {', '.join(allowed)}")
         for name in ("min_inliers", "max_num_features", "max_image_size"):

@@ -84,8 +84,8 @@ def run(options: PipelineOptions, console: Console | None = None) -> dict:
     opts = options.check()
     con = console or Console(opts.verbosity)
     paths = stages.resolve_paths(opts)
-    if not paths.build and hasattr(database_write, "check_database_usable"):
-        database_write.check_database_usable(paths.database)
+    if not paths.build:  # a COLMAP database, not locked by another program (a stale -wal is recovered)
+        database_write.check_database_usable(paths.database, for_writing=not opts.dry_run)
     report = new_report(opts, paths, con.timings)
     if paths.build:
         con.stage("features", lambda: stages.build_database(paths, opts), lambda s: s, long=True)

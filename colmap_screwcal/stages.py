@@ -7,8 +7,9 @@ The policy (``refine="auto"``), by construction no riskier than COLMAP's own sel
 
 * a **trusted** calibration (:mod:`camera_calibration`) is written to the database and is the mapping's
   start; bundle adjustment refines fx, fy, cx, cy and the distortion;
-* an **untrusted** one leaves the database exactly as COLMAP made it, and the mapping is COLMAP's default
-  (focal length and distortion refined, principal point at the centre);
+* an **untrusted** one leaves the database exactly as COLMAP made it, and the mapping starts from COLMAP's
+  own camera (bundle adjustment refining focal length, principal point and distortion, or with
+  ``untrusted_refine="default"`` COLMAP's default refinement);
 * after mapping, bundle adjustment's own information on K (its covariance) is fused with screwcal's and with
   COLMAP's centred-principal-point assumption, each admitted only where a χ² test says the data do not
   contradict it (:mod:`intrinsics_fusion`); the fused K is held fixed in a last bundle adjustment.
@@ -104,7 +105,8 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> dict[int,
     """
     path = Path(database)
     read = colmap_io.read_database(path, min_inliers=opts.min_inliers, reestimate=True,
-                                   **_read_caps(opts))
+                                   max_pairs_per_camera=int(opts.max_pairs) or None,
+                                   num_workers=max(int(opts.num_threads), 1))
     cameras, pairs = read.cameras, read.pairs
     if opts.camera_id is not None:
         if int(opts.camera_id) not in cameras:
@@ -123,19 +125,6 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> dict[int,
     return {cid: calibrate_camera(pairs[cid], cameras[cid], skipped=read.skipped,
                                   focal_prior=stored_focal_prior(path, cid), options=opts.calibration)
             for cid in todo}
-
-
-def _read_caps(opts: PipelineOptions) -> dict:
-    """The pair cap and worker count, for a read_database that supports them."""
-    import inspect
-
-    params = inspect.signature(colmap_io.read_database).parameters
-    out = {}
-    if "max_pairs_per_camera" in params:
-        out["max_pairs_per_camera"] = int(opts.max_pairs) or None
-    if "num_workers" in params:
-        out["num_workers"] = max(int(opts.num_threads), 1)
-    return out
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -200,9 +189,11 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
             model, params = camera_parameters(cc, opts.camera_model)
             out[cid] = Decision(cid, True, model, params, "all", "trusted: the mapping starts from it")
         else:
-            out[cid] = Decision(cid, False, None, None, "default",
+            what = ("bundle adjustment refines focal length, principal point and distortion from it"
+                    if opts.untrusted_refine == "all" else "the mapping runs with COLMAP's default refinement")
+            out[cid] = Decision(cid, False, None, None, opts.untrusted_refine,
                                 "not trusted (" + "; ".join(cc.trust_reasons) + "): the database keeps COLMAP's "
-                                "camera and the mapping runs with COLMAP's default refinement")
+                                f"camera and {what}")
     return out
 
 
@@ -211,13 +202,7 @@ def write_back(database: Path, decisions: dict[int, Decision]) -> Path | None:
     todo = {cid: (d.model, d.params) for cid, d in decisions.items() if d.write}
     if not todo:
         return None
-    if hasattr(database_write, "write_cameras"):
-        return database_write.write_cameras(database, todo, backup=True)
-    Ks = {}
-    for cid, (model, p) in todo.items():  # PINHOLE-only writer
-        Ks[cid] = np.array([[p[0], 0, p[2]], [0, p[1], p[3]], [0, 0, 1]]) if model in ("PINHOLE", "OPENCV") else \
-            np.array([[p[0], 0, p[1]], [0, p[0], p[2]], [0, 0, 1]])
-    return database_write.write_intrinsics(database, Ks, backup=True)
+    return database_write.write_cameras(database, todo, backup=True)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -227,16 +212,36 @@ def write_back(database: Path, decisions: dict[int, Decision]) -> Path | None:
 def _mapping_refine(decisions: dict[int, Decision]) -> str:
     """One refinement for the mapper (its switches are global): the most cautious of the cameras'."""
     order = ("none", "focal", "default", "all")
-    wanted = {d.mapping_refine for d in decisions.values()}
-    if wanted <= set(order):
-        return "default" if "default" in wanted else min(wanted, key=order.index)
-    return next(iter(wanted))
+    return min((d.mapping_refine for d in decisions.values()), key=order.index)
 
 
 def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOptions) -> "pycolmap.Reconstruction":
-    """pycolmap's mapper on the database, with the refinement the decisions ask for."""
-    return mapping.run_mapping(paths.database, paths.images, paths.output, mapper=opts.mapper,
-                               refine=_mapping_refine(decisions), num_threads=opts.num_threads, seed=opts.seed)
+    """pycolmap's mapper with the refinement the decisions ask for, on a private copy of the database.
+
+    pycolmap migrates a database it opens to its own schema (a COLMAP 3.x file would become unreadable to
+    COLMAP 3.x): the mapper reads an SQLite backup-API copy in the output folder, removed afterwards.
+    """
+    import shutil
+    import sqlite3
+
+    work = paths.output / "_mapping_db"
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    copy = work / "database.db"
+    try:
+        src = sqlite3.connect(f"file:{paths.database}?mode=ro", uri=True)
+        dst = sqlite3.connect(str(copy))
+        try:
+            src.backup(dst)
+        finally:
+            dst.close()
+            src.close()
+        return mapping.run_mapping(copy, paths.images, paths.output, mapper=opts.mapper,
+                                   refine=_mapping_refine(decisions), num_threads=opts.num_threads, seed=opts.seed)
+    except sqlite3.Error as exc:
+        raise ScrewcalError(f"cannot copy {paths.database} for mapping: {exc}") from None
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
 
 def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, CameraCalibration],

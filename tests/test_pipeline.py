@@ -1,17 +1,20 @@
-"""End-to-end: the demo scene through run_demo(), synthetic databases through calibrate_database()/run(), and
-fountain-P11 (real photographs) from images to a mapped model."""
+"""End-to-end: the demo scene through run_demo(), synthetic databases through the stages and run(), the
+untrusted path (a database whose cameras all look at one point), and fountain-P11 from images to a model."""
 
 from __future__ import annotations
 
 import json
 import time
-import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from colmap_screwcal import colmap_io, features, pipeline
+from colmap_screwcal import colmap_io, database_write, features, pipeline, stages
+from colmap_screwcal.cli import main
+from colmap_screwcal.colmap_io import database_fingerprint
 from colmap_screwcal.errors import ScrewcalError
+from colmap_screwcal.options import PipelineOptions
 from colmap_screwcal.research.evaluation import read_strecha_ground_truth
 
 
@@ -41,7 +44,6 @@ def test_demo_end_to_end(demo_report):
     w = demo["image_size"][0]
     err = _rel(demo["K_after_mapping"], demo["K_true"], w)
     assert np.all(np.abs(err) < 0.02), f"K after mapping off by {np.round(100 * err, 2)} % (fx, fy, cx/w, cy/w)"
-    # the self-calibration alone: focal lengths within a few %
     err0 = _rel(demo["K_estimated"], demo["K_true"], w)
     assert np.all(np.abs(err0[:2]) < 0.03), f"calibrated focal lengths off by {np.round(100 * err0[:2], 2)} %"
     angles = np.asarray(demo["plane_angles_deg"])
@@ -49,62 +51,88 @@ def test_demo_end_to_end(demo_report):
           f"(fx, fy, cx/w, cy/w), angles {np.round(angles, 2)}, {demo_report['_wall_s']:.0f} s")
     assert angles.shape == (3,) and np.all(np.abs(angles - 90) < 1.5), angles
     assert (out / "sparse" / "0").is_dir() and (out / "calibration.png").stat().st_size > 10_000
+    assert (out / "ground_truth.json").is_file() and not (out / "images" / "ground_truth.json").exists()
     cloud = trimesh.load(str(out / "points.ply"), process=False)
     assert len(cloud.vertices) > 1000 and len(cloud.colors) == len(cloud.vertices)
     assert np.ptp(np.asarray(cloud.colors)[:, :3]) > 50  # really coloured
     saved = json.loads((out / "report.json").read_text())
     cam = saved["cameras"]["1"]
-    for key in ("K_before_mapping", "K_after_mapping", "registered_images"):
+    for key in ("K_before_mapping", "K_after_mapping", "registered_images", "decision", "fusion"):
         assert key in cam
-    for key in ("confidence", "std", "pairs_used", "pairs_rejected"):
+    for key in ("confidence", "std", "pairs_used", "pairs_rejected", "trusted", "trust_reasons", "degeneracies"):
         assert key in cam["calibration"]
+    assert cam["calibration"]["trusted"] is True and cam["decision"]["written"] is True
     assert saved["mean_reprojection_error"] < 1.0
-    assert {"features", "calibrate", "mapping"} <= set(saved["timings"])
+    assert {"features", "calibrate", "mapping", "fusion"} <= set(saved["timings"])
     assert {"pycolmap", "numpy", "colmap_screwcal"} <= set(saved["versions"])
 
 
 def test_synthetic_database_K_and_mapping(synthetic_database, tmp_path):
     s = synthetic_database
     w = s.image_size[0]
-    res = pipeline.calibrate_database(s.database_path, dry_run=True)
+    res = stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path).check())
     assert set(res) == {1}
     r = res[1]
     assert np.all(np.abs(_rel(r.K, s.K[1], w)) < 0.01), r.K
-    assert r.pairs_used == 15 and r.pairs_rejected == 0 and 0 < r.confidence <= 1
+    assert r.trusted and r.pairs_used == 15 and r.pairs_rejected == 0
     images = tmp_path / "images"
     images.mkdir()
-    report = pipeline.run(s.database_path, images, tmp_path / "out", verbosity=0)
+    report = pipeline.run(PipelineOptions(database=s.database_path, images=images, output=tmp_path / "out",
+                                          verbosity=0))
     assert report["registered_images"] == len(s.camera_of_image)
     cam = report["cameras"]["1"]
     assert cam["registered_images"] == len(s.camera_of_image)
     assert np.all(np.abs(_rel(cam["K_before_mapping"], s.K[1], w)) < 0.01)
     assert np.all(np.abs(_rel(cam["K_after_mapping"], s.K[1], w)) < 0.01)
-    cams, _ = colmap_io.read_database(s.database_path)
-    assert cams[1].model_name == "PINHOLE"
+    cams = colmap_io.read_database(s.database_path).cameras
+    assert cams[1].model_name == "OPENCV"  # fx ≠ fy resolved; distortion kept for bundle adjustment
 
 
-def test_multi_camera_database(synthetic_database_multi):
+def test_multi_camera_database(synthetic_database_multi, tmp_path):
     s = synthetic_database_multi
-    res = pipeline.calibrate_database(s.database_path)
-    assert set(res) == {1, 2}
-    cams, _ = colmap_io.read_database(s.database_path)
+    report = pipeline.run(PipelineOptions(database=s.database_path, output=tmp_path / "out", verbosity=0,
+                                          figure=False))
+    cams = colmap_io.read_database(s.database_path).cameras
     for cid in (1, 2):
-        assert np.all(np.abs(_rel(res[cid].K, s.K[cid], s.image_size[0])) < 0.01), (cid, res[cid].K)
-        stored = cams[cid].K
-        np.testing.assert_allclose(stored[[0, 1, 0, 1], [0, 1, 2, 2]], res[cid].K[[0, 1, 0, 1], [0, 1, 2, 2]])
-        assert cams[cid].model_name == "PINHOLE"
-    # one camera only
-    only = pipeline.calibrate_database(s.database_path, camera_id=2, dry_run=True)
+        K = np.array(report["cameras"][str(cid)]["calibration"]["K"])
+        assert np.all(np.abs(_rel(K, s.K[cid], s.image_size[0])) < 0.01), (cid, K)
+        np.testing.assert_allclose(cams[cid].K[[0, 1, 0, 1], [0, 1, 2, 2]], K[[0, 1, 0, 1], [0, 1, 2, 2]])
+    only = stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path, camera_id=2).check())
     assert set(only) == {2}
 
 
-def test_calibrate_database_bad_arguments(synthetic_database):
-    with pytest.raises(ScrewcalError, match="weights"):
-        pipeline.calibrate_database(synthetic_database.database_path, weights="squared")
+def test_bad_arguments(synthetic_database):
+    db = synthetic_database.database_path
     with pytest.raises(ScrewcalError, match="camera 9"):
-        pipeline.calibrate_database(synthetic_database.database_path, camera_id=9)
+        stages.calibrate_database(db, PipelineOptions(database=db, camera_id=9).check())
     with pytest.raises(ScrewcalError, match="refine"):
-        pipeline.run(synthetic_database.database_path, None, refine="everything")
+        pipeline.run(PipelineOptions(database=db, refine="everything"))
+    with pytest.raises(ScrewcalError, match="mapper"):
+        pipeline.run(PipelineOptions(database=db, mapper="magic"))
+    with pytest.raises(ScrewcalError, match="give --database"):
+        pipeline.run(PipelineOptions())
+
+
+def test_orbit_database_is_not_trusted_and_stays_untouched(synthetic_database_factory, tmp_path, capsys):
+    # pycolmap's synthesizer points every optical axis at the scene centre: F's cannot determine K
+    s = synthetic_database_factory(rotation_deg=(0.0, 0.0), num_images_per_camera=8, seed=3)
+    db = s.database_path
+    before = database_fingerprint(db)
+    out = tmp_path / "out"
+    assert main(["--database", str(db), "--output", str(out), "-q", "--no-figure"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("warning: camera 1: calibration not trusted"), err
+    assert database_fingerprint(db) == before
+    assert not Path(str(db) + database_write.BACKUP_SUFFIX).exists()
+    report = json.loads((out / "report.json").read_text())
+    cal = report["cameras"]["1"]["calibration"]
+    assert cal["trusted"] is False and cal["trust_reasons"]
+    assert report["cameras"]["1"]["decision"]["written"] is False
+    # --strict: exit 2, one-line error, database untouched
+    assert main(["--database", str(db), "--output", str(tmp_path / "strict"), "--strict", "-q"]) == 2
+    msg = capsys.readouterr().err.strip().splitlines()
+    assert msg[-1].startswith("error: camera 1: calibration not trusted") and "--strict" in msg[-1]
+    assert database_fingerprint(db) == before
 
 
 @pytest.mark.slow
@@ -117,11 +145,9 @@ def test_fountain_p11(shared_data, tmp_path):
     # full-resolution pixels (3072×2048) and gt/K.txt applies unchanged.
     features.build_database(scene / "images", db, max_num_features=4000, max_image_size=1200)
     t_feat = time.perf_counter() - t0
-    cams, _ = colmap_io.read_database(db)
-    assert cams[1].image_size == (3072, 2048)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        report = pipeline.run(db, scene / "images", tmp_path / "out", verbosity=0)
+    assert colmap_io.read_database(db).cameras[1].image_size == (3072, 2048)
+    report = pipeline.run(PipelineOptions(database=db, images=scene / "images", output=tmp_path / "out",
+                                          verbosity=0))
     cam = report["cameras"]["1"]
     before, after = np.array(cam["K_before_mapping"]), np.array(cam["K_after_mapping"])
     e0, e1 = _rel(before, K_gt, 3072), _rel(after, K_gt, 3072)
@@ -138,6 +164,7 @@ def test_synthetic_database_global_mapper(synthetic_database, tmp_path):
     s = synthetic_database
     images = tmp_path / "images"
     images.mkdir()
-    report = pipeline.run(s.database_path, images, tmp_path / "out", mapper="global", verbosity=0, figure=False)
+    report = pipeline.run(PipelineOptions(database=s.database_path, images=images, output=tmp_path / "out",
+                                          mapper="global", verbosity=0, figure=False))
     assert report["registered_images"] == len(s.camera_of_image)
     assert np.all(np.abs(_rel(report["cameras"]["1"]["K_after_mapping"], s.K[1], s.image_size[0])) < 0.01)

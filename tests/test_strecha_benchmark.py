@@ -4,11 +4,11 @@ adjustment must be within the bounds of the issue, and its poses after mapping b
 self-calibration (a), which this crop drives into its failure mode."""
 
 import shutil
-import warnings
 
 import pytest
 
 from colmap_screwcal import features, mapping, pipeline
+from colmap_screwcal.options import PipelineOptions
 from colmap_screwcal.research.evaluation import crop_ground_truth, crop_strecha, k_errors, pose_errors, read_strecha_ground_truth
 
 
@@ -33,19 +33,19 @@ def test_screwcal_beats_colmap_default_on_an_off_centre_crop(herzjesu_topleft):
     rec_a = mapping.run_mapping(db_a, image_dir, tmp / "a", refine="default")
     err_a = pose_errors(rec_a, gt)
 
-    # (d) screwcal: K from the two-view geometries, then mapping as the pipeline does
+    # (d) screwcal, as the pipeline does it (calibration, decision, mapping, fusion)
     db_d = tmp / "d.db"
     shutil.copyfile(base, db_d)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        res = pipeline.calibrate_database(db_d)
-    r = res[1]
-    ke = k_errors(r.K, K_gt, size)
-    msg = f"K before mapping {ke}, (a) {err_a}"
-    assert abs(ke["fx_rel"]) < 0.02 and abs(ke["fy_rel"]) < 0.02, msg
-    assert ke["pp_rel"] < 0.02 or not r.principal_point_determined, msg
-    rec_d = mapping.run_mapping(db_d, image_dir, tmp / "d", refine=pipeline.choose_refine(res))
-    err_d = pose_errors(rec_d, gt)
+    report = pipeline.run(PipelineOptions(database=db_d, images=image_dir, output=tmp / "d", verbosity=0,
+                                          figure=False))
+    cal = report["cameras"]["1"]["calibration"]
+    ke = k_errors(cal["K"], K_gt, size)
+    msg = f"K before mapping {ke} (trusted: {cal['trusted']}), (a) {err_a}"
+    if cal["trusted"]:
+        assert abs(ke["fx_rel"]) < 0.02 and abs(ke["fy_rel"]) < 0.02, msg
+    from pycolmap import Reconstruction
+
+    err_d = pose_errors(Reconstruction(report["sparse"]), gt)
     msg += f", screwcal {err_d}"
     assert err_d["num_registered"] == len(gt), msg
     assert err_d["median_center_error"] < err_a["median_center_error"], msg

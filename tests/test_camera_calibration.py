@@ -1,0 +1,111 @@
+"""calibrate_camera: exact recovery and trust on general motion, named degeneracies on orbit and translation,
+the focal prior, the write-back model, bad inputs."""
+
+from __future__ import annotations
+
+from itertools import combinations
+
+import numpy as np
+import pytest
+
+from colmap_screwcal.camera_calibration import CameraCalibrationOptions, calibrate_camera
+from colmap_screwcal.colmap_io import CameraInfo, PairGeometry
+from colmap_screwcal.errors import ScrewcalError
+from colmap_screwcal.research.synthetic import random_scene, true_fundamental
+from colmap_screwcal.stages import camera_parameters
+
+SIZE = (640, 480)
+K_TRUE = np.array([[700.0, 0.0, 331.0], [0.0, 720.0, 236.0], [0.0, 0.0, 1.0]])
+
+
+def _camera(model="SIMPLE_RADIAL", params=(768.0, 320.0, 240.0, 0.0)):
+    K = np.array([[params[0], 0, params[1]], [0, params[0], params[2]], [0, 0, 1.0]])
+    return CameraInfo(camera_id=1, model_name=model, width=SIZE[0], height=SIZE[1], params=np.array(params),
+                      K=K, image_ids=list(range(1, 9)))
+
+
+def _pairs(R, t, K=K_TRUE):
+    out = []
+    for i, j in combinations(range(len(R)), 2):
+        F = true_fundamental(K, R[i], t[i], R[j], t[j])
+        out.append(PairGeometry(image_id1=i + 1, image_id2=j + 1, camera_id=1, F=F, num_inliers=200,
+                                config_name="UNCALIBRATED", source="F"))
+    return out
+
+
+def _look_at(centre, target, up=np.array([0.0, 0.0, 1.0])):
+    z = target - centre
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    return R, -R @ centre
+
+
+def test_general_motion_is_recovered_exactly_and_trusted():
+    scene = random_scene(np.random.default_rng(3), 50, 7, image_size=SIZE, K=K_TRUE)
+    cc = calibrate_camera(_pairs(scene.R, scene.t), _camera())
+    np.testing.assert_allclose(cc.K, K_TRUE, rtol=1e-6, atol=1e-4)
+    assert cc.trusted and not cc.trust_reasons and not cc.degeneracies
+    assert cc.focal_rel_std < 1e-4
+    assert "zero_skew" in cc.model_constraints and "unit_aspect" not in cc.model_constraints
+    assert cc.summary()["trusted"] is True
+
+
+def test_orbit_is_named_and_not_trusted():
+    # a planar ring of cameras all looking at the centre (a turntable): every rotation axis is the ring's axis
+    R, t = zip(*[_look_at(np.array([4 * np.cos(a), 4 * np.sin(a), 0.0]), np.zeros(3))
+                 for a in np.linspace(0, 2 * np.pi, 9)[:-1]])
+    cc = calibrate_camera(_pairs(np.array(R), np.array(t)), _camera())
+    assert not cc.trusted
+    assert cc.trust_reasons
+    assert cc.degeneracies and any(r.startswith("degenerate") for r in cc.trust_reasons), cc.degeneracies
+
+
+def test_pure_translation_is_named_and_not_trusted():
+    rng = np.random.default_rng(0)
+    R = np.repeat(np.eye(3)[None], 6, axis=0)
+    C = np.cumsum(rng.normal(size=(6, 3)) * [0.1, 0.1, 1.0], axis=0)
+    t = -np.einsum("nij,nj->ni", R, C)
+    with np.errstate(all="ignore"):
+        cc = calibrate_camera(_pairs(R, t), _camera())
+    assert not cc.trusted and cc.trust_reasons
+
+
+def test_focal_prior_constrains_what_the_orbit_leaves_open():
+    R, t = zip(*[_look_at(np.array([4 * np.cos(a), 4 * np.sin(a), 0.0]), np.zeros(3))
+                 for a in np.linspace(0, 2 * np.pi, 9)[:-1]])
+    prior = 0.5 * (K_TRUE[0, 0] + K_TRUE[1, 1])
+    cc = calibrate_camera(_pairs(np.array(R), np.array(t)), _camera(), focal_prior=prior)
+    assert cc.focal_prior is not None and cc.focal_prior["focal_px"] == prior
+    assert abs(cc.K[0, 0] / K_TRUE[0, 0] - 1) < 0.1
+
+
+def test_too_few_pairs_and_bad_options():
+    scene = random_scene(np.random.default_rng(1), 50, 3, image_size=SIZE, K=K_TRUE)
+    pairs = _pairs(scene.R, scene.t)
+    with pytest.raises(ScrewcalError, match="only 2 usable"):
+        calibrate_camera(pairs[:2], _camera())
+    with pytest.raises(ScrewcalError, match="weights"):
+        calibrate_camera(pairs, _camera(), options=CameraCalibrationOptions(weights="squared"))
+    with pytest.raises(ScrewcalError, match="trust_sigmas"):
+        CameraCalibrationOptions(trust_sigmas=-1).check()
+
+
+def test_write_back_model_keeps_the_distortion_family():
+    scene = random_scene(np.random.default_rng(3), 50, 7, image_size=SIZE, K=K_TRUE)
+    pairs = _pairs(scene.R, scene.t)
+    cc = calibrate_camera(pairs, _camera("SIMPLE_RADIAL", (768.0, 320.0, 240.0, -0.02)))
+    model, params = camera_parameters(cc)
+    assert model == "OPENCV"  # fx ≠ fy is resolved: SIMPLE_RADIAL cannot hold it
+    np.testing.assert_allclose(params[:4], [700, 720, 331, 236], rtol=1e-5)
+    assert params[4] == -0.02 and params[5:] == [0.0, 0.0, 0.0]
+    cc_pin = calibrate_camera(pairs, _camera("PINHOLE", (768.0, 768.0, 320.0, 240.0)))
+    assert camera_parameters(cc_pin)[0] == "PINHOLE"
+    assert camera_parameters(cc, "PINHOLE")[0] == "PINHOLE"
+    square = K_TRUE.copy()
+    square[1, 1] = square[0, 0]
+    cc_sq = calibrate_camera(_pairs(scene.R, scene.t, square), _camera())
+    assert "unit_aspect" in cc_sq.model_constraints
+    model, params = camera_parameters(cc_sq)
+    assert model == "SIMPLE_RADIAL" and len(params) == 4
