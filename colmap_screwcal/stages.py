@@ -130,36 +130,48 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> dict[int,
 # ----------------------------------------------------------------------------------------------------------
 # decision and write-back
 
-_NO_DISTORTION = ("SIMPLE_PINHOLE", "PINHOLE")
+#: The two-focal model of each single-focal family (fx ≠ fy resolved): radial terms carried over, others 0.
+_TWO_FOCAL = {"SIMPLE_PINHOLE": "PINHOLE", "SIMPLE_RADIAL": "OPENCV", "RADIAL": "OPENCV",
+              "SIMPLE_RADIAL_FISHEYE": "OPENCV_FISHEYE", "RADIAL_FISHEYE": "OPENCV_FISHEYE"}
+
+
+def _with_pinhole(model: str, size: tuple[int, int], extra: list[float], K: np.ndarray) -> list[float]:
+    """Parameters of ``model`` with the pinhole part of K and the leading distortion terms ``extra``."""
+    cam = pycolmap.Camera.create_from_model_name(1, model, float(K[0, 0]), int(size[0]), int(size[1]))
+    params = np.zeros(len(cam.params))
+    f_idx, pp_idx, x_idx = (list(cam.focal_length_idxs()), list(cam.principal_point_idxs()),
+                            list(cam.extra_params_idxs()))
+    if len(f_idx) == 1:
+        params[f_idx[0]] = 0.5 * (K[0, 0] + K[1, 1])
+    else:
+        params[f_idx] = K[0, 0], K[1, 1]
+    params[pp_idx] = K[0, 2], K[1, 2]
+    n = min(len(x_idx), len(extra))
+    params[x_idx[:n]] = extra[:n]
+    return [float(v) for v in params]
 
 
 def camera_parameters(cc: CameraCalibration, requested: str = "auto") -> tuple[str, list[float]]:
     """The COLMAP model and parameters that store a calibration.
 
-    "auto" keeps the stored camera's distortion family: none where it stores none (the images are then
-    taken to be undistorted: PINHOLE), SIMPLE_RADIAL / RADIAL where the aspect was found to be 1, OPENCV
-    where it was not; distortion coefficients start from the stored ones of the same family, else 0.
+    "auto" keeps the stored model — its distortion terms too (the keypoints were undistorted with them
+    before the F's were estimated, so the calibrated K belongs with them) — and moves a single-focal model to
+    its family's two-focal one (:data:`_TWO_FOCAL`, e.g. SIMPLE_RADIAL → OPENCV) where fx ≠ fy was resolved.
+    A model name writes that model with the stored radial terms carried over where it has room for them.
     """
-    K = cc.K
-    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
-    f = 0.5 * (fx + fy)
-    stored, p = cc.camera.model_name, [float(v) for v in cc.camera.params]
+    stored = cc.camera.model_name
+    size = cc.image_size
+    stored_cam = pycolmap.Camera(model=stored, width=int(size[0]), height=int(size[1]),
+                                 params=[float(v) for v in cc.camera.params])
+    extra = [float(stored_cam.params[i]) for i in stored_cam.extra_params_idxs()]
     model = requested
     if requested == "auto":
-        if stored in _NO_DISTORTION:
-            model = "PINHOLE"
-        elif "unit_aspect" in cc.model_constraints:
-            model = "RADIAL" if stored in ("RADIAL", "RADIAL_FISHEYE") else "SIMPLE_RADIAL"
-        else:
-            model = "OPENCV"
-    k = {"SIMPLE_RADIAL": p[3:4], "RADIAL": p[3:5], "OPENCV": p[4:8]}.get(stored, [])
-    if model == "PINHOLE":
-        return model, [fx, fy, cx, cy]
-    if model == "SIMPLE_RADIAL":
-        return model, [f, cx, cy, (k + [0.0])[0]]
-    if model == "RADIAL":
-        return model, [f, cx, cy] + (k + [0.0, 0.0])[:2]
-    return "OPENCV", [fx, fy, cx, cy] + (k[:2] + [0.0, 0.0])[:2] + (k[2:4] if len(k) == 4 else [0.0, 0.0])
+        single = len(stored_cam.focal_length_idxs()) == 1
+        model = _TWO_FOCAL.get(stored, stored) if single and "unit_aspect" not in cc.model_constraints else stored
+    if stored in ("SIMPLE_RADIAL", "SIMPLE_RADIAL_FISHEYE") and model in ("RADIAL", "OPENCV", "OPENCV_FISHEYE",
+                                                                          "RADIAL_FISHEYE"):
+        extra = extra + [0.0]  # k → k1, k2 = 0
+    return model, _with_pinhole(model, size, extra if model not in ("PINHOLE", "SIMPLE_PINHOLE") else [], cc.K)
 
 
 @dataclass
