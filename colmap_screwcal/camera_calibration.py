@@ -231,6 +231,9 @@ def _with_centre_prior(cal: Calibration, size, opt: CameraCalibrationOptions):
     res = fusion.fuse(ref, [centre], scale=scale, options=opt.fusion)
     if "centre_prior" not in res.used:
         return cal.K, cal.covariance, "data"
+    shift = np.abs(res.x[2:] - ref.z[2:]) / np.sqrt(np.clip(np.diag(ref.cov)[2:], 1e-300, None))
+    if shift.max() < opt.fusion.min_change_sigma:  # the prior is consistent but changes nothing that matters
+        return cal.K, cal.covariance, "data"
     K = cal.K.copy()
     K[0, 0], K[1, 1], K[0, 2], K[1, 2] = res.x
     cov = cal.covariance.copy()
@@ -304,8 +307,9 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
     for k in constraints:
         msgs.append(f"{k.replace('_', ' ')} assumed: the data do not tell it apart")
     if pp_source != "data":
-        msgs.append("principal point drawn towards the image centre: the data do not contradict COLMAP's "
-                    "centred principal point and determine it less well")
+        moved = float(np.hypot(*(K[:2, 2] - cal.K[:2, 2])))
+        msgs.append(f"principal point drawn {moved:.2g} px towards the image centre: the data do not contradict "
+                    "COLMAP's centred principal point (a weak prior)")
     return CameraCalibration(
         camera_id=cid, image_size=tuple(size), K=np.asarray(K, float), K_std=K_std, covariance=cov,
         confidence=float(cal.confidence), trusted=not reasons, trust_reasons=reasons, degeneracies=degeneracies,
