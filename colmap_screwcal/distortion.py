@@ -1,0 +1,633 @@
+"""Radial distortion estimated from the correspondences themselves, so that it does not bias K.
+
+A SIFT database whose camera is COLMAP's default guess (SIMPLE_RADIAL with k = 0) gives F's of the raw,
+distorted keypoints; a lens with moderate barrel distortion then biases the self-calibrated focal length by
+several percent (k1 = −0.08 on a real scene: +3.4 %).  This module estimates one radial distortion parameter
+per camera from all its pairs' inlier matches and re-estimates the F's on undistorted keypoints.
+
+Model: the one-parameter division model (Fitzgibbon, "Simultaneous linear estimation of multiple view
+geometry and lens distortion", CVPR 2001)::
+
+    x_u = c + (x_d − c) / (1 + λ r_d²),     r_d = |x_d − c| / s,
+
+with the distortion centre c the image centre (w/2, h/2) in COLMAP pixels and s = max(w, h), so λ is
+dimensionless and independent of the image resolution (λ < 0: barrel, λ > 0: pincushion).
+
+Estimation (:func:`estimate_division_model`): every pair keeps its own F, all pairs share λ.  For a candidate
+λ each pair's points are undistorted, F is fitted by the Hartley-normalised linear algorithm on the lifted
+points (the rows of Fitzgibbon's A(λ) = A0 + λ A1 + λ² A2), refined by iteratively reweighted (Sampson)
+least squares and made rank 2; the pair's cost is the robust (Cauchy) sum of the Sampson distances of the
+DISTORTED keypoints (the epipolar constraint's gradient is taken through the undistortion).  The profile
+cost C(λ) = Σ_pairs C_k(λ) is minimised by a coarse grid over [−bound, bound] and a bounded Brent search
+(scipy ``minimize_scalar``) around the best grid point.
+
+Decision: σ_λ is the larger of (i) the curvature estimate 2 σ̂² / C''(λ̂), σ̂² the residual variance of the
+Sampson distances, and (ii) the jackknife over pairs (leave-one-pair-out minima by one Newton step on the
+per-pair costs), which also covers model errors and inconsistent pairs.  Distortion counts as present when
+|λ̂| > ``detection_sigmas`` · σ_λ (3); otherwise λ = 0 is kept and the pairs are returned unchanged, so that
+undistorted images lose nothing.
+
+COLMAP convention (:func:`division_to_colmap`): x_d = x_u (1 + k1 r_u² + k2 r_u⁴) on focal-normalised
+coordinates K⁻¹ x; the coefficients are the least-squares fit of the division model over a grid on the image.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+import scipy.optimize
+
+from colmap_screwcal.colmap_io import CameraInfo, PairGeometry, _open_private_copy, reestimate_fundamental
+from colmap_screwcal.errors import ScrewcalError
+from colmap_screwcal.image_coords import check_image_size
+
+__all__ = [
+    "DistortionOptions",
+    "DivisionModel",
+    "estimate_division_model",
+    "undistort_points",
+    "distort_points",
+    "division_to_colmap",
+    "read_inlier_correspondences",
+    "correct_pairs",
+    "CORRECTED_SOURCE",
+]
+
+log = logging.getLogger(__name__)
+
+CORRECTED_SOURCE = "reestimated-undistorted"
+COLMAP_MODELS = ("SIMPLE_RADIAL", "RADIAL")
+
+
+# ----------------------------------------------------------------------------------------------------
+# options and result
+
+
+@dataclass
+class DistortionOptions:
+    """Settings of the distortion estimation and correction (defaults documented at each field).
+
+    lambda_bound: λ is searched in [−bound, bound] (1.0; k1 = ±0.15 on a 60° lens is |λ| ≈ 0.2, and at
+        λ = −1 the corner of a 4:3 image still has 1 + λ r² ≥ 0.5).
+    grid_points: points of the coarse λ grid before the Brent search (41: spacing 0.05 at bound 1).
+    xtol: absolute tolerance on λ of the Brent search (1e-6).
+    max_points_per_pair: at most this many inlier matches per pair enter the estimation (a seeded subset,
+        400: the λ estimate's σ is dominated by the pair count and by model error, not by the points).
+    min_points_per_pair: pairs with fewer finite matches are left out of the estimation (15).
+    min_pairs: fewest usable pairs for an estimate (2); with fewer, λ = 0 is kept ("too few pairs").
+    irls_iterations: Sampson-reweighted least-squares iterations of each pair's F per λ (3).
+    robust_scale_px: scale τ of the Cauchy loss τ² log(1 + d²/τ²) on the Sampson distances d in pixels
+        (1.0: COLMAP's inliers are within 4 px; a few mismatches survive).
+    derivative_step: finite-difference step on λ for the cost's derivatives at the minimum (1e-3).
+    detection_sigmas: distortion counts as present when |λ| > this many σ_λ (3).
+    reestimate_threshold_px: MAGSAC threshold of the F re-estimation on undistorted keypoints (1.5, the value
+        colmap_io.read_database uses).
+    seed: seed of the point subsets (0).
+    """
+
+    lambda_bound: float = 1.0
+    grid_points: int = 41
+    xtol: float = 1e-6
+    max_points_per_pair: int = 400
+    min_points_per_pair: int = 15
+    min_pairs: int = 2
+    irls_iterations: int = 3
+    robust_scale_px: float = 1.0
+    derivative_step: float = 1e-3
+    detection_sigmas: float = 3.0
+    reestimate_threshold_px: float = 1.5
+    seed: int = 0
+
+    def check(self) -> "DistortionOptions":
+        """Return self, or raise ScrewcalError (one line) naming the first invalid field."""
+        for name in ("lambda_bound", "xtol", "robust_scale_px", "derivative_step", "detection_sigmas",
+                     "reestimate_threshold_px"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ScrewcalError(f"DistortionOptions.{name} must be a positive number, got {v!r}")
+        if self.lambda_bound > 2.0:
+            raise ScrewcalError(f"DistortionOptions.lambda_bound must be at most 2, got {self.lambda_bound}")
+        for name, low in (("grid_points", 3), ("max_points_per_pair", 8), ("min_points_per_pair", 8),
+                          ("min_pairs", 1), ("irls_iterations", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                raise ScrewcalError(f"DistortionOptions.{name} must be an integer >= {low}, got {v!r}")
+        if self.min_points_per_pair > self.max_points_per_pair:
+            raise ScrewcalError("DistortionOptions.min_points_per_pair must not exceed max_points_per_pair")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
+            raise ScrewcalError(f"DistortionOptions.seed must be an integer, got {self.seed!r}")
+        return self
+
+
+@dataclass
+class DivisionModel:
+    """A one-parameter division model x_u = c + (x_d − c) / (1 + λ r_d²), r_d = |x_d − c| / scale.
+
+    lam: the λ to apply (0.0 when distortion was judged absent); lam_estimate / lam_std: the estimate and its
+    standard error (curvature and jackknife, the larger); present: |lam_estimate| > detection_sigmas·lam_std.
+    centre: c in pixels (the image centre); scale: max(w, h) in pixels.  num_pairs / num_points: what entered
+    the estimate; sigma_px: RMS Sampson distance at λ̂; cost_at_zero / cost_at_estimate: the robust cost
+    C(0) and C(λ̂).  reason: why the model is what it is (one line).  corner_shift_px: the displacement
+    the model applies at the image corner.  num_failed: pairs whose corrected F could not be estimated (left
+    out by :func:`correct_pairs`).
+    """
+
+    lam: float
+    image_size: tuple[int, int]
+    lam_estimate: float = 0.0
+    lam_std: float = float("inf")
+    present: bool = False
+    num_pairs: int = 0
+    num_points: int = 0
+    sigma_px: float = float("nan")
+    cost_at_zero: float = float("nan")
+    cost_at_estimate: float = float("nan")
+    reason: str = ""
+    time_s: float = 0.0
+    num_failed: int = 0
+    lam_std_curvature: float = float("nan")
+    lam_std_jackknife: float = float("nan")
+
+    @property
+    def centre(self) -> np.ndarray:
+        """Distortion centre (2,) in pixels: the image centre."""
+        w, h = self.image_size
+        return np.array([w / 2.0, h / 2.0])
+
+    @property
+    def scale(self) -> float:
+        """max(w, h) in pixels: the unit of r."""
+        return float(max(self.image_size))
+
+    @property
+    def corner_shift_px(self) -> float:
+        """|x_u − x_d| at the image corner (pixels)."""
+        return float(np.linalg.norm(undistort_points(np.array([[0.0, 0.0]]), self)[0]
+                                    - np.array([0.0, 0.0])))
+
+    def line(self) -> str:
+        """One-line summary."""
+        state = "present" if self.present else "not detected"
+        return (f"radial distortion {state}: λ = {self.lam_estimate:.4g} ± {self.lam_std:.2g} "
+                f"({self.num_pairs} pairs, {self.num_points} points; corner shift {self.corner_shift_px:.2f} px"
+                f" applied); {self.reason}")
+
+    def summary(self) -> dict:
+        """JSON-friendly dict of the fields."""
+        return {"lambda": self.lam, "lambda_estimate": self.lam_estimate, "lambda_std": self.lam_std,
+                "lambda_std_curvature": self.lam_std_curvature, "lambda_std_jackknife": self.lam_std_jackknife,
+                "present": self.present, "image_size": list(self.image_size), "centre": self.centre.tolist(),
+                "scale": self.scale, "num_pairs": self.num_pairs, "num_points": self.num_points,
+                "sigma_px": self.sigma_px, "cost_at_zero": self.cost_at_zero,
+                "cost_at_estimate": self.cost_at_estimate, "corner_shift_px": self.corner_shift_px,
+                "reason": self.reason, "num_failed": self.num_failed, "time_s": self.time_s}
+
+
+def _size(image_size) -> tuple[int, int]:
+    w, h = check_image_size(image_size)
+    return (int(round(w)), int(round(h))) if float(w).is_integer() and float(h).is_integer() else (w, h)
+
+
+# ----------------------------------------------------------------------------------------------------
+# the model
+
+
+def _check_xy(xy, what: str = "xy") -> np.ndarray:
+    xy = np.asarray(xy, dtype=float)
+    if xy.ndim != 2 or xy.shape[1] != 2:
+        raise ScrewcalError(f"{what} must be an (n, 2) array of pixels, got shape {xy.shape}")
+    return xy
+
+
+def undistort_points(xy, model: DivisionModel) -> np.ndarray:
+    """Undistort pixels with a division model: x_u = c + (x_d − c) / (1 + λ r_d²).
+
+    Args:
+        xy: (n, 2) distorted pixels (COLMAP convention).
+        model: the :class:`DivisionModel` (its ``lam``; 0 gives the points back).
+    Returns:
+        (n, 2) undistorted pixels; NaN where 1 + λ r² ≤ 0 (beyond the model's valid radius).
+    """
+    xy = _check_xy(xy)
+    c, s = model.centre, model.scale
+    p = (xy - c) / s
+    D = 1.0 + model.lam * np.sum(p * p, axis=1)
+    out = c + s * p / np.where(D > 0, D, np.nan)[:, None]
+    return out
+
+
+def distort_points(xy_u, model: DivisionModel) -> np.ndarray:
+    """The inverse of :func:`undistort_points` (closed form: r_d = (1 − √(1 − 4 λ r_u²)) / (2 λ r_u)).
+
+    Args:
+        xy_u: (n, 2) undistorted pixels.
+        model: the :class:`DivisionModel`.
+    Returns:
+        (n, 2) distorted pixels; NaN where the radius has no preimage (1 − 4 λ r_u² < 0).
+    """
+    xy_u = _check_xy(xy_u, "xy_u")
+    c, s, lam = model.centre, model.scale, model.lam
+    u = (xy_u - c) / s
+    ru = np.linalg.norm(u, axis=1)
+    if lam == 0:
+        return xy_u.copy()
+    disc = 1.0 - 4.0 * lam * ru ** 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rd = np.where(ru > 0, (1.0 - np.sqrt(disc)) / (2.0 * lam * np.where(ru > 0, ru, 1.0)), 0.0)
+        factor = np.where(ru > 0, rd / np.where(ru > 0, ru, 1.0), 1.0)
+    factor = np.where(disc >= 0, factor, np.nan)
+    return c + s * u * factor[:, None]
+
+
+def division_to_colmap(model: DivisionModel, K, image_size, colmap_model: str = "SIMPLE_RADIAL",
+                       grid: int = 41) -> list[float]:
+    """COLMAP polynomial coefficients that best reproduce a division model over the image.
+
+    COLMAP: x_d = x_u (1 + k1 r_u² + k2 r_u⁴) on focal-normalised coordinates (K⁻¹ x, centred at K's
+    principal point).  The division model's (x_d, x_u) pairs on a grid×grid lattice over the distorted image
+    are mapped through K⁻¹ and k is the linear least-squares fit of d − u = u (k1 |u|² + k2 |u|⁴).
+
+    Args:
+        model: the :class:`DivisionModel` (λ = 0 gives zeros).
+        K: (3, 3) pinhole K (pixels) of the undistorted keypoints, e.g. the calibration on corrected F's.
+        image_size: (width, height) in pixels.
+        colmap_model: "SIMPLE_RADIAL" (returns [k]) or "RADIAL" (returns [k1, k2]).
+        grid: lattice points per side (41).
+    Returns:
+        list of 1 (SIMPLE_RADIAL) or 2 (RADIAL) floats.
+    Raises:
+        ScrewcalError: an unknown model, a bad K or image size.
+    """
+    if colmap_model not in COLMAP_MODELS:
+        raise ScrewcalError(f"colmap_model must be one of {', '.join(COLMAP_MODELS)}, got {colmap_model!r}")
+    w, h = check_image_size(image_size)
+    K = np.asarray(K, dtype=float)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ScrewcalError(f"K must be a finite 3x3 matrix with positive focal lengths, got shape {K.shape}")
+    if int(grid) != grid or grid < 3:
+        raise ScrewcalError(f"grid must be an integer >= 3, got {grid!r}")
+    n_k = 1 if colmap_model == "SIMPLE_RADIAL" else 2
+    if model.lam == 0:
+        return [0.0] * n_k
+    gx, gy = np.meshgrid(np.linspace(0.0, w, int(grid)), np.linspace(0.0, h, int(grid)))
+    xd = np.c_[gx.ravel(), gy.ravel()]
+    xu = undistort_points(xd, model)
+    ok = np.isfinite(xu).all(axis=1)
+    Kinv = np.linalg.inv(K / K[2, 2])
+    d = (np.c_[xd[ok], np.ones(ok.sum())] @ Kinv.T)[:, :2]
+    u = (np.c_[xu[ok], np.ones(ok.sum())] @ Kinv.T)[:, :2]
+    r2 = np.sum(u * u, axis=1)
+    cols = [u * r2[:, None]] + ([u * (r2 ** 2)[:, None]] if n_k == 2 else [])
+    A = np.stack([c.ravel() for c in cols], axis=1)
+    b = (d - u).ravel()
+    k, *_ = np.linalg.lstsq(A, b, rcond=None)
+    return [float(v) for v in k]
+
+
+# ----------------------------------------------------------------------------------------------------
+# estimation
+
+
+@dataclass
+class _PairData:
+    p1: np.ndarray  # (n, 2) normalised distorted coordinates (x − c) / s
+    p2: np.ndarray
+    r1: np.ndarray  # (n,) r²
+    r2: np.ndarray
+
+
+def _hartley(x: np.ndarray) -> np.ndarray:
+    c = x.mean(axis=0)
+    d = np.sqrt(((x - c) ** 2).sum(axis=1)).mean()
+    s = np.sqrt(2.0) / d if d > 0 else 1.0
+    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
+
+
+def _rank2(F: np.ndarray) -> np.ndarray:
+    U, sv, Vt = np.linalg.svd(F)
+    sv[2] = 0.0
+    return (U * sv) @ Vt
+
+
+def _pair_cost(pd: _PairData, lam: float, opt: DistortionOptions, scale: float) -> tuple[float, float, int]:
+    """(robust cost, sum of squared Sampson distances in px², n) of one pair at λ, its F profiled out."""
+    D1 = 1.0 + lam * pd.r1
+    D2 = 1.0 + lam * pd.r2
+    if np.any(D1 <= 0) or np.any(D2 <= 0):
+        return float("inf"), float("inf"), len(pd.r1)
+    u1 = pd.p1 / D1[:, None]
+    u2 = pd.p2 / D2[:, None]
+    T1, T2 = _hartley(u1), _hartley(u2)
+    h1 = np.c_[u1, np.ones(len(u1))]
+    h2 = np.c_[u2, np.ones(len(u2))]
+    n1 = h1 @ T1.T
+    n2 = h2 @ T2.T
+    A = (n2[:, :, None] * n1[:, None, :]).reshape(len(n1), 9)  # rows of Fitzgibbon's A(λ), Hartley-normalised
+    # Jacobians of the undistortion u = p / (1 + λ|p|²): J = I/D − 2λ p pᵀ / D²
+    tau2 = (opt.robust_scale_px / scale) ** 2
+
+    def sampson(F):
+        Fu1 = h1 @ F.T  # F u1
+        Ftu2 = h2 @ F  # Fᵀ u2
+        g = np.sum(h2 * Fu1, axis=1)
+        a1, a2 = Ftu2[:, :2], Fu1[:, :2]
+        # Jᵀ a = a / D − 2λ p (p·a) / D²  (J symmetric)
+        j1 = a1 / D1[:, None] - (2 * lam * np.sum(pd.p1 * a1, axis=1) / D1 ** 2)[:, None] * pd.p1
+        j2 = a2 / D2[:, None] - (2 * lam * np.sum(pd.p2 * a2, axis=1) / D2 ** 2)[:, None] * pd.p2
+        den = np.sum(j1 * j1, axis=1) + np.sum(j2 * j2, axis=1)
+        d2 = g * g / np.maximum(den, 1e-300)
+        return d2, den
+
+    w = np.ones(len(A))
+    F = None
+    for _ in range(int(opt.irls_iterations) + 1):
+        _, _, Vt = np.linalg.svd(A * np.sqrt(w)[:, None], full_matrices=False)
+        Fn = _rank2(Vt[-1].reshape(3, 3))
+        F = T2.T @ Fn @ T1
+        d2, den = sampson(F)
+        # weight of the algebraic residual: 1/|∇g|² (Sampson) × Cauchy weight 1/(1 + d²/τ²); in the
+        # normalised coordinates the algebraic residual of a row is g / (‖T2‖‖T1‖) up to a constant factor
+        w = 1.0 / (np.maximum(den, 1e-300) * (1.0 + d2 / tau2))
+        w = w / np.max(w)
+    d2, _ = sampson(F)
+    d2_px = d2 * scale ** 2
+    tau2_px = opt.robust_scale_px ** 2
+    cost = float(np.sum(tau2_px * np.log1p(d2_px / tau2_px)))
+    return cost, float(np.sum(d2_px)), len(d2_px)
+
+
+def _prepare_pairs(correspondences, size, opt: DistortionOptions) -> list[_PairData]:
+    w, h = size
+    c = np.array([w / 2.0, h / 2.0])
+    s = float(max(w, h))
+    rng = np.random.default_rng(int(opt.seed))
+    out = []
+    try:
+        items = list(correspondences)
+    except TypeError:
+        raise ScrewcalError("correspondences must be a sequence of (x1, x2) pairs of (n, 2) arrays") from None
+    for k, item in enumerate(items):
+        try:
+            x1, x2 = item
+        except (TypeError, ValueError):
+            raise ScrewcalError(f"correspondences[{k}] must be a pair (x1, x2) of (n, 2) arrays") from None
+        x1 = np.asarray(x1, dtype=float)
+        x2 = np.asarray(x2, dtype=float)
+        if x1.ndim != 2 or x1.shape[1:] != (2,) or x2.shape != x1.shape:
+            raise ScrewcalError(f"correspondences[{k}]: x1 and x2 must be (n, 2) arrays of one shape, got "
+                                f"{x1.shape} and {x2.shape}")
+        ok = np.isfinite(x1).all(axis=1) & np.isfinite(x2).all(axis=1)
+        x1, x2 = x1[ok], x2[ok]
+        if len(x1) < opt.min_points_per_pair:
+            continue
+        if len(x1) > opt.max_points_per_pair:
+            sel = np.sort(rng.choice(len(x1), opt.max_points_per_pair, replace=False))
+            x1, x2 = x1[sel], x2[sel]
+        p1, p2 = (x1 - c) / s, (x2 - c) / s
+        out.append(_PairData(p1, p2, np.sum(p1 * p1, axis=1), np.sum(p2 * p2, axis=1)))
+    return out
+
+
+def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarray]], image_size,
+                            *, options: DistortionOptions | None = None) -> DivisionModel:
+    """One division-model λ for a camera from the correspondences of all its pairs (each pair its own F).
+
+    Args:
+        correspondences: per pair, (x1, x2): two (n, 2) arrays of matching DISTORTED pixels (COLMAP
+            convention, x2ᵀ F x1 = 0), e.g. the inlier matches of :func:`read_inlier_correspondences`.
+            Rows with NaN are dropped; pairs with fewer than ``min_points_per_pair`` rows are left out.
+        image_size: (width, height) in pixels.
+        options: :class:`DistortionOptions`.
+    Returns:
+        :class:`DivisionModel` with ``lam`` = the estimate when distortion is present
+        (|λ̂| > detection_sigmas·σ_λ), else 0.0 (``lam_estimate`` and ``lam_std`` are reported either way).
+    Raises:
+        ScrewcalError: bad options, image size or correspondence arrays.
+    """
+    t0 = time.perf_counter()
+    opt = (options or DistortionOptions()).check()
+    size = _size(image_size)
+    pairs = _prepare_pairs(correspondences, size, opt)
+    s = float(max(size))
+    n_pts = int(sum(len(p.r1) for p in pairs))
+    if len(pairs) < opt.min_pairs:
+        return DivisionModel(0.0, size, num_pairs=len(pairs), num_points=n_pts,
+                             reason=f"too few pairs with {opt.min_points_per_pair}+ matches ({len(pairs)} < "
+                                    f"{opt.min_pairs}): λ = 0 kept", time_s=time.perf_counter() - t0)
+
+    def per_pair(lam: float) -> np.ndarray:
+        return np.array([_pair_cost(p, lam, opt, s)[0] for p in pairs])
+
+    def total(lam: float) -> float:
+        v = float(np.sum(per_pair(lam)))
+        return v if np.isfinite(v) else 1e300
+
+    b = float(opt.lambda_bound)
+    grid = np.linspace(-b, b, int(opt.grid_points))
+    costs = np.array([total(g) for g in grid])
+    i = int(np.argmin(costs))
+    step = grid[1] - grid[0]
+    lo, hi = max(-b, grid[i] - step), min(b, grid[i] + step)
+    res = scipy.optimize.minimize_scalar(total, bounds=(lo, hi), method="bounded",
+                                         options={"xatol": float(opt.xtol)})
+    lam_hat = float(res.x)
+    if total(lam_hat) > costs[i]:
+        lam_hat = float(grid[i])
+    # derivatives of the per-pair profile costs at λ̂ (central differences, inside the search range)
+    hstep = float(opt.derivative_step)
+    lam_c = float(np.clip(lam_hat, -b + hstep, b - hstep))
+    cm, c0, cp = per_pair(lam_c - hstep), per_pair(lam_c), per_pair(lam_c + hstep)
+    d1 = (cp - cm) / (2 * hstep)
+    d2 = (cp - 2 * c0 + cm) / hstep ** 2
+    D1, D2 = float(d1.sum()), float(d2.sum())
+    sq = [_pair_cost(p, lam_hat, opt, s) for p in pairs]
+    ssq = float(sum(v[1] for v in sq))
+    dof = max(1, n_pts - 1 - 7 * len(pairs))
+    sigma2 = float(sum(v[0] for v in sq)) / dof  # robust residual variance (px², ≈ Σd²/dof for small d)
+    std_curv = float(np.sqrt(2.0 * sigma2 / D2)) if D2 > 0 else float("inf")
+    std_jack = float("nan")
+    K = len(pairs)
+    if K >= 3 and D2 > 0:
+        den = D2 - d2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            loo = lam_hat - (D1 - d1) / den
+        if np.all(den > 0) and np.all(np.isfinite(loo)):
+            std_jack = float(np.sqrt((K - 1) / K * np.sum((loo - loo.mean()) ** 2)))
+        else:
+            std_jack = float("inf")
+    lam_std = float(np.nanmax([std_curv, std_jack]))
+    present = bool(np.isfinite(lam_std) and abs(lam_hat) > opt.detection_sigmas * lam_std)
+    edge = abs(abs(lam_hat) - b) < 2 * hstep
+    if present and edge:
+        present = False
+        reason = f"λ at the search bound ±{b:g}: not a moderate radial distortion, λ = 0 kept"
+    elif present:
+        reason = f"|λ| = {abs(lam_hat):.3g} > {opt.detection_sigmas:g} σ_λ ({lam_std:.2g})"
+    else:
+        reason = f"|λ| = {abs(lam_hat):.3g} ≤ {opt.detection_sigmas:g} σ_λ ({lam_std:.2g}): λ = 0 kept"
+    model = DivisionModel(
+        lam=lam_hat if present else 0.0, image_size=size, lam_estimate=lam_hat, lam_std=lam_std,
+        present=present, num_pairs=K, num_points=n_pts, sigma_px=float(np.sqrt(ssq / max(1, n_pts))),
+        cost_at_zero=total(0.0), cost_at_estimate=total(lam_hat), reason=reason,
+        time_s=time.perf_counter() - t0, lam_std_curvature=std_curv, lam_std_jackknife=std_jack)
+    log.info("%s", model.line())
+    return model
+
+
+# ----------------------------------------------------------------------------------------------------
+# database
+
+
+def read_inlier_correspondences(database_path: str | os.PathLike, camera_id: int,
+                                pairs: Sequence[tuple[int, int]]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The inlier matches of image pairs as pixel correspondences, read from a private copy of the database.
+
+    Args:
+        database_path: a COLMAP database (never modified: pycolmap opens a temporary copy).
+        camera_id: the camera both images of every pair must have.
+        pairs: (image_id1, image_id2) per pair, in either order.
+    Returns:
+        per pair, (x1, x2): (n, 2) float64 keypoint pixels (as stored, i.e. distorted) of image_id1 and
+        image_id2 in that order, one row per two-view-geometry inlier match.
+    Raises:
+        ScrewcalError: unreadable database, an image that is missing or of another camera, a pair without a
+        two-view geometry.
+    """
+    path = Path(database_path)
+    if not path.is_file():
+        raise ScrewcalError(f"database not found: {path}")
+    try:
+        pairs = [(int(a), int(b)) for a, b in pairs]
+    except (TypeError, ValueError):
+        raise ScrewcalError("pairs must be (image_id1, image_id2) integer tuples") from None
+    out: list[tuple[np.ndarray, np.ndarray]] = []
+    with _open_private_copy(path) as db:
+        try:
+            images = {int(im.image_id): int(im.camera_id) for im in db.read_all_images()}
+        except Exception as exc:
+            raise ScrewcalError(f"not a readable COLMAP database: {path} ({' '.join(str(exc).split())})") from None
+        kps: dict[int, np.ndarray] = {}
+
+        def kp(i: int) -> np.ndarray:
+            if i not in kps:
+                kps[i] = np.asarray(db.read_keypoints(i), dtype=float)[:, :2]
+            return kps[i]
+
+        for a, b in pairs:
+            for i in (a, b):
+                if i not in images:
+                    raise ScrewcalError(f"database {path}: no image {i}")
+                if images[i] != int(camera_id):
+                    raise ScrewcalError(f"database {path}: image {i} belongs to camera {images[i]}, not "
+                                        f"{camera_id}")
+            if a == b:
+                raise ScrewcalError(f"pair ({a}, {b}) pairs an image with itself")
+            lo, hi = min(a, b), max(a, b)
+            if not db.exists_two_view_geometry(lo, hi):
+                raise ScrewcalError(f"database {path}: no two-view geometry for images ({a}, {b})")
+            g = db.read_two_view_geometry(lo, hi)
+            m = np.asarray(g.inlier_matches).reshape(-1, 2).astype(np.int64)
+            if len(m) and (m.min() < 0 or m[:, 0].max() >= len(kp(lo)) or m[:, 1].max() >= len(kp(hi))):
+                raise ScrewcalError(f"database {path}: inlier matches of ({lo}, {hi}) index missing keypoints")
+            x_lo, x_hi = kp(lo)[m[:, 0]], kp(hi)[m[:, 1]]
+            out.append((x_lo, x_hi) if a == lo else (x_hi, x_lo))
+    return out
+
+
+def _camera_of(pairs: Sequence[PairGeometry], cameras) -> CameraInfo:
+    ids = {int(p.camera_id) for p in pairs}
+    if len(ids) != 1:
+        raise ScrewcalError(f"correct_pairs needs the pairs of one camera, got camera ids {sorted(ids)}")
+    cid = ids.pop()
+    if isinstance(cameras, CameraInfo):
+        cam = cameras
+    elif isinstance(cameras, Mapping):
+        if cid not in cameras:
+            raise ScrewcalError(f"camera {cid} of the pairs is not among the cameras given")
+        cam = cameras[cid]
+    else:
+        raise ScrewcalError("cameras must be a CameraInfo or a mapping camera_id -> CameraInfo")
+    if int(cam.camera_id) != cid:
+        raise ScrewcalError(f"the pairs are of camera {cid}, the camera given is {cam.camera_id}")
+    return cam
+
+
+def _stores_distortion(cam: CameraInfo) -> bool:
+    if cam.undistorted_with:
+        return True
+    import pycolmap
+
+    try:
+        pc = pycolmap.Camera(model=cam.model_name, width=int(cam.width), height=int(cam.height),
+                             params=[float(v) for v in cam.params])
+        extra = [int(i) for i in pc.extra_params_idxs()]
+    except Exception:  # an unknown model: be safe, treat it as storing distortion
+        return True
+    return bool(extra) and bool(np.any(np.asarray(cam.params, float)[extra] != 0.0))
+
+
+def correct_pairs(pairs: Sequence[PairGeometry], cameras: Mapping[int, CameraInfo] | CameraInfo,
+                  database_path: str | os.PathLike,
+                  options: DistortionOptions | None = None) -> tuple[list[PairGeometry], DivisionModel]:
+    """Estimate one camera's radial distortion from its pairs and, if present, re-estimate their F's.
+
+    Args:
+        pairs: the :class:`PairGeometry` list of ONE camera (``read_database(...).pairs[camera_id]``).
+        cameras: ``read_database(...).cameras`` (or the camera's :class:`CameraInfo`).
+        database_path: the database the pairs were read from (read on a private copy; never modified).
+        options: :class:`DistortionOptions`.
+    Returns:
+        (new_pairs, model).  When the camera stores distortion (any non-zero extra parameter: its keypoints
+        were already undistorted by read_database) or has fewer than ``min_pairs`` pairs, or when the
+        distortion is judged absent, new_pairs is a copy of ``pairs`` (same F's) and ``model.lam`` = 0.
+        Otherwise every pair's F is re-estimated (:func:`colmap_io.reestimate_fundamental`) on the
+        division-undistorted inlier keypoints, with source ``"reestimated-undistorted"``; pairs whose F fails
+        are left out (``model.num_failed``).  Those F's are of the undistorted pixels x_u: the K calibrated
+        from them is the pinhole K of COLMAP's undistorted coordinates (see :func:`division_to_colmap`).
+    Raises:
+        ScrewcalError: bad options, pairs of several cameras, a camera missing, an unreadable database.
+    """
+    t0 = time.perf_counter()
+    opt = (options or DistortionOptions()).check()
+    pairs = list(pairs)
+    if not pairs:
+        raise ScrewcalError("correct_pairs needs at least one pair")
+    for p in pairs:
+        if not isinstance(p, PairGeometry):
+            raise ScrewcalError(f"pairs must be colmap_io.PairGeometry objects, got {type(p).__name__}")
+    cam = _camera_of(pairs, cameras)
+    size = (int(cam.width), int(cam.height))
+    unchanged = [PairGeometry(**{**p.__dict__, "F": np.array(p.F, dtype=float)}) for p in pairs]
+    if _stores_distortion(cam):
+        return unchanged, DivisionModel(0.0, size, reason=f"camera {cam.camera_id} stores its distortion "
+                                        f"({cam.model_name}): keypoints already undistorted, nothing to do",
+                                        time_s=time.perf_counter() - t0)
+    ids = [(p.image_id1, p.image_id2) for p in pairs]
+    corr = read_inlier_correspondences(database_path, cam.camera_id, ids)
+    model = estimate_division_model(corr, size, options=opt)
+    if not model.present:
+        model.time_s = time.perf_counter() - t0
+        return unchanged, model
+    new: list[PairGeometry] = []
+    failed = 0
+    for p, (x1, x2) in zip(pairs, corr):
+        u1, u2 = undistort_points(x1, model), undistort_points(x2, model)
+        ok = np.isfinite(u1).all(axis=1) & np.isfinite(u2).all(axis=1)
+        F = reestimate_fundamental(u1[ok], u2[ok], threshold=opt.reestimate_threshold_px)
+        if F is None:
+            failed += 1
+            continue
+        new.append(PairGeometry(image_id1=p.image_id1, image_id2=p.image_id2, camera_id=p.camera_id,
+                                F=np.asarray(F, dtype=float), num_inliers=p.num_inliers,
+                                config_name=p.config_name, source=CORRECTED_SOURCE))
+    model.num_failed = failed
+    model.time_s = time.perf_counter() - t0
+    log.info("camera %d: %d F's re-estimated on undistorted keypoints (%d failed) in %.1f s", cam.camera_id,
+             len(new), failed, model.time_s)
+    return new, model
