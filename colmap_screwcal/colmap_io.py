@@ -63,8 +63,10 @@ MAX_CORNER_DISTORTION = 0.01
 
 #: Upper bound of the default number of worker processes for the F re-estimation.
 MAX_DEFAULT_WORKERS = 8
-#: Fewer jobs than this are re-estimated in the calling process (a pool costs ~0.1 s to start).
-MIN_PARALLEL_JOBS = 24
+#: Fewer jobs than this are re-estimated in the calling process: forkserver workers import the package
+#: (pycolmap, cv2, scipy) before their first job, measured ~3 s on the loaded 2-core machine, which 400
+#: serial re-estimations (~2 s) do not repay (300 images, cap 200: serial 1.9 s, 2 workers 4.4 s).
+MIN_PARALLEL_JOBS = 1000
 
 FISHEYE_MODELS = frozenset(
     {
@@ -302,9 +304,11 @@ def _reestimate_job(job: tuple[np.ndarray, np.ndarray]) -> np.ndarray | None:
 class _Reestimator:
     """Runs re-estimation jobs serially or in a process pool (created on first need, reused across rounds).
 
-    Processes, not threads: measured on 2 cores, threads gain nothing (the Sampson refinement is
-    Python-level least squares holding the GIL), processes ~1.6–1.9× on an idle machine.  Results equal
-    the serial ones exactly (each job is deterministic; ``map`` keeps the order).
+    Processes, not threads: the Sampson refinement is Python-level least squares that holds the GIL (the
+    MAGSAC++ part, ~0.9 ms a pair, is the only part in C++).  Measured on the shared 2-core machine (400
+    pairs, load 2–3 from other jobs): serial 4.5–5.9 ms a pair, 2 threads 4.1–5.3, 2 forked processes
+    3.9–4.2 — a modest gain there, up to ~2× when the cores are free.  Results equal the serial ones
+    exactly (each job is deterministic; ``map`` keeps the order; tests/test_pair_selection.py).
     """
 
     def __init__(self, num_workers: int):

@@ -259,7 +259,7 @@ def write_report(results: dict, out_dir: Path) -> None:
         f"seed 0; F re-estimation with {results['workers']} worker process(es); mapping: COLMAP's incremental "
         "mapper, 2 threads, refine focal, from the capped calibration's K.",
         "",
-        f"## Stage times, cap = {cap} pairs per camera (default) vs all pairs",
+        f"## Stage times, cap = {cap} pairs per camera vs all pairs",
         "",
         "| images | pairs | read+reestimate s (cap / all) | calibrate() s (cap / all) | figure s (bounded / all pairs) "
         "| mapping s | calibration stages / mapping (cap / all) |",
