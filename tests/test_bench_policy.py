@@ -115,6 +115,14 @@ def test_ratio_rows_pick_the_best_baseline_and_flag(bp):
     assert not rr["y"]["flag"] and rr["y"]["center_err"]["ratio"] == pytest.approx(0.8)
 
 
+def test_ratio_rows_flag_fewer_registered_images(bp):
+    rows = [_row("x", "colmap_default", 0, registered=10), _row("x", "viewgraph_global", 0, registered=8),
+            _row("x", "screwcal", 0, registered=9, center_err=0.001, rot_err_deg=0.01)]
+    rr = bp.ratio_rows(bp.aggregate(rows), "screwcal", ["x"])[0]
+    assert rr["registered"] == {"best_baseline": "colmap_default", "best": 10.0, "value": 9.0, "flag": True}
+    assert not rr["center_err"]["flag"] and rr["flag"]
+
+
 def test_ratio_rows_screwcal_failure_is_flagged(bp):
     rows = [_row("x", "colmap_default", 0), _row("x", "screwcal", 0, ok=False)]
     rr = bp.ratio_rows(bp.aggregate(rows), "screwcal", ["x"])[0]
