@@ -149,6 +149,7 @@ class CameraCalibration:
             "num_pairs": self.num_pairs, "pairs_used": self.pairs_used, "pairs_rejected": self.pairs_rejected,
             "rejected_image_pairs": [list(self.image_pairs[i]) for i in self.calibration.pairs_rejected.tolist()],
             "K_stored": self.camera.K.tolist(), "model_stored": self.camera.model_name,
+            "keypoints_undistorted_with": getattr(self.camera, "undistorted_with", None),
             "warnings": list(self.warnings), "time_s": self.time_s,
         }
 

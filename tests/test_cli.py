@@ -92,16 +92,27 @@ def test_too_few_pairs(synthetic_database_factory, tmp_path, capsys):
              "camera 1", "at least 3")
 
 
-def test_fisheye_camera(synthetic_database, tmp_path, capsys):
+def test_fisheye_camera_is_calibrated_through_its_model(synthetic_database, tmp_path, capsys):
     db = synthetic_database.database_path
     _edit_camera(db, "OPENCV_FISHEYE", [768.0, 768.0, 320.0, 240.0, 0.0, 0.0, 0.0, 0.0])
-    _run_bad(capsys, ["--database", str(db), "--output", str(tmp_path / "out")], db, "fisheye")
+    out = tmp_path / "out"
+    assert main(["--database", str(db), "--output", str(out), "--dry-run", "-q"]) == 0
+    cal = _dry_run_report(db, out)["cameras"]["1"]["calibration"]
+    assert cal["keypoints_undistorted_with"] == "OPENCV_FISHEYE"
 
 
-def test_strong_distortion(synthetic_database, tmp_path, capsys):
+def test_strong_distortion_is_undone_and_reported(synthetic_database, tmp_path, capsys):
     db = synthetic_database.database_path
     _edit_camera(db, "SIMPLE_RADIAL", [768.0, 320.0, 240.0, 0.3])
-    _run_bad(capsys, ["--database", str(db), "--output", str(tmp_path / "out")], db, "distortion")
+    cal = _dry_run_report(db, tmp_path / "out")["cameras"]["1"]["calibration"]
+    assert cal["keypoints_undistorted_with"] == "SIMPLE_RADIAL"
+
+
+def _dry_run_report(db, out):
+    from colmap_screwcal import pipeline
+    from colmap_screwcal.options import PipelineOptions
+
+    return pipeline.run(PipelineOptions(database=db, output=out, dry_run=True, verbosity=0))
 
 
 def test_missing_images_folder(synthetic_database, tmp_path, capsys):

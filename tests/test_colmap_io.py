@@ -74,7 +74,7 @@ def _assert_one_line_error(excinfo, *fragments):
 
 def test_read_synthetic_single_camera(synthetic_database):
     s = synthetic_database
-    result = read_database(s.database_path)
+    result = read_database(s.database_path, reestimate=False)  # the stored F's
     cameras, pairs = result.cameras, result.pairs
     assert list(cameras) == [1] and list(pairs) == [1]
     cam = cameras[1]
@@ -93,8 +93,8 @@ def test_read_synthetic_single_camera(synthetic_database):
 
 def test_read_multi_camera_groups_pairs_by_camera(synthetic_database_multi):
     s = synthetic_database_multi
-    result = read_database(s.database_path)
-    cameras, pairs = result
+    result = read_database(s.database_path, reestimate=False)
+    cameras, pairs = result.cameras, result.pairs
     assert sorted(cameras) == [1, 2]
     assert not np.allclose(s.K[1], s.K[2])
     assert result.skipped == {"different_cameras": 25}
@@ -125,7 +125,7 @@ def test_calibrated_pairs_converted_from_E(synthetic_database):
         _set_all_geometries(db, fn)
 
     _modify(s.database_path, to_calibrated)
-    pairs = read_database(s.database_path).pairs
+    pairs = read_database(s.database_path, reestimate=False).pairs
     assert len(pairs[1]) == 15
     for p in pairs[1]:
         assert p.source == "E" and p.config_name == "CALIBRATED"
@@ -181,14 +181,14 @@ def test_invalid_stored_F_is_reestimated_or_skipped(synthetic_database, monkeypa
             g.F = np.full((3, 3), np.inf)
 
     _modify(s.database_path, lambda db: _set_all_geometries(db, fn))
-    result = read_database(s.database_path)
+    result = read_database(s.database_path, reestimate=False)
     assert len(result.pairs[1]) == 15
     sources = sorted(p.source for p in result.pairs[1])
     assert sources.count("reestimated") == 3 and sources.count("F") == 12
     for p in result.pairs[1]:
         assert _sign_free_dist(p.F, s.true_F(p.image_id1, p.image_id2)) < 1e-4
     monkeypatch.setattr(colmap_io, "reestimate_fundamental", lambda *a, **k: None)
-    result = read_database(s.database_path)
+    result = read_database(s.database_path, reestimate=False)
     assert len(result.pairs[1]) == 12
     assert result.skipped == {"invalid_F": 3}
 
@@ -253,7 +253,8 @@ def test_database_without_two_view_geometries(synthetic_database):
 @pytest.mark.parametrize(
     "model", ["OPENCV_FISHEYE", "SIMPLE_RADIAL_FISHEYE", "RADIAL_FISHEYE", "FOV", "THIN_PRISM_FISHEYE"]
 )
-def test_fisheye_camera_refused(synthetic_database, model):
+def test_fisheye_camera_keypoints_undistorted_with_its_model(synthetic_database, model):
+    # issue 10: a fisheye model that pycolmap can undo is applied to the keypoints before the F's, and named
     path = synthetic_database.database_path
 
     def fn(db):
@@ -262,19 +263,19 @@ def test_fisheye_camera_refused(synthetic_database, model):
 
     _modify(path, fn)
     before = database_fingerprint(path)
-    with pytest.raises(ScrewcalError) as excinfo:
-        read_database(path)
-    _assert_one_line_error(excinfo, f"camera 1 uses fisheye model {model}: screwcal needs a pinhole camera")
+    result = read_database(path)
+    assert result.cameras[1].undistorted_with == model
+    assert all(p.source == "reestimated" for p in result.pairs[1])
     assert database_fingerprint(path) == before
 
 
-def test_strong_distortion_refused(synthetic_database):
+def test_strong_distortion_undone_on_the_keypoints(synthetic_database):
     path = synthetic_database.database_path
     _modify(path, lambda db: _set_camera(db, 1, "SIMPLE_RADIAL", [768.0, 320.0, 240.0, 0.2]))
     before = database_fingerprint(path)
-    with pytest.raises(ScrewcalError) as excinfo:
-        read_database(path)
-    _assert_one_line_error(excinfo, "camera 1", "SIMPLE_RADIAL", "distortion", "%")
+    result = read_database(path)
+    assert result.cameras[1].undistorted_with == "SIMPLE_RADIAL"
+    assert result.cameras[1].corner_distortion > 0.01
     assert database_fingerprint(path) == before
 
 
@@ -299,7 +300,7 @@ def test_distortion_message_names_value():
     cam = pycolmap.Camera.create_from_model_name(4, "OPENCV", 768.0, 640, 480)
     cam.params = [768.0, 768.0, 320.0, 240.0, -0.3, 0.0, 0.0, 0.0]
     with pytest.raises(ScrewcalError) as excinfo:
-        check_camera_model(cam)
+        check_camera_model(cam, max_distortion=colmap_io.MAX_CORNER_DISTORTION)
     _assert_one_line_error(excinfo, "camera 4 (OPENCV)", "limit 1%")
     value = 100 * colmap_io.max_corner_distortion(cam)
     assert f"{value:.3g}%" in str(excinfo.value)
