@@ -35,8 +35,8 @@ MAPPERS = tuple(MAPPER_DOCS)
 
 #: Refine name → what bundle adjustment may change of the cameras (one line each, for --help texts).
 REFINE_DOCS: Dict[str, str] = {
-    "auto": "chosen from the calibration by the pipeline (pipeline.choose_refine) before mapping; "
-            "run_mapping itself needs one of the others",
+    "auto": "the pipeline's policy (stages.decide): all for a trusted calibration, options.untrusted_refine "
+            "otherwise, then the post-mapping fusion; run_mapping itself needs one of the others",
     "none": "intrinsics stay exactly as stored in the database (bundle adjustment and absolute-pose "
             "registration refine nothing of the camera)",
     "focal": "bundle adjustment refines the focal length(s) only",

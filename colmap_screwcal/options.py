@@ -16,8 +16,8 @@ __all__ = ["PipelineOptions", "REFINES", "CAMERA_MODELS", "DEFAULT_MAX_PAIRS"]
 #: What bundle adjustment refines. "auto" (default): the policy of :mod:`stages` — a trusted calibration is
 #: the mapping's start and bundle adjustment refines fx, fy, cx, cy and distortion; an untrusted one leaves
 #: the database as COLMAP made it and the mapping starts from COLMAP's camera (``untrusted_refine``);
-#: afterwards all the evidence on K is fused (:mod:`intrinsics_fusion`). The other names are :data:`mapping.MAPPING_REFINES`, applied as
-#: given with the calibrated K written whatever its trust (and no fusion).
+#: afterwards all the evidence on K is fused (:mod:`intrinsics_fusion`). The other names are
+#: :data:`mapping.MAPPING_REFINES`, applied as given with the calibrated K written whatever its trust (no fusion).
 REFINES = ("auto",) + tuple(mapping.MAPPING_REFINES)
 
 #: Camera models written back. "auto": keep the database's distortion family (SIMPLE_RADIAL / RADIAL where
