@@ -75,8 +75,9 @@ class DistortionOptions:
 
     lambda_bound: λ is searched in [−bound, bound] (1.0; k1 = ±0.15 on a 60° lens is |λ| ≈ 0.2, and at
         λ = −1 the corner of a 4:3 image still has 1 + λ r² ≥ 0.5).
-    grid_points: points of the coarse λ grid before the Brent search (41: spacing 0.05 at bound 1).
-    xtol: absolute tolerance on λ of the Brent search (1e-6).
+    grid_points: points of the coarse λ grid before the Brent search (21: spacing 0.1 at bound 1; the profile
+        cost was smooth and unimodal at that spacing in the tests and the benchmark).
+    xtol: absolute tolerance on λ of the Brent search (1e-5; σ_λ is ~1e-3 on real databases).
     max_points_per_pair: at most this many inlier matches per pair enter the estimation (a seeded subset,
         400: the λ estimate's σ is dominated by the pair count and by model error, not by the points).
     min_points_per_pair: pairs with fewer finite matches are left out of the estimation (15).
@@ -92,8 +93,8 @@ class DistortionOptions:
     """
 
     lambda_bound: float = 1.0
-    grid_points: int = 41
-    xtol: float = 1e-6
+    grid_points: int = 21
+    xtol: float = 1e-5
     max_points_per_pair: int = 400
     min_points_per_pair: int = 15
     min_pairs: int = 2
@@ -347,8 +348,9 @@ def _pair_cost(pd: _PairData, lam: float, opt: DistortionOptions, scale: float) 
     w = np.ones(len(A))
     F = None
     for _ in range(int(opt.irls_iterations) + 1):
-        _, _, Vt = np.linalg.svd(A * np.sqrt(w)[:, None], full_matrices=False)
-        Fn = _rank2(Vt[-1].reshape(3, 3))
+        # smallest eigenvector of the 9×9 weighted normal matrix (Hartley-normalised: well conditioned)
+        _, V = np.linalg.eigh((A * w[:, None]).T @ A)
+        Fn = _rank2(V[:, 0].reshape(3, 3))
         F = T2.T @ Fn @ T1
         d2, den = sampson(F)
         # weight of the algebraic residual: 1/|∇g|² (Sampson) × Cauchy weight 1/(1 + d²/τ²); in the
