@@ -34,8 +34,8 @@ SCENES = [
     ("herzjesu-P8-barrel", BENCH), ("herzjesu-P8-pincushion", BENCH), ("herzjesu-P8-barrel-strong", BENCH),
     ("fountain-P11-barrel", BENCH), ("fountain-P11-pincushion", BENCH), ("fountain-P11-barrel-strong", BENCH),
     ("facade-barrel", BENCH),
-    ("dtu-scan37-barrel", BENCH), ("dtu-scan37-pincushion", BENCH), ("dtu-scan37-barrel-strong", BENCH),
     ("herzjesu-P8", SHARED), ("fountain-P11", SHARED), ("facade", BENCH), ("dtu-scan37", SHARED),
+    ("dtu-scan37-barrel", BENCH), ("dtu-scan37-pincushion", BENCH), ("dtu-scan37-barrel-strong", BENCH),
 ]
 
 
@@ -127,7 +127,11 @@ def main(argv=None) -> int:
         r = run_scene(name, folder, opt)
         rows.append(r)
         print(fmt_row(r), flush=True)
-    merged = {**old, **{r["scene"]: r for r in rows}}
+        _write(out, opt, {**old, **{r["scene"]: r for r in rows}})  # after every scene: partial runs count
+    return 0
+
+
+def _write(out: Path, opt: DistortionOptions, merged: dict) -> None:
     order = [n for n, _ in SCENES]
     all_rows = sorted(merged.values(), key=lambda r: order.index(r["scene"]) if r["scene"] in order else 99)
     doc = {"options": opt.__dict__, "rows": all_rows,
@@ -142,7 +146,6 @@ def main(argv=None) -> int:
           "k: its least-squares COLMAP RADIAL equivalent with the corrected K.", "", HEADER]
     md += [fmt_row(r) for r in all_rows]
     out.with_suffix(".md").write_text("\n".join(md) + "\n")
-    return 0
 
 
 if __name__ == "__main__":
