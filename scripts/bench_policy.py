@@ -256,6 +256,15 @@ def fix_argv(argv: Sequence[str], options=("--screwcal-args", "--variant")) -> L
     return out
 
 
+def database_mismatches(rows: Sequence[dict]) -> Dict[str, int]:
+    """Scenes whose rows record more than one database hash (every method must see the same database)."""
+    seen: Dict[str, set] = {}
+    for r in rows:
+        if r.get("database_sha1"):
+            seen.setdefault(r["scene"], set()).add(r["database_sha1"])
+    return {s: len(v) for s, v in seen.items() if len(v) > 1}
+
+
 def row_key(r: dict) -> Tuple[str, str, int]:
     return (r["scene"], r["method"], int(r["seed"]))
 
@@ -394,6 +403,10 @@ def markdown(report: dict) -> str:
                      f"{_fmt(t['colmap_default_mapping_s'], '.1f')} | {_fmt(t['ratio'], '.2f')} |")
     else:
         L.append("(no screwcal runs yet)")
+    mixed = database_mismatches(rows)
+    if mixed:
+        L += ["", "**Warning**: runs of these scenes used different databases (the cache was rebuilt between runs): "
+              + ", ".join(f"{s} ({n} versions)" for s, n in mixed.items())]
     fails = [r for r in rows if not r.get("ok")]
     L += ["", "## Failures", ""]
     if fails:
@@ -528,11 +541,19 @@ def run_child(spec: dict, run_dir: Path, timeout_s: float) -> dict:
             "wall_s": time.perf_counter() - t0}
 
 
+def dump_report(report: dict) -> str:
+    """JSON of the report: the summary parts indented, one line per raw run row (diffable, compact)."""
+    head = {k: v for k, v in report.items() if k != "rows"}
+    text = json.dumps(head, indent=1, default=float)
+    rows = ",\n".join(json.dumps(r, default=float, separators=(",", ":")) for r in report["rows"])
+    return text[:-2] + ',\n "rows": [\n' + rows + "\n ]\n}\n"
+
+
 def save(report: dict, args) -> None:
     finalize(report)
     if args.json:
         tmp = args.json.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(report, indent=1, default=float, allow_nan=True))
+        tmp.write_text(dump_report(report))
         os.replace(tmp, args.json)
     if args.markdown:
         args.markdown.write_text(markdown(report))
@@ -568,6 +589,8 @@ def main(argv=None) -> int:
 
     if args.from_json:
         report = finalize(json.loads(args.from_json.read_text()))
+        if args.json:
+            args.json.write_text(dump_report(report))
         md = markdown(report)
         if args.markdown:
             args.markdown.write_text(md)
@@ -585,7 +608,7 @@ def main(argv=None) -> int:
 
     pycolmap.logging.logtostderr = True
     pycolmap.logging.minloglevel = 2
-    from colmap_screwcal.research.bench_methods import build_database, gt_to_json
+    from colmap_screwcal.research.bench_methods import DatabaseBusy, build_database, gt_to_json
 
     variants = parse_variants(args.variant)
     methods = list(args.methods or BASE_METHODS)
@@ -635,14 +658,21 @@ def main(argv=None) -> int:
         return 0
 
     dbs = {}
-    for s in scenes:
+    queue = [(s, False) for s in scenes]  # (scene, wait): busy databases (built by another process) go last
+    while queue:
+        s, wait = queue.pop(0)
         report["scenes"][s.name] = s.to_json()
         db = args.cache / "db" / s.name / f"sift{args.max_image_size}" / "database.db"
         if not any(t[1] == s.name for t in todo):
             dbs[s.name] = db
             continue
         try:
-            meta = build_database(s.image_dir, db, max_image_size=args.max_image_size, num_threads=args.num_threads)
+            meta = build_database(s.image_dir, db, max_image_size=args.max_image_size, num_threads=args.num_threads,
+                                  wait=wait)
+        except DatabaseBusy:
+            print(f"{s.name}: database being built by another process: later", flush=True)
+            queue.append((s, True))
+            continue
         except Exception as e:  # noqa: BLE001
             print(f"{s.name}: database failed: {e}", flush=True)
             report["databases"][s.name] = {"error": str(e)}

@@ -129,6 +129,12 @@ def test_ratio_rows_screwcal_failure_is_flagged(bp):
     assert math.isinf(rr["center_err"]["ratio"]) and rr["flag"]
 
 
+def test_database_mismatches(bp):
+    rows = [_row("x", "a", 0, database_sha1="1"), _row("x", "b", 0, database_sha1="1"), _row("x", "c", 0),
+            _row("y", "a", 0, database_sha1="1"), _row("y", "b", 0, database_sha1="2")]
+    assert bp.database_mismatches(rows) == {"y": 2}
+
+
 def test_time_ratio(bp):
     rows = [_row("x", "colmap_default", 0, times={"mapping_s": 10.0, "pipeline_s": 10.0}),
             _row("x", "screwcal", 0, times={"pipeline_s": 15.0})]
@@ -311,6 +317,26 @@ def test_finalize_and_markdown(bp):
     bp.finalize(report)
     assert "x|screwcal" in report["medians"]
     assert {r["method"] for r in report["ratios"]} == {"screwcal", "screwcal-fixed"}
+    import json
+
+    back = json.loads(bp.dump_report(report))
+    assert back["rows"] == json.loads(json.dumps(rows)) and back["medians"] == json.loads(json.dumps(report["medians"]))
     md = bp.markdown(report)
     assert "## 1. Medians" in md and "⚠" in md and "**worse**" in md
     assert "| x | screwcal-fixed | 0 | boom |" in md
+
+
+def test_build_database_defers_to_a_concurrent_builder(tmp_path):
+    images = tmp_path / "images"
+    images.mkdir()
+    (images / "a.jpg").write_bytes(b"x")
+    db = tmp_path / "db" / "database.db"
+    db.parent.mkdir()
+    (db.parent / "database.building.db").write_bytes(b"")  # another process's build, fresh
+    with pytest.raises(bm.DatabaseBusy):
+        bm.build_database(images, db, wait=False)
+    # a finished cache entry with the right fingerprint is used as it is
+    db.write_bytes(b"")
+    db.with_suffix(".json").write_text(
+        '{"fingerprint": "%s", "max_image_size": 1600, "features_s": 1.0}' % bm.image_fingerprint(images))
+    assert bm.build_database(images, db, wait=False)["cached"] is True

@@ -227,48 +227,119 @@ def image_fingerprint(image_dir: Path) -> str:
     return h.hexdigest()[:16]
 
 
-def build_database(image_dir: Path, database_path: Path, *, max_image_size: int = 1600, num_threads: int = 2,
-                   log=print) -> dict:
-    """SIFT (SIMPLE_RADIAL, one camera) + exhaustive matching into database_path, cached with its timings
-    (database_path.with_suffix('.json')); rebuilt when the images changed (names and file sizes)."""
-    import pycolmap
+class DatabaseBusy(BenchError):
+    """Another process is building this database right now."""
 
-    database_path = Path(database_path)
+
+BUILD_STALE_S = 300.0  # a foreign building file untouched for this long is abandoned
+
+
+def file_sha1(path: Path) -> str:
+    h = hashlib.sha1()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+def _cached_meta(database_path: Path, fp: str, max_image_size: int) -> Optional[dict]:
     meta_path = database_path.with_suffix(".json")
-    fp = image_fingerprint(image_dir)
     if database_path.is_file() and meta_path.is_file():
-        meta = json.loads(meta_path.read_text())
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (OSError, ValueError):
+            return None
         if meta.get("fingerprint") == fp and meta.get("max_image_size") == max_image_size:
             meta["cached"] = True
             return meta
-        log(f"  database {database_path} is stale (images changed): rebuilding")
+    return None
+
+
+def _foreign_build_age(database_path: Path) -> Optional[float]:
+    """Seconds since a building file of another process next to database_path was last written (None: none)."""
+    ages = []
+    for p in database_path.parent.glob(database_path.stem + ".building*"):
+        if f".{os.getpid()}." in p.name:
+            continue
+        try:
+            ages.append(time.time() - p.stat().st_mtime)
+        except OSError:
+            pass
+    return min(ages) if ages else None
+
+
+def build_database(image_dir: Path, database_path: Path, *, max_image_size: int = 1600, num_threads: int = 2,
+                   wait: bool = True, log=print) -> dict:
+    """SIFT (SIMPLE_RADIAL, one camera) + exhaustive matching into database_path, cached with its timings
+    (database_path.with_suffix('.json')); rebuilt when the images changed (names and file sizes).
+
+    Safe with concurrent builders of the same cache: an exclusive lock file, a per-process temporary name and
+    an atomic rename. When another process is building it (a fresh building file), wait=False raises
+    DatabaseBusy; wait=True polls until that build lands (or goes stale, then builds itself)."""
+    import fcntl
+
+    import pycolmap
+
+    database_path = Path(database_path)
     database_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = database_path.with_name(database_path.stem + ".building.db")
-    tmp.unlink(missing_ok=True)
-    eo = pycolmap.FeatureExtractionOptions()
-    eo.max_image_size = max_image_size
-    eo.num_threads = num_threads
-    eo.use_gpu = False
-    ro = pycolmap.ImageReaderOptions()
-    ro.camera_model = "SIMPLE_RADIAL"
-    t0 = time.perf_counter()
-    pycolmap.extract_features(tmp, image_dir, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=ro,
-                              extraction_options=eo, device=pycolmap.Device.cpu)
-    t1 = time.perf_counter()
-    mo = pycolmap.FeatureMatchingOptions()
-    mo.num_threads = num_threads
-    mo.use_gpu = False
-    pycolmap.match_exhaustive(tmp, matching_options=mo, device=pycolmap.Device.cpu)
-    t2 = time.perf_counter()
-    with pycolmap.Database.open(tmp) as db:
-        stats = {"num_images": int(db.num_images()), "num_cameras": int(db.num_cameras()),
-                 "num_keypoints": int(db.num_keypoints()), "num_matched_pairs": int(db.num_matched_image_pairs()),
-                 "num_verified_pairs": int(db.num_verified_image_pairs())}
-    os.replace(tmp, database_path)
-    meta = {"features_s": t1 - t0, "matching_s": t2 - t1, "fingerprint": fp, "max_image_size": max_image_size,
-            "num_threads": num_threads, "image_dir": str(image_dir), "pycolmap": pycolmap.__version__,
-            "built": time.strftime("%Y-%m-%dT%H:%M:%S"), **stats}
-    meta_path.write_text(json.dumps(meta, indent=1))
+    fp = image_fingerprint(image_dir)
+    meta = _cached_meta(database_path, fp, max_image_size)
+    if meta is not None:
+        return meta
+    while True:
+        age = _foreign_build_age(database_path)
+        if age is None or age > BUILD_STALE_S:
+            break
+        if not wait:
+            raise DatabaseBusy(f"{database_path} is being built by another process")
+        time.sleep(10)
+        meta = _cached_meta(database_path, fp, max_image_size)
+        if meta is not None:
+            return meta
+    lock = open(database_path.with_suffix(".lock"), "w")
+    try:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            raise DatabaseBusy(f"{database_path} is being built by another process") from None
+        meta = _cached_meta(database_path, fp, max_image_size)
+        if meta is not None:
+            return meta
+        if database_path.is_file():
+            log(f"  database {database_path} is stale (images changed): rebuilding")
+        tmp = database_path.with_name(f"{database_path.stem}.building.{os.getpid()}.db")
+        for p in database_path.parent.glob(tmp.name + "*"):
+            p.unlink()
+        eo = pycolmap.FeatureExtractionOptions()
+        eo.max_image_size = max_image_size
+        eo.num_threads = num_threads
+        eo.use_gpu = False
+        ro = pycolmap.ImageReaderOptions()
+        ro.camera_model = "SIMPLE_RADIAL"
+        t0 = time.perf_counter()
+        pycolmap.extract_features(tmp, image_dir, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=ro,
+                                  extraction_options=eo, device=pycolmap.Device.cpu)
+        t1 = time.perf_counter()
+        mo = pycolmap.FeatureMatchingOptions()
+        mo.num_threads = num_threads
+        mo.use_gpu = False
+        pycolmap.match_exhaustive(tmp, matching_options=mo, device=pycolmap.Device.cpu)
+        t2 = time.perf_counter()
+        with pycolmap.Database.open(tmp) as db:
+            stats = {"num_images": int(db.num_images()), "num_cameras": int(db.num_cameras()),
+                     "num_keypoints": int(db.num_keypoints()),
+                     "num_matched_pairs": int(db.num_matched_image_pairs()),
+                     "num_verified_pairs": int(db.num_verified_image_pairs())}
+        meta = {"features_s": t1 - t0, "matching_s": t2 - t1, "fingerprint": fp, "max_image_size": max_image_size,
+                "num_threads": num_threads, "image_dir": str(image_dir), "pycolmap": pycolmap.__version__,
+                "built": time.strftime("%Y-%m-%dT%H:%M:%S"), "load_avg_1min": os.getloadavg()[0],
+                "sha1": file_sha1(tmp), **stats}
+        os.replace(tmp, database_path)
+        mtmp = database_path.with_suffix(f".json.{os.getpid()}")
+        mtmp.write_text(json.dumps(meta, indent=1))
+        os.replace(mtmp, database_path.with_suffix(".json"))
+    finally:
+        lock.close()
     meta["cached"] = False
     return meta
 
@@ -650,9 +721,10 @@ def run_method(spec: dict) -> dict:
     run_dir.mkdir(parents=True)
     db = run_dir / "database.db"
     shutil.copyfile(spec["database"], db)
+    db_sha1 = file_sha1(db)
     scene = spec["scene"]
     func = METHOD_FUNCS[spec["method"]]
-    row: dict = {"ok": False}
+    row: dict = {"ok": False, "database_sha1": db_sha1}
     t0 = time.perf_counter()
     try:
         rec, info = func(db, Path(scene["image_dir"]), run_dir, int(spec["seed"]),
