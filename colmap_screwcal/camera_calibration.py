@@ -279,7 +279,7 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
         cal.diagnostics.update({k: full.diagnostics[k] for k in
                                 ("levels", "votes", "region_half_width", "K_voting", "voting_pairs")})
         cal.diagnostics["voting_of"] = "the five-parameter calibration (skew and aspect free)"
-    msgs = list(dict.fromkeys(list(full.warnings) + list(cal.warnings)))
+    msgs = list(dict.fromkeys(cal.warnings))  # the final calibration's (the five-parameter one's repeat them)
     K, cov, pp_source = _with_centre_prior(cal, size, opt)
     std = np.sqrt(np.clip(np.diag(cov), 0, None))
     K_std = np.zeros((3, 3))

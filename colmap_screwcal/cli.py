@@ -79,6 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--untrusted-refine", choices=("all", "default"), default="all",
                    help="with --refine auto, what bundle adjustment refines for an untrusted calibration, from "
                         "COLMAP's own camera (default: %(default)s)")
+    p.add_argument("--untrusted-start", choices=("view_graph", "colmap"), default="view_graph",
+                   help="with --refine auto, the mapping's start for an untrusted calibration: COLMAP's view-graph "
+                        "focal estimate or the camera as stored (default: %(default)s)")
     p.add_argument("--camera-mode", choices=features.CAMERA_MODES, default="single",
                    help="cameras when creating a database from --images (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the calibration and the mapper "
@@ -104,6 +107,7 @@ def _options(args: argparse.Namespace, verbosity: int):
         database=args.database, images=args.images, output=args.output, mapper=args.mapper, refine=args.refine,
         camera_id=args.camera_id, camera_model=args.camera_model, dry_run=args.dry_run,
         mapping=not args.no_mapping, strict=args.strict, untrusted_refine=args.untrusted_refine,
+        untrusted_start=args.untrusted_start,
         figure=not args.no_figure, max_pairs=args.max_pairs,
         camera_mode=args.camera_mode, seed=args.seed, verbosity=verbosity)
 

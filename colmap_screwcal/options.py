@@ -43,6 +43,9 @@ class PipelineOptions:
         calibration is not trusted, starting from COLMAP's own camera: "all" (focal length(s), principal point,
         distortion; default, chosen by docs/policy_bench.md: better than COLMAP's default refinement on every
         scene family measured) or "default" (COLMAP's: principal point held at the centre).
+    untrusted_start: the start of an untrusted camera in the mapping: "view_graph" (default: COLMAP's own
+        focal estimate from the view graph, ``pycolmap.calibrate_view_graph``, on the mapping's private
+        copy) or "colmap" (the camera as stored, e.g. COLMAP's guess f = 1.2·max(w, h)).
     figure: write ``calibration.png`` (True). max_pairs: pairs per camera used (:data:`DEFAULT_MAX_PAIRS`).
     camera_mode: cameras when creating a database (:data:`features.CAMERA_MODES`, "single").
     min_inliers: fewest inlier matches of a usable pair (30). max_num_features / max_image_size: SIFT settings
@@ -62,6 +65,7 @@ class PipelineOptions:
     mapping: bool = True
     strict: bool = False
     untrusted_refine: str = "all"
+    untrusted_start: str = "view_graph"
     figure: bool = True
     max_pairs: int = DEFAULT_MAX_PAIRS
     camera_mode: str = "single"
@@ -78,7 +82,8 @@ class PipelineOptions:
         for name, value, allowed in (("mapper", self.mapper, mapping.MAPPERS), ("refine", self.refine, REFINES),
                                      ("camera mode", self.camera_mode, features.CAMERA_MODES),
                                      ("camera model", self.camera_model, CAMERA_MODELS),
-                                     ("untrusted refine", self.untrusted_refine, ("all", "default"))):
+                                     ("untrusted refine", self.untrusted_refine, ("all", "default")),
+                                     ("untrusted start", self.untrusted_start, ("view_graph", "colmap"))):
             if value not in allowed:
                 raise ScrewcalError(f"unknown {name} {value!r}: use one of {', '.join(allowed)}")
         for name in ("min_inliers", "max_num_features", "max_image_size"):

@@ -28,8 +28,8 @@ def _warn_calibrations(con: Console, cals: dict, decisions: dict) -> None:
         for msg in cc.warnings:
             con.warn(f"camera {cid}: {msg}")
         if not cc.trusted:
-            con.warn(f"camera {cid}: calibration not trusted ({'; '.join(cc.trust_reasons)}): "
-                     f"{decisions[cid].reason.split(': ', 1)[-1]}", always=True)
+            con.warn(f"camera {cid}: calibration not trusted ({'; '.join(cc.trust_reasons)}); "
+                     f"{decisions[cid].action}", always=True)
         S = cc.K_std
         con.say(f"[calibrate] camera {cid}: std fx={S[0, 0]:.2f} fy={S[1, 1]:.2f} cx={S[0, 2]:.2f} "
                 f"cy={S[1, 2]:.2f}; stored before: {cc.camera.model_name}; degeneracies: "

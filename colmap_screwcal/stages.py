@@ -184,10 +184,12 @@ class Decision:
     params: list[float] | None
     mapping_refine: str
     reason: str
+    action: str = ""  # what is done instead, for the console's one-line warning
+    start: str = "screwcal"  # the mapping's start: "screwcal", "view_graph" or "colmap" (the stored camera)
 
     def summary(self) -> dict:
         return {"written": self.write, "model_written": self.model, "params_written": self.params,
-                "mapping_refine": self.mapping_refine, "reason": self.reason}
+                "mapping_start": self.start, "mapping_refine": self.mapping_refine, "reason": self.reason}
 
 
 def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) -> dict[int, Decision]:
@@ -201,11 +203,13 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
             model, params = camera_parameters(cc, opts.camera_model)
             out[cid] = Decision(cid, True, model, params, "all", "trusted: the mapping starts from it")
         else:
-            what = ("bundle adjustment refines focal length, principal point and distortion from it"
-                    if opts.untrusted_refine == "all" else "the mapping runs with COLMAP's default refinement")
+            start = "COLMAP's view-graph focal" if opts.untrusted_start == "view_graph" else "COLMAP's camera"
+            what = ("bundle adjustment refining focal length, principal point and distortion"
+                    if opts.untrusted_refine == "all" else "COLMAP's default refinement")
+            action = f"the database keeps COLMAP's camera; the mapping starts from {start} with {what}"
             out[cid] = Decision(cid, False, None, None, opts.untrusted_refine,
-                                "not trusted (" + "; ".join(cc.trust_reasons) + "): the database keeps COLMAP's "
-                                f"camera and {what}")
+                                "not trusted (" + "; ".join(cc.trust_reasons) + "): " + action, action=action,
+                                start=opts.untrusted_start)
     return out
 
 
@@ -248,12 +252,28 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
         finally:
             dst.close()
             src.close()
+        untrusted = [cid for cid, d in decisions.items() if not d.write]
+        if untrusted and opts.refine == "auto" and opts.untrusted_start == "view_graph":
+            _view_graph_start(copy, decisions, opts)
         return mapping.run_mapping(copy, paths.images, paths.output, mapper=opts.mapper,
                                    refine=_mapping_refine(decisions), num_threads=opts.num_threads, seed=opts.seed)
     except sqlite3.Error as exc:
         raise ScrewcalError(f"cannot copy {paths.database} for mapping: {exc}") from None
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def _view_graph_start(copy: Path, decisions: dict[int, Decision], opts: PipelineOptions) -> bool:
+    """COLMAP's own focal estimate from the view graph (``pycolmap.calibrate_view_graph``) as the mapping's
+    start for the untrusted cameras, in the private mapping copy only; the trusted cameras keep screwcal's
+    K. Returns whether pycolmap calibrated the view graph (else COLMAP's guess stays)."""
+    vg = pycolmap.ViewGraphCalibrationOptions()
+    vg.random_seed = int(opts.seed)
+    ok = bool(pycolmap.calibrate_view_graph(str(copy), vg))
+    trusted = {cid: (d.model, d.params) for cid, d in decisions.items() if d.write}
+    if trusted:
+        database_write.write_cameras(copy, trusted, backup=False)
+    return ok
 
 
 def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, CameraCalibration],
