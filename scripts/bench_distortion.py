@@ -100,6 +100,21 @@ def fmt_row(r: dict) -> str:
             f"{a['f_err_pct']:.2f} | {a['pp_err_pct_width']:.2f} | {t['correct_pairs']:.1f} |")
 
 
+NOTES = """Notes (reading the table):
+
+* Target: |k1| ≤ 0.15 (+ k2) → focal within 1 %, principal point within 1 % of the width. Strecha scenes
+  (herzjesu-P8-*, fountain-P11-*) and facade-barrel: focal 0.09–0.56 % and pp 0.30–0.65 % after correction,
+  except fountain-P11-barrel-strong (k1 −0.15, k2 +0.02): focal 1.07 % — the one-parameter division model
+  does not follow the k2 term exactly (its RADIAL equivalent has k2 ≈ +0.04).
+* Undistorted counterparts (herzjesu-P8, fountain-P11, facade): λ within 1σ of 0, judged absent, K unchanged.
+* dtu-scan37*: the calibration fails before AND after (focal error ~67 %, already on the undistorted scene:
+  the DTU camera arc is a degenerate motion for F-based self-calibration), so these rows say nothing about the
+  correction's effect on K. With a narrow field of view (f ≈ 1.8 max(w, h)) the distortion displaces the
+  corners by only ~10 px and λ is small; the undistorted scene's λ is +0.016 ± 0.004 (detected at 4.5σ: a
+  model/scene bias of that size), the barrel copy's −0.013, i.e. the difference (−0.028) is near the expected
+  λ ≈ k1 (s/f)² ≈ −0.025.
+"""
+
 HEADER = ("| scene | k1 (/ k2) gt | λ ± σ → k estimated (RADIAL) | focal err % before | pp err % w before | "
           "focal err % after | pp err % w after | correct_pairs time (s) |\n|---|---|---|---|---|---|---|---|")
 
@@ -145,6 +160,7 @@ def _write(out: Path, opt: DistortionOptions, merged: dict) -> None:
           "fx, fy), principal-point error in % of the width. λ: division model on r = |x − c| / max(w, h); "
           "k: its least-squares COLMAP RADIAL equivalent with the corrected K.", "", HEADER]
     md += [fmt_row(r) for r in all_rows]
+    md += ["", NOTES]
     out.with_suffix(".md").write_text("\n".join(md) + "\n")
 
 
