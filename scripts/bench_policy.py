@@ -256,6 +256,15 @@ def fix_argv(argv: Sequence[str], options=("--screwcal-args", "--variant")) -> L
     return out
 
 
+PARTIAL_FRACTION = 0.5
+
+
+def partial_registrations(rows: Sequence[dict], fraction: float = PARTIAL_FRACTION) -> List[dict]:
+    """Successful runs that registered fewer than `fraction` of the scene's images."""
+    return [r for r in rows if r.get("ok") and r.get("num_images")
+            and (r.get("registered") or 0) < fraction * r["num_images"]]
+
+
 def database_mismatches(rows: Sequence[dict]) -> Dict[str, int]:
     """Scenes whose rows record more than one database hash (every method must see the same database)."""
     seen: Dict[str, set] = {}
@@ -329,6 +338,16 @@ def markdown(report: dict) -> str:
         L.append("screwcal methods (CLI arguments added to `screwcal-colmap --database COPY --images DIR --output "
                  "RUN --seed S -q`): " + "; ".join(f"`{m}`: `{a or '(none)'}`" for m, a in sc_cmds.items()) + ".")
         L.append("")
+    prods: Dict[str, List[str]] = {}
+    for r in rows:
+        if r.get("product"):
+            p = r["product"]
+            key = f"{p.get('git_head')}+{p.get('source_sha1')}" + (" (uncommitted changes)" if p.get("dirty_files") else "")
+            prods.setdefault(key, []).append(f"{r['scene']}/{r['method']}/{r['seed']}")
+    if prods:
+        L += [f"The product's CLI ran as it was at the time of each run; screwcal rows come from {len(prods)} "
+              "version(s) of colmap_screwcal (commit + hash of its sources): "
+              + "; ".join(f"`{k}`: {len(v)} runs" for k, v in prods.items()) + ".", ""]
     L += ["## Scenes and databases", "",
           "| scene | images | size | K gt (fx, fy, cx, cy) | k1 gt | keypoints | verified pairs | features s | "
           "matching s |", "|---|---|---|---|---|---|---|---|---|"]
@@ -414,6 +433,15 @@ def markdown(report: dict) -> str:
         for r in fails:
             err = " ".join(str(r.get("error", "registered nothing")).split()).replace("|", "\\|")[:300]
             L.append(f"| {r['scene']} | {r['method']} | {r['seed']} | {err} |")
+    else:
+        L.append("none")
+    partial = partial_registrations(rows)
+    L += ["", f"## Partial reconstructions (fewer than {PARTIAL_FRACTION:.0%} of the images registered)", ""]
+    if partial:
+        L += ["Not counted as failures (the errors are those of the registered images), but a user would call "
+              "them failed reconstructions.", "", "| scene | method | seed | registered |", "|---|---|---|---|"]
+        for r in partial:
+            L.append(f"| {r['scene']} | {r['method']} | {r['seed']} | {r.get('registered')}/{r.get('num_images')} |")
     else:
         L.append("none")
     return "\n".join(L) + "\n"

@@ -129,6 +129,11 @@ def test_ratio_rows_screwcal_failure_is_flagged(bp):
     assert math.isinf(rr["center_err"]["ratio"]) and rr["flag"]
 
 
+def test_partial_registrations(bp):
+    rows = [_row("x", "a", 0, registered=3), _row("x", "a", 1, registered=5), _row("x", "a", 2, ok=False)]
+    assert [r["seed"] for r in bp.partial_registrations(rows)] == [0]
+
+
 def test_database_mismatches(bp):
     rows = [_row("x", "a", 0, database_sha1="1"), _row("x", "b", 0, database_sha1="1"), _row("x", "c", 0),
             _row("y", "a", 0, database_sha1="1"), _row("y", "b", 0, database_sha1="2")]
