@@ -14,6 +14,10 @@ built (cached) and copied for every method:
   screwcal_fixed   screwcal's K held fixed during incremental mapping (refine none)
   oracle           PINHOLE with the ground-truth K, fixed
 
+Superseded for policy decisions by scripts/bench_policy.py (many scene families, several seeds, the product
+run through its CLI); the screwcal* methods here call the pipeline's former calibrate_database API and are
+skipped when it is absent.
+
 Example:
   python scripts/bench_strecha.py --scenes fountain-P11 --crops full topleft \
       --methods colmap pinhole viewgraph oracle --json bench.json --markdown bench.md
