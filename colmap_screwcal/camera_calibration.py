@@ -121,6 +121,7 @@ class CameraCalibration:
     camera: CameraInfo
     warnings: list[str] = field(default_factory=list)
     time_s: float = 0.0
+    distortion: object | None = None  # distortion.DivisionModel found and undone before calibrating, if any
 
     def line(self) -> str:
         K = self.K
@@ -150,6 +151,7 @@ class CameraCalibration:
             "rejected_image_pairs": [list(self.image_pairs[i]) for i in self.calibration.pairs_rejected.tolist()],
             "K_stored": self.camera.K.tolist(), "model_stored": self.camera.model_name,
             "keypoints_undistorted_with": getattr(self.camera, "undistorted_with", None),
+            "distortion_found": None if self.distortion is None else self.distortion.summary(),
             "warnings": list(self.warnings), "time_s": self.time_s,
         }
 

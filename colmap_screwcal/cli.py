@@ -67,6 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "after mapping (default: %(default)s)")
     p.add_argument("--camera-model", choices=CAMERA_MODELS, default="auto",
                    help="camera model written back (default: %(default)s: keep the stored distortion family)")
+    p.add_argument("--no-distortion", action="store_true",
+                   help="the images are undistorted: do not estimate lens distortion for cameras stored without "
+                        "it (implied by --camera-model PINHOLE)")
     p.add_argument("--camera-id", type=_positive_int, help="calibrate only this camera")
     p.add_argument("--max-pairs", type=int, default=DEFAULT_MAX_PAIRS,
                    help="image pairs per camera used by the calibration, 0 for all (default: %(default)s)")
@@ -109,6 +112,7 @@ def _options(args: argparse.Namespace, verbosity: int):
         mapping=not args.no_mapping, strict=args.strict, untrusted_refine=args.untrusted_refine,
         untrusted_start=args.untrusted_start,
         figure=not args.no_figure, max_pairs=args.max_pairs,
+        estimate_distortion=not args.no_distortion and args.camera_model != "PINHOLE",
         camera_mode=args.camera_mode, seed=args.seed, verbosity=verbosity)
 
 

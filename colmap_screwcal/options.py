@@ -9,6 +9,7 @@ from pathlib import Path
 
 from . import colmap_io, features, mapping
 from .camera_calibration import CameraCalibrationOptions
+from .distortion import DistortionOptions
 from .errors import ScrewcalError
 
 __all__ = ["PipelineOptions", "REFINES", "CAMERA_MODELS", "DEFAULT_MAX_PAIRS"]
@@ -51,7 +52,10 @@ class PipelineOptions:
     min_inliers: fewest inlier matches of a usable pair (30). max_num_features / max_image_size: SIFT settings
     when creating a database (8192, 3200). num_threads: threads of pycolmap (2). seed: random seed of the
     calibration and the mapper (0). verbosity: 0 quiet, 1 normal, 2 verbose. calibration: the camera-level
-    settings (:class:`camera_calibration.CameraCalibrationOptions`).
+    settings (:class:`camera_calibration.CameraCalibrationOptions`). estimate_distortion: for a camera stored
+    without distortion, estimate a one-parameter division model from the inlier matches, and where it is
+    significant (|λ| > 3σ) undo it before the F's are estimated and write it back as radial terms (True);
+    distortion: its settings (:class:`distortion.DistortionOptions`).
     """
 
     database: str | Path | None = None
@@ -76,6 +80,8 @@ class PipelineOptions:
     seed: int = 0
     verbosity: int = 1
     calibration: CameraCalibrationOptions = field(default_factory=CameraCalibrationOptions)
+    estimate_distortion: bool = True
+    distortion: DistortionOptions = field(default_factory=DistortionOptions)
 
     def check(self) -> "PipelineOptions":
         """Validate the names and numbers (the paths are checked by the pipeline); returns self."""
@@ -99,4 +105,5 @@ class PipelineOptions:
             raise ScrewcalError("give --database, --images or both")
         self.calibration.seed = int(self.seed)
         self.calibration.check()
+        self.distortion.check()
         return self

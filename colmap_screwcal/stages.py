@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from . import colmap_io, database_write, features, intrinsics_fusion, mapping
+from . import colmap_io, database_write, distortion, features, intrinsics_fusion, mapping
 from .camera_calibration import CameraCalibration, calibrate_camera, stored_focal_prior
 from .errors import ScrewcalError
 from .options import PipelineOptions
@@ -122,9 +122,21 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> dict[int,
             skipped = ", ".join(f"{k}: {v}" for k, v in read.skipped.items()) or "none"
             raise ScrewcalError(f"camera {cid}: only {n} usable image pair(s) with its images, calibration needs "
                                 f"at least {need} (skipped pairs: {skipped})")
-    return {cid: calibrate_camera(pairs[cid], cameras[cid], skipped=read.skipped,
-                                  focal_prior=stored_focal_prior(path, cid), options=opts.calibration)
-            for cid in todo}
+    out = {}
+    for cid in todo:
+        cam_pairs, model = pairs[cid], None
+        if opts.estimate_distortion:  # a camera stored without distortion: is there some? (issue 10)
+            cam_pairs, model = distortion.correct_pairs(pairs[cid], cameras, path, opts.distortion)
+            if len(cam_pairs) < need:
+                raise ScrewcalError(f"camera {cid}: only {len(cam_pairs)} usable image pair(s) after undoing the "
+                                    f"lens distortion, calibration needs at least {need}")
+        cc = calibrate_camera(cam_pairs, cameras[cid], skipped=read.skipped,
+                              focal_prior=stored_focal_prior(path, cid), options=opts.calibration)
+        if model is not None and model.present:
+            cc.distortion = model
+            cc.warnings.append(f"lens distortion found and undone before the calibration: {model.line()}")
+        out[cid] = cc
+    return out
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -164,6 +176,10 @@ def camera_parameters(cc: CameraCalibration, requested: str = "auto") -> tuple[s
     stored_cam = pycolmap.Camera(model=stored, width=int(size[0]), height=int(size[1]),
                                  params=[float(v) for v in cc.camera.params])
     extra = [float(stored_cam.params[i]) for i in stored_cam.extra_params_idxs()]
+    if cc.distortion is not None:  # found by the calibration (the camera stored none): COLMAP's radial terms
+        extra = distortion.division_to_colmap(cc.distortion, cc.K, size, "RADIAL")
+        stored = "RADIAL" if stored == "SIMPLE_RADIAL" and requested == "auto" and \
+            "unit_aspect" in cc.model_constraints else stored
     model = requested
     if requested == "auto":
         single = len(stored_cam.focal_length_idxs()) == 1

@@ -168,3 +168,29 @@ def test_synthetic_database_global_mapper(synthetic_database, tmp_path):
                                           mapper="global", verbosity=0, figure=False))
     assert report["registered_images"] == len(s.camera_of_image)
     assert np.all(np.abs(_rel(report["cameras"]["1"]["K_after_mapping"], s.K[1], s.image_size[0])) < 0.01)
+
+
+def test_lens_distortion_is_found_undone_and_written(synthetic_database):
+    # issue 10: the keypoints of a camera stored without distortion carry barrel distortion (division model)
+    import pycolmap
+
+    from colmap_screwcal import distortion
+
+    s = synthetic_database
+    truth = distortion.DivisionModel(lam=-0.12, image_size=s.image_size)
+    with pycolmap.Database.open(str(s.database_path)) as db:
+        for image in db.read_all_images():
+            kp = np.array(db.read_keypoints(image.image_id), dtype=np.float32)
+            kp[:, :2] = distortion.distort_points(kp[:, :2].astype(float), truth)
+            db.update_keypoints(image.image_id, kp)
+    opts = PipelineOptions(database=s.database_path).check()
+    cc = stages.calibrate_database(s.database_path, opts)[1]
+    assert cc.distortion is not None and cc.distortion.present
+    assert abs(cc.distortion.lam_estimate - truth.lam) < 0.01
+    assert np.all(np.abs(_rel(cc.K, s.K[1], s.image_size[0])) < 0.01), cc.K
+    model, params = stages.camera_parameters(cc)
+    assert model == "OPENCV" and params[4] < 0  # fx ≠ fy, and the barrel distortion as COLMAP's k1
+    # without the estimate the same F's bias K
+    biased = stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path,
+                                                                        estimate_distortion=False).check())[1]
+    assert np.max(np.abs(_rel(biased.K, s.K[1], s.image_size[0]))) > 0.01
