@@ -17,10 +17,9 @@ an untrusted one leaves the database as it was and says so on stderr (--strict: 
 
 
 def _quiet_glog() -> None:
-    import pycolmap
+    from .console import quiet_pycolmap
 
-    pycolmap.logging.logtostderr = True
-    pycolmap.logging.minloglevel = 2
+    quiet_pycolmap()
 
 
 def _size(text: str) -> tuple[int, int]:

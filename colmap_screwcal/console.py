@@ -11,7 +11,15 @@ import threading
 import time
 from typing import Any, Callable
 
-__all__ = ["Console"]
+__all__ = ["Console", "quiet_pycolmap"]
+
+
+def quiet_pycolmap() -> None:
+    """glog of pycolmap to stderr, warnings and errors only: called once, by the entry points (CLI, run)."""
+    import pycolmap
+
+    pycolmap.logging.logtostderr = True
+    pycolmap.logging.minloglevel = 2
 
 
 class Console:

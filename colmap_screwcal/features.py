@@ -8,10 +8,7 @@ from pathlib import Path
 
 import pycolmap
 
-pycolmap.logging.logtostderr = True
-pycolmap.logging.minloglevel = 2
-
-from colmap_screwcal.errors import ScrewcalError  # noqa: E402
+from colmap_screwcal.errors import ScrewcalError
 
 __all__ = ["CAMERA_MODES", "IMAGE_EXTENSIONS", "build_database", "list_images"]
 

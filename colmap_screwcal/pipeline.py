@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import database_write, stages
-from .console import Console
+from .console import Console, quiet_pycolmap
 from .errors import ScrewcalError
 from .options import PipelineOptions
 from .report import add_mapping, new_report, write_report
@@ -82,6 +82,7 @@ def run(options: PipelineOptions, console: Console | None = None) -> dict:
     """
     t_start = time.perf_counter()
     opts = options.check()
+    quiet_pycolmap()
     con = console or Console(opts.verbosity)
     paths = stages.resolve_paths(opts)
     if not paths.build:  # a COLMAP database, not locked by another program (a stale -wal is recovered)
