@@ -57,6 +57,12 @@ class CameraCalibrationOptions:
         within this angle of their mean direction (5°).
     planar_fraction: the scene counts as plane-dominated when at least this fraction of the verified pairs
         is PLANAR / PANORAMIC / PLANAR_OR_PANORAMIC (0.5).
+    axes_meet_fraction: the optical axes count as meeting in one point (orbit and object captures, and forward
+        motion, where the principal point is the epipole) when the principal point lies, in the median pair,
+        within this fraction of max(w, h) of its own epipolar lines (0.005: measured 0.3 px on a synthetic
+        orbit and 1.6 px on DTU's sphere capture against 60–210 px on the Strecha scenes and their crops and a
+        synthetic facade); the F's then do not determine the focal length (Bougnoux; Sturm's critical
+        motions).
     fusion: :class:`intrinsics_fusion.FusionOptions` (the centre prior's σ and the χ² level).
     seed: seed of the calibration's random draws (0).
     """
@@ -70,6 +76,7 @@ class CameraCalibrationOptions:
     min_rotation_deg: float = 1.0
     max_axis_spread_deg: float = 5.0
     planar_fraction: float = 0.5
+    axes_meet_fraction: float = 0.005
     fusion: fusion.FusionOptions = field(default_factory=fusion.FusionOptions)
     seed: int = 0
 
@@ -79,7 +86,7 @@ class CameraCalibrationOptions:
         if int(self.min_pairs) < 2:
             raise ScrewcalError(f"min_pairs must be at least 2, got {self.min_pairs}")
         for name in ("model_selection_sigmas", "trust_max_focal_error", "trust_sigmas", "exif_focal_sigma",
-                     "min_rotation_deg", "max_axis_spread_deg", "planar_fraction"):
+                     "min_rotation_deg", "max_axis_spread_deg", "planar_fraction", "axes_meet_fraction"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ScrewcalError(f"CameraCalibrationOptions.{name} must be a positive number, got {v}")
@@ -214,6 +221,20 @@ def _motion_degeneracies(cal: Calibration, K: np.ndarray, opt: CameraCalibration
     return out
 
 
+def _axes_meet(Fs: np.ndarray, K: np.ndarray, size, opt: CameraCalibrationOptions) -> list[str]:
+    """Named when the principal point is (nearly) on its own epipolar lines: x2 = x1 = p satisfies pᵀ F p = 0
+    exactly when the two optical axes meet (or the epipole is the principal point: forward motion)."""
+    p = np.array([K[0, 2], K[1, 2], 1.0])
+    l2, l1 = Fs @ p, np.swapaxes(Fs, 1, 2) @ p
+    d = np.abs(l2 @ p) / np.sqrt(l2[:, 0] ** 2 + l2[:, 1] ** 2 + l1[:, 0] ** 2 + l1[:, 1] ** 2)  # Sampson, px
+    med = float(np.median(d))
+    if med < opt.axes_meet_fraction * max(size):
+        return [f"optical axes meet in one point (the principal point is {med:.2g} px from its epipolar lines in "
+                "the median pair: orbit or object capture, or forward motion): the focal length is at best weakly "
+                "determined by the fundamental matrices (a near-critical configuration)"]
+    return []
+
+
 def _planar(skipped: dict[str, int], num_pairs: int, opt: CameraCalibrationOptions) -> list[str]:
     planar = sum(v for k, v in skipped.items() if k in ("config_PLANAR", "config_PANORAMIC",
                                                         "config_PLANAR_OR_PANORAMIC"))
@@ -291,8 +312,12 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
     degeneracies = []
     if getattr(cal, "degenerate", False):
         degeneracies.append(str(getattr(cal, "degeneracy", None) or "a direction of K is not determined"))
-    degeneracies += _motion_degeneracies(cal, K, opt)
+    degeneracies += _motion_degeneracies(cal, K, opt) + _axes_meet(Fs, K, size, opt)
     named = list(degeneracies)
+    if named:  # a critical configuration: the Jacobian's curvature is noise, not information on the focal
+        std[:2] = np.inf
+        K_std[0, 0] = K_std[1, 1] = np.inf
+        f_rel = float("inf")
     degeneracies += _planar(skipped or {}, len(pairs), opt)
     reasons = [f"degenerate: {d}" for d in named]
     if not (opt.trust_sigmas * f_rel <= opt.trust_max_focal_error):

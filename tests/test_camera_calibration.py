@@ -109,3 +109,12 @@ def test_write_back_model_keeps_the_distortion_family():
     assert "unit_aspect" in cc_sq.model_constraints
     model, params = camera_parameters(cc_sq)
     assert model == "SIMPLE_RADIAL" and len(params) == 4
+
+
+def test_optical_axes_through_one_point_are_named_and_the_focal_std_is_unbounded():
+    # cameras on a wobbling ring, every optical axis through the origin (object capture)
+    R, t = zip(*[_look_at(np.array([4 * np.cos(a), 4 * np.sin(a), 0.3 * np.sin(3 * a)]), np.zeros(3))
+                 for a in np.linspace(0, 2 * np.pi, 9)[:-1]])
+    cc = calibrate_camera(_pairs(np.array(R), np.array(t)), _camera())
+    assert any("optical axes meet" in d for d in cc.degeneracies), cc.degeneracies
+    assert not cc.trusted and np.isinf(cc.focal_rel_std) and np.isinf(cc.K_std[0, 0])
