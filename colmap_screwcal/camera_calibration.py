@@ -129,6 +129,7 @@ class CameraCalibration:
     warnings: list[str] = field(default_factory=list)
     time_s: float = 0.0
     distortion: object | None = None  # distortion.DivisionModel found and undone before calibrating, if any
+    distortion_absent: bool = False  # the distortion test ran on this camera and found none (|λ| ≤ 3σ)
 
     def line(self) -> str:
         K = self.K

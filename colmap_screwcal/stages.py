@@ -132,6 +132,7 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> dict[int,
                                     f"lens distortion, calibration needs at least {need}")
         cc = calibrate_camera(cam_pairs, cameras[cid], skipped=read.skipped,
                               focal_prior=stored_focal_prior(path, cid), options=opts.calibration)
+        cc.distortion_absent = model is not None and not model.present
         if model is not None and model.present:
             cc.distortion = model
             cc.warnings.append(f"lens distortion found and undone before the calibration: {model.line()}")
@@ -168,7 +169,9 @@ def camera_parameters(cc: CameraCalibration, requested: str = "auto") -> tuple[s
 
     "auto" keeps the stored model — its distortion terms too (the keypoints were undistorted with them
     before the F's were estimated, so the calibrated K belongs with them) — and moves a single-focal model to
-    its family's two-focal one (:data:`_TWO_FOCAL`, e.g. SIMPLE_RADIAL → OPENCV) where fx ≠ fy was resolved.
+    its family's two-focal one (:data:`_TWO_FOCAL`, e.g. SIMPLE_RADIAL → OPENCV) where fx ≠ fy was resolved;
+    a camera that stores no distortion and in which the distortion test found none gets SIMPLE_PINHOLE /
+    PINHOLE; distortion the test found is written as RADIAL (OPENCV where fx ≠ fy).
     A model name writes that model with the stored radial terms carried over where it has room for them.
     """
     stored = cc.camera.model_name
@@ -181,9 +184,14 @@ def camera_parameters(cc: CameraCalibration, requested: str = "auto") -> tuple[s
         stored = "RADIAL" if stored == "SIMPLE_RADIAL" and requested == "auto" and \
             "unit_aspect" in cc.model_constraints else stored
     model = requested
-    if requested == "auto":
+    square = "unit_aspect" in cc.model_constraints
+    if requested == "auto" and cc.distortion_absent and not any(extra):
+        # the distortion test found none and the camera stores none: no distortion terms, as no skew or aspect
+        # terms where the data do not ask for them (measured: k free costs accuracy on undistorted images)
+        model = "SIMPLE_PINHOLE" if square else "PINHOLE"
+    elif requested == "auto":
         single = len(stored_cam.focal_length_idxs()) == 1
-        model = _TWO_FOCAL.get(stored, stored) if single and "unit_aspect" not in cc.model_constraints else stored
+        model = _TWO_FOCAL.get(stored, stored) if single and not square else stored
     if stored in ("SIMPLE_RADIAL", "SIMPLE_RADIAL_FISHEYE") and model in ("RADIAL", "OPENCV", "OPENCV_FISHEYE",
                                                                           "RADIAL_FISHEYE"):
         extra = extra + [0.0]  # k → k1, k2 = 0

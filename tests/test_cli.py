@@ -186,9 +186,10 @@ def test_calibrate_only_then_rerun_same_K(synthetic_database, tmp_path, capsys):
     backup = Path(str(db) + colmap_io.BACKUP_SUFFIX)
     assert database_fingerprint(backup) == original
     cams = colmap_io.read_database(db).cameras
-    # COLMAP's SIMPLE_RADIAL guess becomes OPENCV (fx ≠ fy resolved, distortion kept for bundle adjustment)
-    assert cams[1].model_name == "OPENCV"
-    np.testing.assert_allclose(cams[1].params, [K1[0, 0], K1[1, 1], K1[0, 2], K1[1, 2], 0, 0, 0, 0])
+    # COLMAP's SIMPLE_RADIAL guess becomes PINHOLE: fx ≠ fy resolved, and the distortion test found none
+    assert cams[1].model_name == "PINHOLE"
+    np.testing.assert_allclose(cams[1].params, [K1[0, 0], K1[1, 1], K1[0, 2], K1[1, 2]])
+    assert report["cameras"]["1"]["decision"]["model_written"] == "PINHOLE"
     written = database_fingerprint(db)
     assert (out / "calibration.png").stat().st_size > 10_000
 

@@ -85,7 +85,7 @@ def test_synthetic_database_K_and_mapping(synthetic_database, tmp_path):
     assert np.all(np.abs(_rel(cam["K_before_mapping"], s.K[1], w)) < 0.01)
     assert np.all(np.abs(_rel(cam["K_after_mapping"], s.K[1], w)) < 0.01)
     cams = colmap_io.read_database(s.database_path).cameras
-    assert cams[1].model_name == "OPENCV"  # fx ≠ fy resolved; distortion kept for bundle adjustment
+    assert cams[1].model_name == "PINHOLE"  # fx ≠ fy resolved; the distortion test found none
 
 
 def test_multi_camera_database(synthetic_database_multi, tmp_path):
