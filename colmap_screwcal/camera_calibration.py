@@ -321,7 +321,7 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
         f_rel = float("inf")
     degeneracies += _planar(skipped or {}, len(pairs), opt)
     reasons = [f"degenerate: {d}" for d in named]
-    if not (opt.trust_sigmas * f_rel <= opt.trust_max_focal_error):
+    if not named and not (opt.trust_sigmas * f_rel <= opt.trust_max_focal_error):
         reasons.append(f"focal length not determined to {100 * opt.trust_max_focal_error:.0f} % at "
                        f"{opt.trust_sigmas:.0f}σ (σ_f = {100 * f_rel:.2g} %)")
     prior_info = None

@@ -164,6 +164,13 @@ def _with_pinhole(model: str, size: tuple[int, int], extra: list[float], K: np.n
     return [float(v) for v in params]
 
 
+def _extra_params(camera) -> list[float]:
+    """The distortion parameters a database camera stores."""
+    cam = pycolmap.Camera(model=camera.model_name, width=int(camera.width), height=int(camera.height),
+                          params=[float(v) for v in camera.params])
+    return [float(cam.params[i]) for i in cam.extra_params_idxs()]
+
+
 def camera_parameters(cc: CameraCalibration, requested: str = "auto") -> tuple[str, list[float]]:
     """The COLMAP model and parameters that store a calibration.
 
@@ -210,6 +217,7 @@ class Decision:
     reason: str
     action: str = ""  # what is done instead, for the console's one-line warning
     start: str = "screwcal"  # the mapping's start: "screwcal", "view_graph" or "colmap" (the stored camera)
+    pinhole_start: bool = False  # untrusted: the stored camera has no distortion and the test found none
 
     def summary(self) -> dict:
         return {"written": self.write, "model_written": self.model, "params_written": self.params,
@@ -230,10 +238,13 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
             start = "COLMAP's view-graph focal" if opts.untrusted_start == "view_graph" else "COLMAP's camera"
             what = ("bundle adjustment refining focal length, principal point and distortion"
                     if opts.untrusted_refine == "all" else "COLMAP's default refinement")
+            pinhole = cc.distortion_absent and not np.any(_extra_params(cc.camera))
+            start += " (PINHOLE: no distortion found)" if pinhole else ""
             action = f"the database keeps COLMAP's camera; the mapping starts from {start} with {what}"
             out[cid] = Decision(cid, False, None, None, opts.untrusted_refine,
                                 "not trusted (" + "; ".join(cc.trust_reasons) + "): " + action, action=action,
-                                start=opts.untrusted_start)
+                                start=opts.untrusted_start,
+                                pinhole_start=pinhole)
     return out
 
 
@@ -279,6 +290,8 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
         untrusted = [cid for cid, d in decisions.items() if not d.write]
         if untrusted and opts.refine == "auto" and opts.untrusted_start == "view_graph":
             _view_graph_start(copy, decisions, opts)
+        if opts.refine == "auto":
+            _pinhole_start(copy, decisions)
         return mapping.run_mapping(copy, paths.images, paths.output, mapper=opts.mapper,
                                    refine=_mapping_refine(decisions), num_threads=opts.num_threads, seed=opts.seed)
     except sqlite3.Error as exc:
@@ -298,6 +311,24 @@ def _view_graph_start(copy: Path, decisions: dict[int, Decision], opts: Pipeline
     if trusted:
         database_write.write_cameras(copy, trusted, backup=False)
     return ok
+
+
+def _pinhole_start(copy: Path, decisions: dict[int, Decision]) -> None:
+    """Untrusted cameras without distortion (stored none, the test found none) start as PINHOLE in the private
+    mapping copy: the distortion term COLMAP's SIMPLE_RADIAL adds is a parameter the data do not ask for
+    (measured: it costs accuracy on undistorted images, and let forward motion drift)."""
+    stored = database_write.read_cameras(copy)
+    todo = {}
+    for cid, d in decisions.items():
+        if d.write or not d.pinhole_start or cid not in stored:
+            continue
+        model, params, width, height, _ = stored[cid]
+        cam = pycolmap.Camera(model=model, width=width, height=height, params=params)
+        f = [float(cam.params[i]) for i in cam.focal_length_idxs()]
+        cx, cy = (float(cam.params[i]) for i in cam.principal_point_idxs())
+        todo[cid] = ("PINHOLE", [f[0], f[-1], cx, cy])
+    if todo:
+        database_write.write_cameras(copy, todo, backup=False)
 
 
 def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, CameraCalibration],
