@@ -87,6 +87,9 @@ class DistortionOptions:
         (1.0: COLMAP's inliers are within 4 px; a few mismatches survive).
     derivative_step: finite-difference step on λ for the cost's derivatives at the minimum (1e-3).
     detection_sigmas: distortion counts as present when |λ| > this many σ_λ (3).
+    min_corner_shift_fraction: ... and when it moves the image corner by at least this fraction of its distance
+        to the centre (0.005: an effect-size floor; the demo's undistorted renders gave a 3σ λ moving the corner
+        by 0.27 %, whose correction cost 0.6 % in focal; the distortions worth modelling move it by 1–4 %).
     reestimate_threshold_px: MAGSAC threshold of the F re-estimation on undistorted keypoints (1.5, the value
         colmap_io.read_database uses).
     seed: seed of the point subsets (0).
@@ -102,13 +105,14 @@ class DistortionOptions:
     robust_scale_px: float = 1.0
     derivative_step: float = 1e-3
     detection_sigmas: float = 3.0
+    min_corner_shift_fraction: float = 0.005
     reestimate_threshold_px: float = 1.5
     seed: int = 0
 
     def check(self) -> "DistortionOptions":
         """Return self, or raise ScrewcalError (one line) naming the first invalid field."""
         for name in ("lambda_bound", "xtol", "robust_scale_px", "derivative_step", "detection_sigmas",
-                     "reestimate_threshold_px"):
+                     "min_corner_shift_fraction", "reestimate_threshold_px"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ScrewcalError(f"DistortionOptions.{name} must be a positive number, got {v!r}")
@@ -466,9 +470,15 @@ def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarr
     lam_std = float(np.nanmax([std_curv, std_jack]))
     present = bool(np.isfinite(lam_std) and abs(lam_hat) > opt.detection_sigmas * lam_std)
     edge = abs(abs(lam_hat) - b) < 2 * hstep
+    r2 = (0.5 * np.hypot(*size) / max(size)) ** 2  # the corner, in the units of r
+    corner_fraction = abs(lam_hat * r2 / (1 + lam_hat * r2))
     if present and edge:
         present = False
         reason = f"λ at the search bound ±{b:g}: not a moderate radial distortion, λ = 0 kept"
+    elif present and corner_fraction < opt.min_corner_shift_fraction:
+        present = False
+        reason = (f"|λ| = {abs(lam_hat):.3g} > {opt.detection_sigmas:g} σ_λ but it moves the corner by only "
+                  f"{100 * corner_fraction:.2g} % (< {100 * opt.min_corner_shift_fraction:g} %): λ = 0 kept")
     elif present:
         reason = f"|λ| = {abs(lam_hat):.3g} > {opt.detection_sigmas:g} σ_λ ({lam_std:.2g})"
     else:
