@@ -9,7 +9,8 @@ observation z = H x + e, e ~ N(0, Σ):
   single-focal models observe the mean focal (fx + fy)/2 only;
 * **screwcal's calibration** from the fundamental matrices (its 5×5 covariance, skew dropped);
 * **COLMAP's assumption** that the principal point is the image centre, as a weak prior
-  (σ = ``FusionOptions.centre_prior_sigma`` · max(w, h)).
+  (σ = ``FusionOptions.centre_prior_sigma`` · max(w, h)); used before mapping (camera_calibration) and after it
+  only with ``FusionOptions.centre_prior_after_mapping``.
 
 Bundle adjustment sees every match, so it is the reference: each other source joins the fusion only if its
 innovation against bundle adjustment passes a χ² test at level ``FusionOptions.alpha`` (a source the data
@@ -46,12 +47,17 @@ class FusionOptions:
         observes finite in the consistency tests (default 1.0; it has no effect on observed directions).
     min_change_sigma: the last bundle adjustment is skipped when the fused K is within this many of bundle
         adjustment's standard deviations of its own K in every entry (default 0.05).
+    centre_prior_after_mapping: whether the centre prior also joins the post-mapping fusion (default False:
+        measured on the synthetic orbit, whose principal point is 9 px off-centre, it moved cy 1 px the wrong way
+        and doubled the rotation error, 0.040° → 0.093°; before mapping it still draws a principal point the F's
+        leave open towards the centre).
     """
 
     alpha: float = 0.01
     centre_prior_sigma: float = 0.05
     regulariser_sigma: float = 1.0
     min_change_sigma: float = 0.05
+    centre_prior_after_mapping: bool = False
 
     def check(self) -> "FusionOptions":
         if not 0 < self.alpha < 1:
@@ -297,7 +303,8 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         w, h = int(cam.width), int(cam.height)
         scale = float(max(w, h))
         others = [o for o in (screwcal.get(cid),) if o is not None]
-        others.append(centre_observation(w, h, opt.centre_prior_sigma * scale))
+        if opt.centre_prior_after_mapping:
+            others.append(centre_observation(w, h, opt.centre_prior_sigma * scale))
         res = fuse(ba_obs[cid], others, scale=scale, options=opt)
         ref = ba_obs[cid]
         x_ba = np.linalg.lstsq(ref.H, ref.z, rcond=None)[0]
