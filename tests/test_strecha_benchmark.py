@@ -1,4 +1,4 @@
-"""A reduced version of scripts/bench_strecha.py: herzjesu-P8, top-left 2048×1536 crop (principal point about
+"""A reduced version of scripts/bench_policy.py on one scene: herzjesu-P8, top-left 2048×1536 crop (principal point about
 500 px from the image centre), SIFT on images downscaled to 1000 px.  screwcal's K before any bundle
 adjustment must be within the bounds of the issue, and its poses after mapping better than COLMAP's default
 self-calibration (a), which this crop drives into its failure mode."""
