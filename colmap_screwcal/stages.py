@@ -8,11 +8,11 @@ The policy (``refine="auto"``), by construction no riskier than COLMAP's own sel
 * a **trusted** calibration (:mod:`camera_calibration`) is written to the database and is the mapping's
   start; bundle adjustment refines fx, fy, cx, cy and the distortion;
 * an **untrusted** one leaves the database exactly as COLMAP made it, and the mapping starts from COLMAP's
-  own camera (bundle adjustment refining focal length, principal point and distortion, or with
-  ``untrusted_refine="default"`` COLMAP's default refinement);
-* after mapping, bundle adjustment's own information on K (its covariance) is fused with screwcal's and with
-  COLMAP's centred-principal-point assumption, each admitted only where a χ² test says the data do not
-  contradict it (:mod:`intrinsics_fusion`); the fused K is held fixed in a last bundle adjustment.
+  view-graph focal on a private copy (PINHOLE where no distortion was found), bundle adjustment refining focal
+  length, principal point and distortion (``untrusted_refine="default"``: COLMAP's default refinement);
+* after mapping, bundle adjustment's own information on K (its covariance) is fused with screwcal's, admitted
+  only where a χ² test says the matches do not contradict it (:mod:`intrinsics_fusion`); the fused K is held
+  fixed in a last bundle adjustment.
 """
 
 from __future__ import annotations
