@@ -3,7 +3,8 @@
 inputs → database (SIFT, when none exists) → calibration of each camera → decision and write-back →
 mapping → fusion of all the evidence on K → PLY.
 
-The policy (``refine="auto"``), by construction no riskier than COLMAP's own self-calibration:
+The policy (``refine="auto"``), meant never to cost accuracy against COLMAP's own self-calibration (docs/policy_bench.md
+measures where it still does):
 
 * a **trusted** calibration (:mod:`camera_calibration`) is written to the database and is the mapping's
   start; bundle adjustment refines fx, fy, cx, cy and the distortion;
