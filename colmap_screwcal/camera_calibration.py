@@ -20,7 +20,6 @@ function. The steps:
 
 from __future__ import annotations
 
-import sqlite3
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +28,8 @@ from typing import Sequence
 import numpy as np
 
 from . import intrinsics_fusion as fusion
-from .colmap_io import CameraInfo, PairGeometry
+from .colmap_io import BACKUP_SUFFIX, CameraInfo, PairGeometry
+from .database_write import read_cameras
 from .errors import ScrewcalError
 from .manifold_intersection import Calibration, calibrate
 from .priors import FocalLength, UnitAspect, ZeroSkew
@@ -167,26 +167,17 @@ class CameraCalibration:
 def stored_focal_prior(database_path: str | Path, camera_id: int) -> float | None:
     """The focal length a database camera holds as a prior (``prior_focal_length`` set, e.g. from EXIF).
 
-    Read with SQLite in read-only mode (pycolmap would migrate the file). Where screwcal's backup exists the
+    Read with SQLite only (:func:`database_write.read_cameras`; pycolmap would migrate the file). Where screwcal's backup exists the
     camera is read from it: that is the camera as COLMAP made it, before screwcal wrote its own K.
     Returns None when the camera holds no prior.
     """
     path = Path(database_path)
-    backup = Path(str(path) + ".screwcal-backup")
-    src = backup if backup.is_file() else path
-    try:
-        con = sqlite3.connect(f"file:{src}?mode=ro", uri=True)
-        try:
-            row = con.execute("SELECT model, params, prior_focal_length FROM cameras WHERE camera_id = ?",
-                              (int(camera_id),)).fetchone()
-        finally:
-            con.close()
-    except sqlite3.Error as exc:
-        raise ScrewcalError(f"cannot read the cameras of {src}: {exc}") from None
-    if row is None or not row[2]:
+    backup = Path(str(path) + BACKUP_SUFFIX)
+    camera = read_cameras(backup if backup.is_file() else path).get(int(camera_id))
+    if camera is None or not camera[4]:
         return None
-    params = np.frombuffer(row[1], dtype="<f8")
-    return float(params[0]) if params.size else None
+    params = camera[1]
+    return float(params[0]) if len(params) else None
 
 
 def _run(Fs, size, ids, weights, priors, seed, start_K=None) -> Calibration:

@@ -184,9 +184,7 @@ def camera_parameters(cc: CameraCalibration, requested: str = "auto") -> tuple[s
     """
     stored = cc.camera.model_name
     size = cc.image_size
-    stored_cam = pycolmap.Camera(model=stored, width=int(size[0]), height=int(size[1]),
-                                 params=[float(v) for v in cc.camera.params])
-    extra = [float(stored_cam.params[i]) for i in stored_cam.extra_params_idxs()]
+    extra = _extra_params(cc.camera)
     if cc.distortion is not None:  # found by the calibration (the camera stored none): COLMAP's radial terms
         extra = distortion.division_to_colmap(cc.distortion, cc.K, size, "RADIAL")
         stored = "RADIAL" if stored == "SIMPLE_RADIAL" and requested == "auto" and \
@@ -198,7 +196,7 @@ def camera_parameters(cc: CameraCalibration, requested: str = "auto") -> tuple[s
         # terms where the data do not ask for them (measured: k free costs accuracy on undistorted images)
         model = "SIMPLE_PINHOLE" if square else "PINHOLE"
     elif requested == "auto":
-        single = len(stored_cam.focal_length_idxs()) == 1
+        single = stored in _TWO_FOCAL
         model = _TWO_FOCAL.get(stored, stored) if single and not square else stored
     if stored in ("SIMPLE_RADIAL", "SIMPLE_RADIAL_FISHEYE") and model in ("RADIAL", "OPENCV", "OPENCV_FISHEYE",
                                                                           "RADIAL_FISHEYE"):
