@@ -30,7 +30,7 @@ from scipy.stats import chi2
 from .errors import ScrewcalError
 
 __all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "information_bundle_adjustment",
-           "bundle_adjust", "pinhole_of_params", "fuse_camera"]
+           "bundle_adjust", "pinhole_of_params", "fuse_camera", "with_pinhole"]
 
 _X_NAMES = ("fx", "fy", "cx", "cy")
 
@@ -261,10 +261,11 @@ def centre_observation(width: int, height: int, sigma_px: float) -> GaussianObse
                                np.eye(2) * float(sigma_px) ** 2)
 
 
-def fuse_camera(camera: "pycolmap.Camera", fusion: FusionResult) -> np.ndarray:
-    """Camera parameters with the pinhole part set to the fused x (a single focal length gets (fx + fy)/2)."""
+def with_pinhole(camera: "pycolmap.Camera", x) -> np.ndarray:
+    """``camera.params`` with the pinhole part set to x = (fx, fy, cx, cy) (a single focal length gets
+    (fx + fy)/2); the other parameters kept."""
     params = np.asarray(camera.params, float).copy()
-    fx, fy, cx, cy = fusion.x
+    fx, fy, cx, cy = (float(v) for v in x)
     f_idx, pp_idx = list(camera.focal_length_idxs()), list(camera.principal_point_idxs())
     if len(f_idx) == 1:
         params[f_idx[0]] = 0.5 * (fx + fy)
@@ -272,6 +273,11 @@ def fuse_camera(camera: "pycolmap.Camera", fusion: FusionResult) -> np.ndarray:
         params[f_idx[0]], params[f_idx[1]] = fx, fy
     params[pp_idx[0]], params[pp_idx[1]] = cx, cy
     return params
+
+
+def fuse_camera(camera: "pycolmap.Camera", fusion: FusionResult) -> np.ndarray:
+    """Camera parameters with the pinhole part set to the fused x."""
+    return with_pinhole(camera, fusion.x)
 
 
 def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,

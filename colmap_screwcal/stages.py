@@ -152,14 +152,9 @@ _TWO_FOCAL = {"SIMPLE_PINHOLE": "PINHOLE", "SIMPLE_RADIAL": "OPENCV", "RADIAL": 
 def _with_pinhole(model: str, size: tuple[int, int], extra: list[float], K: np.ndarray) -> list[float]:
     """Parameters of ``model`` with the pinhole part of K and the leading distortion terms ``extra``."""
     cam = pycolmap.Camera.create_from_model_name(1, model, float(K[0, 0]), int(size[0]), int(size[1]))
-    params = np.zeros(len(cam.params))
-    f_idx, pp_idx, x_idx = (list(cam.focal_length_idxs()), list(cam.principal_point_idxs()),
-                            list(cam.extra_params_idxs()))
-    if len(f_idx) == 1:
-        params[f_idx[0]] = 0.5 * (K[0, 0] + K[1, 1])
-    else:
-        params[f_idx] = K[0, 0], K[1, 1]
-    params[pp_idx] = K[0, 2], K[1, 2]
+    x_idx = list(cam.extra_params_idxs())
+    cam.params = np.zeros(len(cam.params))
+    params = intrinsics_fusion.with_pinhole(cam, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))
     n = min(len(x_idx), len(extra))
     params[x_idx[:n]] = extra[:n]
     return [float(v) for v in params]
