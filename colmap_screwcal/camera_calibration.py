@@ -130,6 +130,7 @@ class CameraCalibration:
     time_s: float = 0.0
     distortion: object | None = None  # distortion.DivisionModel found and undone before calibrating, if any
     distortion_absent: bool = False  # the distortion test ran on this camera and found none (|λ| ≤ 3σ)
+    principal_point_observable: bool = True  # False under near-pure translation: the motion does not observe it
 
     def line(self) -> str:
         K = self.K
@@ -149,6 +150,7 @@ class CameraCalibration:
             "covariance": self.covariance.tolist(),
             "confidence": self.confidence,
             "trusted": self.trusted, "trust_reasons": list(self.trust_reasons),
+            "principal_point_observable": self.principal_point_observable,
             "degeneracies": list(self.degeneracies),
             "focal_rel_std": self.focal_rel_std, "principal_point_std_px": self.principal_point_std,
             "principal_point_source": self.principal_point_source,
@@ -190,13 +192,30 @@ def _select_model(full: Calibration, sigmas: float) -> dict[str, bool]:
             "unit_aspect": bool(abs(full.K[0, 0] - full.K[1, 1]) < sigmas * np.hypot(S[0, 0], S[1, 1]))}
 
 
-def _motion_degeneracies(cal: Calibration, K: np.ndarray, opt: CameraCalibrationOptions) -> list[str]:
+#: The name of the forward-motion degeneracy. Under a pure translation F = K⁻ᵀ[t]ₓK⁻¹ = [e']ₓ (up to scale) holds
+#: nothing of K but the epipole, so neither the F's nor, to first order, bundle adjustment observe the principal
+#: point: a shift of it is a small rotation of every camera (measured on kitti-seq1: BA refining it drifted
+#: ~65 px while its own covariance said ~5 px). Such a camera keeps COLMAP's centred principal point.
+_PURE_TRANSLATION = "near-pure translation"
+
+
+def _rotation_from_symmetry(F: np.ndarray, K: np.ndarray) -> float:
+    """A model-free size of a pair's rotation: E = Kᵀ F K = [t]ₓR is skew-symmetric for R = I, and for a small
+    rotation θ its symmetric part is θ/2 … θ times its skew part (whatever K, a pure translation gives 0)."""
+    E = K.T @ F @ K
+    return float(np.linalg.norm(E + E.T) / max(np.linalg.norm(E - E.T), 1e-300))
+
+
+def _motion_degeneracies(cal: Calibration, K: np.ndarray, opt: CameraCalibrationOptions,
+                         Fs: np.ndarray) -> list[str]:
     used = np.asarray(cal.pairs_used, int)
     theta = np.asarray(cal.theta, float)[used]
+    # the screw fit has no rotation angle for a pure translation (θ undefined): the symmetry of E measures it
+    theta = np.array([th if np.isfinite(th) else _rotation_from_symmetry(Fs[i], K) for th, i in zip(theta, used)])
     theta = theta[np.isfinite(theta)]
     out = []
     if theta.size and np.degrees(np.median(theta)) < opt.min_rotation_deg:
-        out.append(f"near-pure translation: median rotation between views {np.degrees(np.median(theta)):.2f}° "
+        out.append(f"{_PURE_TRANSLATION}: median rotation between views {np.degrees(np.median(theta)):.2f}° "
                    "(forward motion is critical for self-calibration)")
     h = np.asarray(cal.axis_vanishing_point, float)[used]
     h = h[np.all(np.isfinite(h), axis=1)]
@@ -304,8 +323,10 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
     degeneracies = []
     if getattr(cal, "degenerate", False):
         degeneracies.append(str(getattr(cal, "degeneracy", None) or "a direction of K is not determined"))
-    degeneracies += _motion_degeneracies(cal, K, opt) + _axes_meet(Fs, K, size, opt)
+    motion = _motion_degeneracies(cal, K, opt, Fs)
+    degeneracies += motion + _axes_meet(Fs, K, size, opt)
     named = list(degeneracies)
+    pp_observable = not any(d.startswith(_PURE_TRANSLATION) for d in motion)
     if named:  # a critical configuration: the Jacobian's curvature is noise, not information on the focal
         std[:2] = np.inf
         K_std[0, 0] = K_std[1, 1] = np.inf
@@ -337,4 +358,4 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
         model_constraints=constraints, K_full=np.asarray(full.K, float), K_full_std=np.asarray(full.K_std, float),
         focal_prior=prior_info, num_pairs=len(pairs), pairs_used=len(cal.pairs_used),
         pairs_rejected=len(cal.pairs_rejected), calibration=cal, fundamentals=Fs, image_pairs=ids, camera=camera,
-        warnings=msgs, time_s=time.perf_counter() - t0)
+        warnings=msgs, time_s=time.perf_counter() - t0, principal_point_observable=pp_observable)

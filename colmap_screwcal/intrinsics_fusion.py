@@ -33,6 +33,7 @@ __all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "info
            "bundle_adjust", "pinhole_of_params", "fuse_camera", "with_pinhole"]
 
 _X_NAMES = ("fx", "fy", "cx", "cy")
+_HELD_VARIANCE = 1e-8  # px², of a parameter bundle adjustment held fixed
 
 
 @dataclass
@@ -228,21 +229,27 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
     return sigma2, covs
 
 
-def information_bundle_adjustment(rec: "pycolmap.Reconstruction", *, num_threads: int = 2):
-    """Bundle adjustment of a copy of ``rec`` with focal length(s), principal point and distortion free.
+def information_bundle_adjustment(rec: "pycolmap.Reconstruction", *, num_threads: int = 2,
+                                  refine_principal_point: bool = True):
+    """Bundle adjustment of a copy of ``rec`` with focal length(s), distortion and (``refine_principal_point``)
+    the principal point free.
 
     Returns:
-        (adjusted copy, sigma2, {camera_id: GaussianObservation of its pinhole part}).
+        (adjusted copy, sigma2, {camera_id: GaussianObservation of its pinhole part}); a held principal point
+        is observed exactly where the mapping left it (variance ``_HELD_VARIANCE``).
     """
     work = pycolmap.Reconstruction(rec)
-    sigma2, covs = bundle_adjust(work, refine_focal=True, refine_principal_point=True, refine_extra=True,
-                                 num_threads=num_threads, covariance=True)
+    sigma2, covs = bundle_adjust(work, refine_focal=True, refine_principal_point=refine_principal_point,
+                                 refine_extra=True, num_threads=num_threads, covariance=True)
     obs = {}
     for cid, (cov, var) in covs.items():
         cam = work.cameras[cid]
         z, H, idx = pinhole_of_params(cam)
-        pos = [var.index(i) for i in idx]
-        obs[cid] = GaussianObservation("bundle_adjustment", z, H, cov[np.ix_(pos, pos)])
+        full = np.diag(np.full(len(idx), _HELD_VARIANCE))  # a held parameter is known: where it was left
+        free = [k for k, i in enumerate(idx) if i in var]
+        pos = [var.index(idx[k]) for k in free]
+        full[np.ix_(free, free)] = cov[np.ix_(pos, pos)]
+        obs[cid] = GaussianObservation("bundle_adjustment", z, H, full)
     return work, sigma2, obs
 
 
@@ -281,7 +288,7 @@ def fuse_camera(camera: "pycolmap.Camera", fusion: FusionResult) -> np.ndarray:
 
 
 def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,
-                        num_threads: int = 2):
+                        num_threads: int = 2, refine_principal_point: bool = True):
     """All the evidence on each camera's K, after mapping.
 
     Args:
@@ -290,6 +297,8 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             calibration is degenerate and carries no information}.
         options: :class:`FusionOptions`.
         num_threads: Ceres threads.
+        refine_principal_point: whether bundle adjustment's information covers the principal point (False: it
+            stays where the mapping left it and only the focal length(s) are bundle adjustment's to observe).
 
     Returns:
         (final reconstruction, {camera_id: dict with the bundle-adjustment K, the tests, the sources used and
@@ -298,7 +307,8 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         fixed and the distortion free.
     """
     opt = (options or FusionOptions()).check()
-    adjusted, sigma2, ba_obs = information_bundle_adjustment(rec, num_threads=num_threads)
+    adjusted, sigma2, ba_obs = information_bundle_adjustment(rec, num_threads=num_threads,
+                                                             refine_principal_point=refine_principal_point)
     info: dict[int, dict] = {}
     new_params: dict[int, np.ndarray] = {}
     for cid, cam in adjusted.cameras.items():
