@@ -33,7 +33,7 @@ import numpy as np
 import pycolmap
 
 from colmap_screwcal.errors import ScrewcalError
-from colmap_screwcal.fundamental import fundamental_refined
+from colmap_screwcal.fundamental import fundamental_refined, sampson_residuals
 from colmap_screwcal.pair_selection import DEFAULT_MAX_PAIRS, select_pairs
 from colmap_screwcal.screw_transform import _fundamental_validity
 
@@ -43,6 +43,8 @@ __all__ = [
     "CameraInfo",
     "DatabaseReadResult",
     "PairGeometry",
+    "OFF_PLANE_SOURCE",
+    "off_plane_support",
     "check_camera_model",
     "database_fingerprint",
     "default_num_workers",
@@ -86,6 +88,13 @@ NON_PERSPECTIVE_MODELS = frozenset({"EQUIRECTANGULAR"})
 _Config = pycolmap.TwoViewGeometryConfiguration
 _USE_F = {int(_Config.UNCALIBRATED.value)}
 _USE_E = {int(_Config.CALIBRATED.value), int(_Config.CALIBRATED_RIG.value)}
+#: Plane-dominated pairs: COLMAP keeps only the homography's inliers, but the pair's raw matches may hold
+#: enough off-plane points (parallax) for an F (PANORAMIC, a pure rotation, has none).
+_USE_PLANAR = {int(_Config.PLANAR.value), int(_Config.PLANAR_OR_PANORAMIC.value)}
+#: PairGeometry.source of a plane-dominated pair's F (from its raw matches, with off-plane support).
+OFF_PLANE_SOURCE = "reestimated_off_plane"
+#: Sampson threshold (px) of an F inlier, as in :func:`reestimate_fundamental`.
+F_INLIER_PX = 1.5
 
 
 @dataclass
@@ -94,7 +103,8 @@ class PairGeometry:
 
     ``F`` satisfies ``x2ᵀ F x1 = 0`` (pixels, COLMAP convention, unit Frobenius norm, rank 2);
     ``source`` is ``"F"`` (the stored F), ``"E"`` (from the stored E and the stored intrinsics:
-    F = K⁻ᵀ E K⁻¹) or ``"reestimated"`` (from the pair's inlier matches and keypoints).  For a camera
+    F = K⁻ᵀ E K⁻¹), ``"reestimated"`` (from the pair's inlier matches and keypoints) or
+    ``"reestimated_off_plane"`` (a plane-dominated pair: from its raw matches, with off-plane support).  For a camera
     whose keypoints were undistorted (``CameraInfo.undistorted_with``), F is that of the undistorted
     keypoints, i.e. of the camera's pinhole K.
     """
@@ -455,6 +465,45 @@ class _Candidate:
     config_name: str
     num_inliers: int
     geometry: object
+    planar: bool = False  # a plane-dominated pair: F from its raw matches, kept only with off-plane support
+
+
+def _homography_of(g, p1: np.ndarray, p2: np.ndarray, max_error: float) -> np.ndarray | None:
+    """The pair's stored plane homography (x2 ~ H x1), or one fitted to the matches when none is stored."""
+    H = np.asarray(g.H, float) if g.H is not None else np.zeros((3, 3))
+    if H.shape == (3, 3) and np.all(np.isfinite(H)) and abs(np.linalg.det(H)) > 1e-12 * np.abs(H).max() ** 3:
+        return H
+    if len(p1) < 4:
+        return None
+    H, _ = cv2.findHomography(p1, p2, cv2.RANSAC, max_error)
+    return None if H is None else np.asarray(H, float)
+
+
+def off_plane_support(F: np.ndarray, H: np.ndarray, p1: np.ndarray, p2: np.ndarray, *,
+                      f_threshold: float = F_INLIER_PX, h_threshold: float = 4.0) -> int:
+    """The number of matches an F explains and a plane homography does not: its off-plane support.
+
+    Args:
+        F: (3, 3) with x2ᵀ F x1 = 0. H: (3, 3) with x2 ~ H x1. p1, p2: (N, 2) matched pixels.
+        f_threshold: Sampson distance (px) of an F inlier. h_threshold: symmetric transfer error (px) beyond
+            which a match is off the plane (COLMAP's homography threshold, ``TwoViewGeometryOptions.ransac.max_error``).
+
+    Returns:
+        The count of F inliers off the plane: an F resting on fewer than its 7 degrees of freedom beyond the
+        plane's 8 is not determined by the pair.
+    """
+    p1, p2 = np.asarray(p1, float), np.asarray(p2, float)
+    if len(p1) == 0:
+        return 0
+    x1 = np.c_[p1, np.ones(len(p1))]
+    x2 = np.c_[p2, np.ones(len(p2))]
+    with np.errstate(all="ignore"):
+        f = x1 @ H.T
+        b = x2 @ np.linalg.inv(H).T
+        e = (np.linalg.norm(f[:, :2] / f[:, 2:] - p2, axis=1) + np.linalg.norm(b[:, :2] / b[:, 2:] - p1, axis=1)) / 2
+    off = ~(e <= h_threshold)  # NaN (a point mapped to infinity) is off the plane
+    on_F = np.abs(sampson_residuals(F, p1, p2)) <= f_threshold
+    return int(np.count_nonzero(off & on_F))
 
 
 def _stored_F(c: _Candidate, cam: CameraInfo) -> tuple[np.ndarray | None, str]:
@@ -469,6 +518,14 @@ def _stored_F(c: _Candidate, cam: CameraInfo) -> tuple[np.ndarray | None, str]:
     return None, "reestimated"
 
 
+def _has_parallax(c: _Candidate, F: np.ndarray, job, min_inliers: int) -> bool:
+    """Whether a plane-dominated pair's F rests on at least ``min_inliers`` off-plane matches."""
+    p1, p2 = job
+    max_error = float(pycolmap.TwoViewGeometryOptions().ransac.max_error)
+    H = _homography_of(c.geometry, p1, p2, max_error)
+    return H is not None and off_plane_support(F, H, p1, p2, h_threshold=max_error) >= min_inliers
+
+
 def read_database(
     database_path: str | os.PathLike,
     *,
@@ -476,13 +533,18 @@ def read_database(
     reestimate: bool = True,
     max_pairs_per_camera: int | None = DEFAULT_MAX_PAIRS,
     num_workers: int | None = None,
+    planar: bool = True,
 ) -> DatabaseReadResult:
     """Cameras and same-camera pair geometries of a COLMAP database (a :class:`DatabaseReadResult`).
 
     Candidates: the pairs whose two images share a camera, with a usable configuration (UNCALIBRATED:
     stored F; CALIBRATED, CALIBRATED_RIG, stored when a focal prior existed: F = K⁻ᵀ E K⁻¹ with the stored
     intrinsics; other configurations — DEGENERATE, PLANAR, PANORAMIC, PLANAR_OR_PANORAMIC, WATERMARK,
-    MULTIPLE, UNDEFINED — are skipped) and at least ``min_inliers`` inlier matches.
+    MULTIPLE, UNDEFINED — are skipped) and at least ``min_inliers`` inlier matches. With ``planar`` (default),
+    plane-dominated pairs (PLANAR, PLANAR_OR_PANORAMIC) are candidates too: COLMAP kept only their
+    homography's inliers, so F is estimated from their raw matches and the pair is kept only when at least
+    ``min_inliers`` of F's inliers lie off the plane (:func:`off_plane_support`); otherwise it counts as skipped
+    for its configuration. Their selection weight is that off-plane bound (raw matches − homography inliers).
 
     Per camera at most ``max_pairs_per_camera`` candidates are kept (0 or None: all), chosen by
     :func:`colmap_screwcal.pair_selection.select_pairs` from the inlier counts and the view graph BEFORE
@@ -547,6 +609,15 @@ def read_database(
             cameras[cid].image_ids.append(image_id)
 
         # --- candidates (cheap: nothing estimated yet)
+        raw_counts: dict[int, int] = {}
+
+        def num_raw() -> dict[int, int]:  # raw match counts, read once and only if a planar pair needs them
+            if not raw_counts:
+                ids, counts = db.read_num_matches()
+                raw_counts.update(zip((int(i) for i in ids), (int(c) for c in counts)))
+                raw_counts.setdefault(-1, 0)
+            return raw_counts
+
         candidates: dict[int, list[_Candidate]] = {cid: [] for cid in cameras}
         for pair_id, g in zip(pair_ids, geometries):
             i1, i2 = (int(v) for v in pycolmap.pair_id_to_image_pair(pair_id))
@@ -559,14 +630,20 @@ def read_database(
                 config_name = _Config(config).name
             except Exception:
                 config_name = f"CONFIG_{config}"
-            if config not in _USE_F and config not in _USE_E:
+            is_planar = planar and config in _USE_PLANAR
+            if config not in _USE_F and config not in _USE_E and not is_planar:
                 skipped[f"config_{config_name}"] += 1
                 continue
             n = len(np.asarray(g.inlier_matches).reshape(-1, 2))
-            if n < min_inliers:
+            if is_planar:  # the off-plane matches COLMAP did not keep: an upper bound on the F's support
+                n = num_raw().get(int(pair_id), 0) - n
+                if n < min_inliers:
+                    skipped[f"config_{config_name}"] += 1
+                    continue
+            elif n < min_inliers:
                 skipped["too_few_inliers"] += 1
                 continue
-            candidates[c1].append(_Candidate(i1, i2, c1, config, config_name, n, g))
+            candidates[c1].append(_Candidate(i1, i2, c1, config, config_name, n, g, planar=is_planar))
 
         # --- keypoints, read (and undistorted) only for the images of pairs being re-estimated
         keypoints: dict[int, np.ndarray] = {}
@@ -582,7 +659,8 @@ def read_database(
 
         def job_of(c: _Candidate):
             try:
-                matches = np.asarray(c.geometry.inlier_matches).reshape(-1, 2)
+                matches = np.asarray(db.read_matches(c.image_id1, c.image_id2) if c.planar
+                                     else c.geometry.inlier_matches).reshape(-1, 2)
                 p1, p2 = kp(c.image_id1)[matches[:, 0]], kp(c.image_id2)[matches[:, 1]]
             except (IndexError, RuntimeError, ValueError):
                 return None
@@ -607,7 +685,7 @@ def read_database(
                     new = [pool[k] for k in sel if pool[k] not in done]
                     for j in new:
                         c = cands[j]
-                        if not reestimate and not cameras[cid].undistorted_with:
+                        if not reestimate and not cameras[cid].undistorted_with and not c.planar:
                             F, source = _stored_F(c, cameras[cid])
                             if F is not None:
                                 done[j] = (F, source)
@@ -623,13 +701,17 @@ def read_database(
                 Fs: list = [None] * len(jobs)
                 for k, F in zip(runnable, out):
                     Fs[k] = F
-                for (cid, j), F in zip(todo, Fs):
+                for (cid, j), F, job in zip(todo, Fs, jobs):
                     n_reest[cid] += 1
-                    if F is None or not _valid_rank2(F):
-                        skipped["invalid_F"] += 1
+                    c = candidates[cid][j]
+                    if c.planar and F is not None and _valid_rank2(F) and not _has_parallax(c, F, job, min_inliers):
+                        skipped[f"config_{c.config_name}"] += 1
+                        failed[cid].add(j)
+                    elif F is None or not _valid_rank2(F):
+                        skipped[f"config_{c.config_name}" if c.planar else "invalid_F"] += 1
                         failed[cid].add(j)
                     else:
-                        result_F[cid][j] = (F, "reestimated")
+                        result_F[cid][j] = (F, OFF_PLANE_SOURCE if c.planar else "reestimated")
         finally:
             reestimator.close()
 

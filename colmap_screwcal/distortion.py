@@ -43,7 +43,8 @@ from typing import Mapping, Sequence
 import numpy as np
 import scipy.optimize
 
-from colmap_screwcal.colmap_io import CameraInfo, PairGeometry, _open_private_copy, reestimate_fundamental
+from colmap_screwcal.colmap_io import (OFF_PLANE_SOURCE, CameraInfo, PairGeometry, _open_private_copy,
+                                      reestimate_fundamental)
 from colmap_screwcal.errors import ScrewcalError
 from colmap_screwcal.image_coords import check_image_size
 
@@ -600,7 +601,8 @@ def correct_pairs(pairs: Sequence[PairGeometry], cameras: Mapping[int, CameraInf
         distortion is judged absent, new_pairs is a copy of ``pairs`` (same F's) and ``model.lam`` = 0.
         Otherwise every pair's F is re-estimated (:func:`colmap_io.reestimate_fundamental`) on the
         division-undistorted inlier keypoints, with source ``"reestimated-undistorted"``; pairs whose F fails
-        are left out (``model.num_failed``).  Those F's are of the undistorted pixels x_u: the K calibrated
+        are left out (``model.num_failed``), and so are plane-dominated pairs (source
+        ``"reestimated_off_plane"``: they never enter the distortion estimate).  Those F's are of the undistorted pixels x_u: the K calibrated
         from them is the pinhole K of COLMAP's undistorted coordinates (see :func:`division_to_colmap`).
     Raises:
         ScrewcalError: bad options, pairs of several cameras, a camera missing, an unreadable database.
@@ -620,7 +622,12 @@ def correct_pairs(pairs: Sequence[PairGeometry], cameras: Mapping[int, CameraInf
         return unchanged, DivisionModel(0.0, size, reason=f"camera {cam.camera_id} stores its distortion "
                                         f"({cam.model_name}): keypoints already undistorted, nothing to do",
                                         time_s=time.perf_counter() - t0)
-    ids = [(p.image_id1, p.image_id2) for p in pairs]
+    # plane-dominated pairs (F from their raw matches) stay out: their inlier matches are the plane's
+    general = [p for p in pairs if p.source != OFF_PLANE_SOURCE]
+    if not general:
+        return unchanged, DivisionModel(0.0, size, reason="only plane-dominated pairs: distortion not estimated",
+                                        time_s=time.perf_counter() - t0)
+    ids = [(p.image_id1, p.image_id2) for p in general]
     corr = read_inlier_correspondences(database_path, cam.camera_id, ids)
     model = estimate_division_model(corr, size, options=opt)
     if not model.present:
@@ -628,7 +635,7 @@ def correct_pairs(pairs: Sequence[PairGeometry], cameras: Mapping[int, CameraInf
         return unchanged, model
     new: list[PairGeometry] = []
     failed = 0
-    for p, (x1, x2) in zip(pairs, corr):
+    for p, (x1, x2) in zip(general, corr):
         u1, u2 = undistort_points(x1, model), undistort_points(x2, model)
         ok = np.isfinite(u1).all(axis=1) & np.isfinite(u2).all(axis=1)
         F = reestimate_fundamental(u1[ok], u2[ok], threshold=opt.reestimate_threshold_px)

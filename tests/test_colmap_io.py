@@ -7,6 +7,7 @@ import pycolmap
 pycolmap.logging.logtostderr = True
 pycolmap.logging.minloglevel = 2
 
+import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
@@ -165,6 +166,49 @@ def test_skipped_configurations_and_inlier_threshold(synthetic_database):
     result = read_database(s.database_path, min_inliers=10_000)
     assert result.pairs[1] == []
     assert result.skipped["too_few_inliers"] == 15 - len(bad)
+
+
+def test_off_plane_support_counts_the_parallax_an_F_explains():
+    rng = np.random.default_rng(7)
+    K = np.array([[800.0, 0, 320], [0, 800, 240], [0, 0, 1]])
+    R = cv2.Rodrigues(np.array([0.02, -0.15, 0.03]))[0]
+    t = np.array([1.0, 0.1, 0.05])
+    plane = np.c_[rng.uniform(-2, 2, (200, 2)), np.full(200, 6.0)]  # the plane Z = 6
+    relief = np.c_[rng.uniform(-2, 2, (40, 2)), rng.uniform(3.0, 4.0, 40)]  # well off it
+    X = np.r_[plane, relief]
+    x1 = (K @ X.T).T
+    x2 = (K @ (X @ R.T + t).T).T
+    p1, p2 = x1[:, :2] / x1[:, 2:], x2[:, :2] / x2[:, 2:]
+    n = np.array([0, 0, 1.0])
+    H = K @ (R + np.outer(t, n) / 6.0) @ np.linalg.inv(K)
+    F = np.linalg.inv(K).T @ np.cross(np.eye(3), t) @ R @ np.linalg.inv(K)  # [t]x R, x2ᵀ F x1 = 0
+    assert colmap_io.off_plane_support(F, H, p1, p2) == 40
+    assert colmap_io.off_plane_support(F, H, p1[:200], p2[:200]) == 0  # the plane alone: no support
+    F_wrong = np.cross(np.eye(3), [900.0, -300.0, 1.0]) @ H  # [e']x H: an F of the plane, not of the relief
+    assert colmap_io.off_plane_support(F_wrong, H, p1, p2) < 10
+
+
+def test_plane_dominated_pairs_used_through_their_off_plane_matches(synthetic_database):
+    s = synthetic_database
+    state = {}
+
+    def fn(i1, i2, g):  # one pair labelled plane-dominated, COLMAP keeping only 25 "homography inliers"
+        if not state:
+            state["pair"] = (int(i1), int(i2))
+            g.config = C.PLANAR_OR_PANORAMIC.value
+            g.inlier_matches = np.asarray(g.inlier_matches)[:25]
+
+    _modify(s.database_path, lambda db: _set_all_geometries(db, fn))
+    result = read_database(s.database_path)
+    used = {(p.image_id1, p.image_id2): p for p in result.pairs[1]}
+    assert len(used) == 15 and state["pair"] in used
+    p = used[state["pair"]]
+    assert p.source == colmap_io.OFF_PLANE_SOURCE and p.config_name == "PLANAR_OR_PANORAMIC"
+    assert _sign_free_dist(p.F, s.true_F(*state["pair"])) < 1e-4
+    result = read_database(s.database_path, planar=False)
+    assert len(result.pairs[1]) == 14 and result.skipped == {"config_PLANAR_OR_PANORAMIC": 1}
+    result = read_database(s.database_path, min_inliers=10_000)  # too little off-plane support: skipped as such
+    assert result.skipped.get("config_PLANAR_OR_PANORAMIC") == 1
 
 
 def test_invalid_stored_F_is_reestimated_or_skipped(synthetic_database, monkeypatch):
