@@ -76,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-mapping", action="store_true",
                    help="calibrate and write the database only (then map with colmap or glomap)")
     p.add_argument("--no-figure", action="store_true", help="do not draw calibration.png")
+    p.add_argument("--no-planar-pairs", action="store_true",
+                   help="leave out the pairs COLMAP labels plane-dominated (by default they are used where their "
+                        "raw matches give an F with enough off-plane support)")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 2, database untouched, when a calibration is not trusted")
     p.add_argument("--untrusted-refine", choices=("all", "default"), default="all",
@@ -110,7 +113,7 @@ def _options(args: argparse.Namespace, verbosity: int):
         camera_id=args.camera_id, camera_model=args.camera_model, dry_run=args.dry_run,
         mapping=not args.no_mapping, strict=args.strict, untrusted_refine=args.untrusted_refine,
         untrusted_start=args.untrusted_start,
-        figure=not args.no_figure, max_pairs=args.max_pairs,
+        figure=not args.no_figure, max_pairs=args.max_pairs, planar_pairs=not args.no_planar_pairs,
         estimate_distortion=not args.no_distortion and args.camera_model != "PINHOLE",
         camera_mode=args.camera_mode, seed=args.seed, verbosity=verbosity)
 

@@ -288,7 +288,7 @@ def fuse_camera(camera: "pycolmap.Camera", fusion: FusionResult) -> np.ndarray:
 
 
 def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,
-                        num_threads: int = 2, refine_principal_point: bool = True):
+                        num_threads: int = 2, hold_principal_point: dict | None = None):
     """All the evidence on each camera's K, after mapping.
 
     Args:
@@ -297,8 +297,9 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             calibration is degenerate and carries no information}.
         options: :class:`FusionOptions`.
         num_threads: Ceres threads.
-        refine_principal_point: whether bundle adjustment's information covers the principal point (False: it
-            stays where the mapping left it and only the focal length(s) are bundle adjustment's to observe).
+        hold_principal_point: {camera_id: (cx, cy)} of cameras whose principal point the data do not observe:
+            it is set there and every principal point is held in the bundle adjustments (pycolmap's switch is
+            global; the others stay where the mapping left them).
 
     Returns:
         (final reconstruction, {camera_id: dict with the bundle-adjustment K, the tests, the sources used and
@@ -307,8 +308,14 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         fixed and the distortion free.
     """
     opt = (options or FusionOptions()).check()
+    if hold_principal_point:
+        rec = pycolmap.Reconstruction(rec)
+        for cid, (cx, cy) in hold_principal_point.items():
+            cam = rec.cameras[cid]
+            x = np.linalg.lstsq(*pinhole_of_params(cam)[1::-1], rcond=None)[0]
+            cam.params = with_pinhole(cam, [x[0], x[1], cx, cy])
     adjusted, sigma2, ba_obs = information_bundle_adjustment(rec, num_threads=num_threads,
-                                                             refine_principal_point=refine_principal_point)
+                                                             refine_principal_point=not hold_principal_point)
     info: dict[int, dict] = {}
     new_params: dict[int, np.ndarray] = {}
     for cid, cam in adjusted.cameras.items():

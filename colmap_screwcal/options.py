@@ -48,6 +48,8 @@ class PipelineOptions:
         focal estimate from the view graph, ``pycolmap.calibrate_view_graph``, on the mapping's private
         copy) or "colmap" (the camera as stored, e.g. COLMAP's guess f = 1.2·max(w, h)).
     figure: write ``calibration.png`` (True). max_pairs: pairs per camera used (:data:`DEFAULT_MAX_PAIRS`).
+    planar_pairs: use plane-dominated pairs (COLMAP's PLANAR / PLANAR_OR_PANORAMIC) whose raw matches give an
+        F with enough off-plane support (:func:`colmap_io.off_plane_support`; True).
     camera_mode: cameras when creating a database (:data:`features.CAMERA_MODES`, "single").
     min_inliers: fewest inlier matches of a usable pair (30). max_num_features / max_image_size: SIFT settings
     when creating a database (8192, 3200). num_threads: threads of pycolmap (2). seed: random seed of the
@@ -72,6 +74,7 @@ class PipelineOptions:
     untrusted_start: str = "view_graph"
     figure: bool = True
     max_pairs: int = DEFAULT_MAX_PAIRS
+    planar_pairs: bool = True
     camera_mode: str = "single"
     min_inliers: int = 30
     max_num_features: int = 8192

@@ -10,9 +10,9 @@ measures where it still does):
   start; bundle adjustment refines fx, fy, cx, cy and the distortion;
 * an **untrusted** one leaves the database exactly as COLMAP made it, and the mapping starts from COLMAP's
   view-graph focal on a private copy (PINHOLE where no distortion was found), bundle adjustment refining focal
-  length, principal point and distortion (``untrusted_refine="default"``: COLMAP's default refinement) — except
-  under near-pure translation, where the principal point stays at the image centre (the motion does not observe
-  it), in the mapping and in the fusion;
+  length, principal point and distortion (``untrusted_refine="default"``: COLMAP's default refinement); under
+  near-pure translation the principal point (free while mapping: it helps registration) then goes back to
+  COLMAP's and is held there in the fusion (the motion does not observe it);
 * after mapping, bundle adjustment's own information on K (its covariance) is fused with screwcal's, admitted
   only where a χ² test says the matches do not contradict it (:mod:`intrinsics_fusion`); the fused K is held
   fixed in a last bundle adjustment.
@@ -109,7 +109,7 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> dict[int,
     path = Path(database)
     read = colmap_io.read_database(path, min_inliers=opts.min_inliers, reestimate=True,
                                    max_pairs_per_camera=int(opts.max_pairs) or None,
-                                   num_workers=max(int(opts.num_threads), 1))
+                                   num_workers=max(int(opts.num_threads), 1), planar=bool(opts.planar_pairs))
     cameras, pairs = read.cameras, read.pairs
     if opts.camera_id is not None:
         if int(opts.camera_id) not in cameras:
@@ -232,11 +232,12 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
             out[cid] = Decision(cid, True, model, params, "all", "trusted: the mapping starts from it")
         else:
             start = "COLMAP's view-graph focal" if opts.untrusted_start == "view_graph" else "COLMAP's camera"
-            refine = opts.untrusted_refine if cc.principal_point_observable else "default"
+            refine = opts.untrusted_refine
             what = ("bundle adjustment refining focal length, principal point and distortion" if refine == "all"
                     else "COLMAP's default refinement")
             if not cc.principal_point_observable:
-                what += " (the principal point held at the image centre: the motion does not observe it)"
+                what += ("; afterwards the principal point goes back to COLMAP's and is held there (the motion "
+                         "does not observe it)")
             pinhole = cc.distortion_absent and not np.any(_extra_params(cc.camera))
             start += " (PINHOLE: no distortion found)" if pinhole else ""
             action = f"the database keeps COLMAP's camera; the mapping starts from {start} with {what}"
@@ -338,10 +339,10 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
         degenerate = any(r.startswith("degenerate") for r in cc.trust_reasons)
         ok = np.all(np.isfinite(cc.covariance)) and cc.focal_rel_std > 0
         screwcal[cid] = None if degenerate or not ok else intrinsics_fusion.screwcal_observation(cc.K, cc.covariance)
-    hold_pp = any(not cc.principal_point_observable for cid, cc in calibrations.items() if cid in rec.cameras)
+    held = {cid: tuple(cc.camera.K[:2, 2]) for cid, cc in calibrations.items()
+            if not cc.principal_point_observable and cid in rec.cameras}
     return intrinsics_fusion.fuse_reconstruction(rec, screwcal, options=opts.calibration.fusion,
-                                                 num_threads=opts.num_threads,
-                                                 refine_principal_point=not hold_pp)
+                                                 num_threads=opts.num_threads, hold_principal_point=held)
 
 
 def export_ply(rec: "pycolmap.Reconstruction", output: Path) -> Path:

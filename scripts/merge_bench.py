@@ -1,0 +1,54 @@
+#!/usr/bin/env python
+"""Merge policy-benchmark reports (scripts/bench_policy.py --json) scene by scene.
+
+Every scene of a later report replaces that scene in the earlier ones (its rows, scene entry and database: a
+scene's methods are only comparable on one database); the medians, ratios and coverage are recomputed.
+
+Example:
+  python scripts/merge_bench.py docs/policy_bench.json /work/bench_out/kitti.json --out docs/policy_bench.json
+  python scripts/bench_policy.py --from-json docs/policy_bench.json --markdown docs/policy_bench.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_policy  # noqa: E402
+
+
+def merge(reports: list[dict]) -> dict:
+    """The scene-by-scene union of ``reports`` (later ones win), with the summaries recomputed."""
+    out = {k: v for k, v in reports[0].items() if k not in ("medians", "ratios", "coverage", "time_ratios")}
+    out["rows"] = list(reports[0].get("rows", []))
+    for rep in reports[1:]:
+        scenes = {r["scene"] for r in rep.get("rows", [])}
+        out["rows"] = [r for r in out["rows"] if r["scene"] not in scenes] + list(rep.get("rows", []))
+        for key in ("scenes", "databases"):
+            out.setdefault(key, {})
+            for s in scenes:
+                out[key].pop(s, None)
+            out[key].update({s: v for s, v in rep.get(key, {}).items() if s in scenes})
+        out.setdefault("screwcal_args", {}).update(rep.get("screwcal_args", {}))
+        out["seeds"] = sorted(set(out.get("seeds", [])) | set(rep.get("seeds", [])))
+        out.setdefault("merged", []).append({"date": rep.get("date"), "scenes": sorted(scenes),
+                                             "versions": rep.get("versions")})
+    return bench_policy.finalize(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("reports", nargs="+", type=Path, help="reports, earliest first")
+    ap.add_argument("--out", type=Path, required=True)
+    args = ap.parse_args(argv)
+    merged = merge([json.loads(p.read_text()) for p in args.reports])
+    args.out.write_text(bench_policy.dump_report(merged))
+    print(f"{len(merged['rows'])} rows over {len({r['scene'] for r in merged['rows']})} scenes -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
