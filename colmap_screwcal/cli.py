@@ -50,7 +50,7 @@ def _verbosity(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from . import features, mapping
-    from .options import CAMERA_MODELS, DEFAULT_MAX_PAIRS, REFINES
+    from .options import CAMERA_MODELS, DEFAULT_MAX_PAIRS, MAPPERS, REFINES
 
     p = argparse.ArgumentParser(prog="screwcal-colmap", description=_DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -58,8 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
                                       "default with --images: OUTPUT/database.db)")
     p.add_argument("--images", help="folder of the images (needed for mapping and for creating a database)")
     p.add_argument("--output", default="screwcal-out", help="output folder (default: %(default)s)")
-    p.add_argument("--mapper", choices=mapping.MAPPERS, default="incremental",
-                   help="pycolmap mapper (default: %(default)s)")
+    p.add_argument("--mapper", choices=MAPPERS, default="auto",
+                   help="pycolmap mapper (default: %(default)s: incremental, or global for an untrusted camera in "
+                        "near-pure translation, e.g. a street drive)")
     p.add_argument("--refine", choices=REFINES, default="auto",
                    help="intrinsics refined by bundle adjustment; auto: a trusted calibration is the mapping's "
                         "start, an untrusted one leaves COLMAP's camera, and all the evidence on K is fused "

@@ -21,6 +21,13 @@ __all__ = ["PipelineOptions", "REFINES", "CAMERA_MODELS", "DEFAULT_MAX_PAIRS"]
 #: :data:`mapping.MAPPING_REFINES`, applied as given with the calibrated K written whatever its trust (no fusion).
 REFINES = ("auto",) + tuple(mapping.MAPPING_REFINES)
 
+#: Mapper names. "auto" (default): COLMAP's incremental mapper, except for a camera whose calibration is not
+#: trusted and whose motion is near-pure translation: then the global mapper. Measured on kitti-seq1 (51 frames,
+#: focal unknown: COLMAP's guess and the view-graph focal both ~2x the truth): incremental mapping registered all
+#: 51 images in 2 of 3 seeds with PINHOLE refine-all, 1 of 3 with COLMAP's default, 1 of 3 from the view-graph
+#: focal, and the global mapper in 3 of 3 (docs/policy_bench.md).
+MAPPERS = ("auto",) + tuple(mapping.MAPPERS)
+
 #: Camera models written back. "auto": keep the database's distortion family (SIMPLE_RADIAL / RADIAL where
 #: fx = fy, OPENCV where the aspect is not 1; PINHOLE where the stored model has no distortion).
 CAMERA_MODELS = ("auto", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV")
@@ -35,7 +42,9 @@ class PipelineOptions:
 
     database: COLMAP database (created from ``images`` when it does not exist; default with images:
         ``output/database.db``). images: folder of the images (mapping and database creation need it).
-    output: output folder ("screwcal-out"). mapper: one of :data:`mapping.MAPPERS` ("incremental").
+    output: output folder ("screwcal-out"). mapper: "auto" (default) or one of :data:`mapping.MAPPERS`; "auto"
+        is "incremental" unless a camera's motion is near-pure translation (a street drive) and its calibration
+        is not trusted, then "global" (:data:`MAPPERS`).
     refine: one of :data:`REFINES` ("auto"). camera_id: calibrate only this camera (None: all).
     camera_model: one of :data:`CAMERA_MODELS` ("auto"). dry_run: calibrate and print, write nothing.
     mapping: map after the calibration (True; False: calibration and write-back only, for COLMAP CLI users).
@@ -63,7 +72,7 @@ class PipelineOptions:
     database: str | Path | None = None
     images: str | Path | None = None
     output: str | Path = "screwcal-out"
-    mapper: str = "incremental"
+    mapper: str = "auto"
     refine: str = "auto"
     camera_id: int | None = None
     camera_model: str = "auto"
@@ -88,7 +97,7 @@ class PipelineOptions:
 
     def check(self) -> "PipelineOptions":
         """Validate the names and numbers (the paths are checked by the pipeline); returns self."""
-        for name, value, allowed in (("mapper", self.mapper, mapping.MAPPERS), ("refine", self.refine, REFINES),
+        for name, value, allowed in (("mapper", self.mapper, MAPPERS), ("refine", self.refine, REFINES),
                                      ("camera mode", self.camera_mode, features.CAMERA_MODES),
                                      ("camera model", self.camera_model, CAMERA_MODELS),
                                      ("untrusted refine", self.untrusted_refine, ("all", "default")),

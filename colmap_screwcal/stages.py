@@ -34,7 +34,7 @@ from .errors import ScrewcalError
 from .options import PipelineOptions
 
 __all__ = ["Paths", "resolve_paths", "build_database", "calibrate_database", "camera_parameters", "decide",
-           "write_back", "map_database", "fuse_intrinsics", "export_ply"]
+           "write_back", "resolve_mapper", "map_database", "fuse_intrinsics", "export_ply"]
 
 
 @dataclass
@@ -135,6 +135,15 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> dict[int,
                                     f"lens distortion, calibration needs at least {need}")
         cc = calibrate_camera(cam_pairs, cameras[cid], skipped=read.skipped,
                               focal_prior=stored_focal_prior(path, cid), options=opts.calibration)
+        if model is not None and model.present and not cc.principal_point_observable:
+            # forward motion: the flow from an epipole near the centre is radial like the distortion, so the
+            # two are not separable (measured: λ at 10σ on kitti-seq1's rectified images, and its SIMPLE_RADIAL
+            # start registered 2-3 of 51 images on 2 of 3 seeds): the distortion is not taken as found
+            cc = calibrate_camera(pairs[cid], cameras[cid], skipped=read.skipped,
+                                  focal_prior=stored_focal_prior(path, cid), options=opts.calibration)
+            cc.warnings.append(f"lens distortion not separable from the forward motion, left out: {model.line()}")
+            model.present, model.lam = False, 0.0
+            model.reason = "not separable from the forward motion (near-pure translation): left out"
         cc.distortion_absent = model is not None and not model.present
         if model is not None and model.present:
             cc.distortion = model
@@ -214,6 +223,7 @@ class Decision:
     action: str = ""  # what is done instead, for the console's one-line warning
     start: str = "screwcal"  # the mapping's start: "screwcal", "view_graph" or "colmap" (the stored camera)
     pinhole_start: bool = False  # untrusted: the stored camera has no distortion and the test found none
+    forward_motion: bool = False  # untrusted, motion near-pure translation: mapper "auto" picks the global mapper
 
     def summary(self) -> dict:
         return {"written": self.write, "model_written": self.model, "params_written": self.params,
@@ -244,7 +254,7 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
             out[cid] = Decision(cid, False, None, None, refine,
                                 "not trusted (" + "; ".join(cc.trust_reasons) + "): " + action, action=action,
                                 start=opts.untrusted_start,
-                                pinhole_start=pinhole)
+                                pinhole_start=pinhole, forward_motion=not cc.principal_point_observable)
     return out
 
 
@@ -264,6 +274,15 @@ def _mapping_refine(decisions: dict[int, Decision]) -> str:
     """One refinement for the mapper (its switches are global): the most cautious of the cameras'."""
     order = ("none", "focal", "default", "all")
     return min((d.mapping_refine for d in decisions.values()), key=order.index)
+
+
+def resolve_mapper(decisions: dict[int, Decision], opts: PipelineOptions) -> str:
+    """The mapper to run: ``opts.mapper``, with "auto" resolved (:data:`options.MAPPERS`): the global mapper
+    when an untrusted camera moves in near-pure translation (incremental registration from an unknown focal
+    is fragile there), else the incremental one."""
+    if opts.mapper != "auto":
+        return opts.mapper
+    return "global" if any(d.forward_motion for d in decisions.values()) else "incremental"
 
 
 def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOptions) -> "pycolmap.Reconstruction":
@@ -292,7 +311,7 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
             _view_graph_start(copy, decisions, opts)
         if opts.refine == "auto":
             _pinhole_start(copy, decisions)
-        return mapping.run_mapping(copy, paths.images, paths.output, mapper=opts.mapper,
+        return mapping.run_mapping(copy, paths.images, paths.output, mapper=resolve_mapper(decisions, opts),
                                    refine=_mapping_refine(decisions), num_threads=opts.num_threads, seed=opts.seed)
     except sqlite3.Error as exc:
         raise ScrewcalError(f"cannot copy {paths.database} for mapping: {exc}") from None

@@ -194,3 +194,16 @@ def test_lens_distortion_is_found_undone_and_written(synthetic_database):
     biased = stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path,
                                                                         estimate_distortion=False).check())[1]
     assert np.max(np.abs(_rel(biased.K, s.K[1], s.image_size[0]))) > 0.01
+
+
+def test_mapper_auto_is_global_only_for_an_untrusted_camera_in_forward_motion():
+    from colmap_screwcal.stages import Decision, resolve_mapper
+
+    trusted = Decision(1, True, "PINHOLE", [1.0, 1.0, 0.0, 0.0], "all", "trusted")
+    orbit = Decision(2, False, None, None, "all", "not trusted", start="view_graph")
+    drive = Decision(3, False, None, None, "all", "not trusted", start="view_graph", forward_motion=True)
+    auto = PipelineOptions(database="db.db")
+    assert auto.mapper == "auto"
+    assert resolve_mapper({1: trusted, 2: orbit}, auto) == "incremental"
+    assert resolve_mapper({1: trusted, 3: drive}, auto) == "global"
+    assert resolve_mapper({3: drive}, PipelineOptions(database="db.db", mapper="incremental")) == "incremental"
