@@ -958,7 +958,7 @@ def distorted_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str =
     writers = {}
     maps = {}
     for vname, (k1, k2) in variants.items():
-        kind = "barrel" if k1 < 0 else "pincushion"
+        kind = "barrel" if k1 < 0 else "pincushion" if k1 > 0 else "no (k = 0: the same resampling, the control)"
         readme = (f"Real photographs with synthetic lens distortion: {desc}, {len(names)} images"
                   + (f" downscaled {factor}x to {size[0]}x{size[1]} (box filter; K scaled as x' = (x + 0.5)/{factor} - 0.5)"
                      if factor > 1 else f" at {size[0]}x{size[1]}")
