@@ -11,8 +11,8 @@ measures where it still does):
 * an **untrusted** one leaves the database exactly as COLMAP made it, and the mapping starts from COLMAP's
   view-graph focal on a private copy (PINHOLE where no distortion was found), bundle adjustment refining focal
   length, principal point and distortion (``untrusted_refine="default"``: COLMAP's default refinement); under
-  near-pure translation the principal point (free while mapping: it helps registration) then goes back to
-  COLMAP's and is held there in the fusion (the motion does not observe it);
+  near-pure translation the principal point is held at COLMAP's, in the mapping and in the fusion (the motion
+  does not observe it), and ``mapper="auto"`` maps with the global mapper;
 * after mapping, bundle adjustment's own information on K (its covariance) is fused with screwcal's, admitted
   only where a χ² test says the matches do not contradict it (:mod:`intrinsics_fusion`); the fused K is held
   fixed in a last bundle adjustment.
@@ -242,12 +242,11 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
             out[cid] = Decision(cid, True, model, params, "all", "trusted: the mapping starts from it")
         else:
             start = "COLMAP's view-graph focal" if opts.untrusted_start == "view_graph" else "COLMAP's camera"
-            refine = opts.untrusted_refine
+            refine = opts.untrusted_refine if cc.principal_point_observable else "default"
             what = ("bundle adjustment refining focal length, principal point and distortion" if refine == "all"
                     else "COLMAP's default refinement")
             if not cc.principal_point_observable:
-                what += ("; afterwards the principal point goes back to COLMAP's and is held there (the motion "
-                         "does not observe it)")
+                what += " (the principal point held at COLMAP's: the motion does not observe it)"
             pinhole = cc.distortion_absent and not np.any(_extra_params(cc.camera))
             start += " (PINHOLE: no distortion found)" if pinhole else ""
             action = f"the database keeps COLMAP's camera; the mapping starts from {start} with {what}"
