@@ -224,6 +224,7 @@ class Decision:
     start: str = "screwcal"  # the mapping's start: "screwcal", "view_graph" or "colmap" (the stored camera)
     pinhole_start: bool = False  # untrusted: the stored camera has no distortion and the test found none
     forward_motion: bool = False  # untrusted, motion near-pure translation: mapper "auto" picks the global mapper
+    unit_aspect: bool = False  # the calibration's model selection kept fx = fy (the F's do not tell them apart)
 
     def summary(self) -> dict:
         return {"written": self.write, "model_written": self.model, "params_written": self.params,
@@ -253,7 +254,8 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
             out[cid] = Decision(cid, False, None, None, refine,
                                 "not trusted (" + "; ".join(cc.trust_reasons) + "): " + action, action=action,
                                 start=opts.untrusted_start,
-                                pinhole_start=pinhole, forward_motion=not cc.principal_point_observable)
+                                pinhole_start=pinhole, forward_motion=not cc.principal_point_observable,
+                                unit_aspect="unit_aspect" in cc.model_constraints)
     return out
 
 
@@ -334,7 +336,9 @@ def _view_graph_start(copy: Path, decisions: dict[int, Decision], opts: Pipeline
 def _pinhole_start(copy: Path, decisions: dict[int, Decision]) -> None:
     """Untrusted cameras without distortion (stored none, the test found none) start as PINHOLE in the private
     mapping copy: the distortion term COLMAP's SIMPLE_RADIAL adds is a parameter the data do not ask for
-    (measured: it costs accuracy on undistorted images, and let forward motion drift)."""
+    (measured: it costs accuracy on undistorted images, and let forward motion drift); SIMPLE_PINHOLE where the
+    calibration's model selection kept fx = fy, for the same reason (measured on kitti-seq1: PINHOLE's free
+    aspect ended 5 % off, fx 684.6 / fy 651.6 for 707)."""
     stored = database_write.read_cameras(copy)
     todo = {}
     for cid, d in decisions.items():
@@ -344,7 +348,8 @@ def _pinhole_start(copy: Path, decisions: dict[int, Decision]) -> None:
         cam = pycolmap.Camera(model=model, width=width, height=height, params=params)
         f = [float(cam.params[i]) for i in cam.focal_length_idxs()]
         cx, cy = (float(cam.params[i]) for i in cam.principal_point_idxs())
-        todo[cid] = ("PINHOLE", [f[0], f[-1], cx, cy])
+        todo[cid] = ("SIMPLE_PINHOLE", [float(np.mean(f)), cx, cy]) if d.unit_aspect else \
+            ("PINHOLE", [f[0], f[-1], cx, cy])
     if todo:
         database_write.write_cameras(copy, todo, backup=False)
 
