@@ -130,7 +130,7 @@ class CameraCalibration:
     time_s: float = 0.0
     distortion: object | None = None  # distortion.DivisionModel found and undone before calibrating, if any
     distortion_absent: bool = False  # the distortion test ran on this camera and found none (|λ| ≤ 3σ)
-    principal_point_observable: bool = True  # False under near-pure translation: the motion does not observe it
+    forward_motion: bool = False  # near-pure translation named (the pipeline's mapper "auto" maps it globally)
 
     def line(self) -> str:
         K = self.K
@@ -150,7 +150,7 @@ class CameraCalibration:
             "covariance": self.covariance.tolist(),
             "confidence": self.confidence,
             "trusted": self.trusted, "trust_reasons": list(self.trust_reasons),
-            "principal_point_observable": self.principal_point_observable,
+            "forward_motion": self.forward_motion,
             "degeneracies": list(self.degeneracies),
             "focal_rel_std": self.focal_rel_std, "principal_point_std_px": self.principal_point_std,
             "principal_point_source": self.principal_point_source,
@@ -193,9 +193,7 @@ def _select_model(full: Calibration, sigmas: float) -> dict[str, bool]:
 
 
 #: The name of the forward-motion degeneracy. Under a pure translation F = K⁻ᵀ[t]ₓK⁻¹ = [e']ₓ (up to scale) holds
-#: nothing of K but the epipole, so neither the F's nor, to first order, bundle adjustment observe the principal
-#: point: a shift of it is a small rotation of every camera (measured on kitti-seq1: BA refining it drifted
-#: ~65 px while its own covariance said ~5 px). Such a camera keeps COLMAP's centred principal point.
+#: nothing of K but the epipole (CameraCalibration.forward_motion).
 _PURE_TRANSLATION = "near-pure translation"
 
 
@@ -326,7 +324,7 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
     motion = _motion_degeneracies(cal, K, opt, Fs)
     degeneracies += motion + _axes_meet(Fs, K, size, opt)
     named = list(degeneracies)
-    pp_observable = not any(d.startswith(_PURE_TRANSLATION) for d in motion)
+    forward = any(d.startswith(_PURE_TRANSLATION) for d in motion)
     if named:  # a critical configuration: the Jacobian's curvature is noise, not information on the focal
         std[:2] = np.inf
         K_std[0, 0] = K_std[1, 1] = np.inf
@@ -358,4 +356,4 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
         model_constraints=constraints, K_full=np.asarray(full.K, float), K_full_std=np.asarray(full.K_std, float),
         focal_prior=prior_info, num_pairs=len(pairs), pairs_used=len(cal.pairs_used),
         pairs_rejected=len(cal.pairs_rejected), calibration=cal, fundamentals=Fs, image_pairs=ids, camera=camera,
-        warnings=msgs, time_s=time.perf_counter() - t0, principal_point_observable=pp_observable)
+        warnings=msgs, time_s=time.perf_counter() - t0, forward_motion=forward)

@@ -288,7 +288,7 @@ def fuse_camera(camera: "pycolmap.Camera", fusion: FusionResult) -> np.ndarray:
 
 
 def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,
-                        num_threads: int = 2, hold_principal_point: dict | None = None):
+                        num_threads: int = 2):
     """All the evidence on each camera's K, after mapping.
 
     Args:
@@ -297,25 +297,17 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             calibration is degenerate and carries no information}.
         options: :class:`FusionOptions`.
         num_threads: Ceres threads.
-        hold_principal_point: {camera_id: (cx, cy)} of cameras whose principal point the data do not observe:
-            it is set there and every principal point is held in the bundle adjustments (pycolmap's switch is
-            global; the others stay where the mapping left them).
 
     Returns:
         (final reconstruction, {camera_id: dict with the bundle-adjustment K, the tests, the sources used and
-        rejected and the fused K}). The final reconstruction is bundle adjustment's (intrinsics free) where
-        the fusion changes nothing, else a last bundle adjustment with the fused pinhole parameters held
-        fixed and the distortion free.
+        rejected and the fused K}). The final reconstruction is a copy of ``rec`` where the fusion changes
+        nothing (measured after the global mapper: pycolmap's default bundle adjustment raised the median centre
+        error by 19 % on the synthetic street and by 13 % on kitti-seq1, lowered it by 7 % in a third run), else a last bundle adjustment of the
+        information bundle adjustment's result with the fused pinhole parameters held fixed and the distortion
+        free.
     """
     opt = (options or FusionOptions()).check()
-    if hold_principal_point:
-        rec = pycolmap.Reconstruction(rec)
-        for cid, (cx, cy) in hold_principal_point.items():
-            cam = rec.cameras[cid]
-            x = np.linalg.lstsq(*pinhole_of_params(cam)[1::-1], rcond=None)[0]
-            cam.params = with_pinhole(cam, [x[0], x[1], cx, cy])
-    adjusted, sigma2, ba_obs = information_bundle_adjustment(rec, num_threads=num_threads,
-                                                             refine_principal_point=not hold_principal_point)
+    adjusted, sigma2, ba_obs = information_bundle_adjustment(rec, num_threads=num_threads)
     info: dict[int, dict] = {}
     new_params: dict[int, np.ndarray] = {}
     for cid, cam in adjusted.cameras.items():
@@ -341,8 +333,8 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
                      "std_fused": dict(zip(_X_NAMES, np.sqrt(np.diag(res.cov)).tolist()))}
         if float(change.max()) > opt.min_change_sigma:
             new_params[cid] = fuse_camera(cam, res)
-    if not new_params:
-        return adjusted, info
+    if not new_params:  # nothing to change: the mapper's own reconstruction stands (its final bundle adjustment
+        return pycolmap.Reconstruction(rec), info  # is its own: the global mapper's differs from pycolmap's default)
     final = pycolmap.Reconstruction(adjusted)
     for cid, params in new_params.items():
         final.cameras[cid].params = params

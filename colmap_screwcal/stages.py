@@ -11,8 +11,8 @@ measures where it still does):
 * an **untrusted** one leaves the database exactly as COLMAP made it, and the mapping starts from COLMAP's
   view-graph focal on a private copy (PINHOLE where no distortion was found), bundle adjustment refining focal
   length, principal point and distortion (``untrusted_refine="default"``: COLMAP's default refinement); under
-  near-pure translation the principal point is held at COLMAP's, in the mapping and in the fusion (the motion
-  does not observe it), and ``mapper="auto"`` maps with the global mapper;
+  near-pure translation ``mapper="auto"`` maps with the global mapper (incremental registration from an
+  unknown focal is fragile there);
 * after mapping, bundle adjustment's own information on K (its covariance) is fused with screwcal's, admitted
   only where a χ² test says the matches do not contradict it (:mod:`intrinsics_fusion`); the fused K is held
   fixed in a last bundle adjustment.
@@ -135,15 +135,6 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> dict[int,
                                     f"lens distortion, calibration needs at least {need}")
         cc = calibrate_camera(cam_pairs, cameras[cid], skipped=read.skipped,
                               focal_prior=stored_focal_prior(path, cid), options=opts.calibration)
-        if model is not None and model.present and not cc.principal_point_observable:
-            # forward motion: the flow from an epipole near the centre is radial like the distortion, so the
-            # two are not separable (measured: λ at 10σ on kitti-seq1's rectified images, and its SIMPLE_RADIAL
-            # start registered 2-3 of 51 images on 2 of 3 seeds): the distortion is not taken as found
-            cc = calibrate_camera(pairs[cid], cameras[cid], skipped=read.skipped,
-                                  focal_prior=stored_focal_prior(path, cid), options=opts.calibration)
-            cc.warnings.append(f"lens distortion not separable from the forward motion, left out: {model.line()}")
-            model.present, model.lam = False, 0.0
-            model.reason = "not separable from the forward motion (near-pure translation): left out"
         cc.distortion_absent = model is not None and not model.present
         if model is not None and model.present:
             cc.distortion = model
@@ -224,7 +215,6 @@ class Decision:
     start: str = "screwcal"  # the mapping's start: "screwcal", "view_graph" or "colmap" (the stored camera)
     pinhole_start: bool = False  # untrusted: the stored camera has no distortion and the test found none
     forward_motion: bool = False  # untrusted, motion near-pure translation: mapper "auto" picks the global mapper
-    unit_aspect: bool = False  # the calibration's model selection kept fx = fy (the F's do not tell them apart)
 
     def summary(self) -> dict:
         return {"written": self.write, "model_written": self.model, "params_written": self.params,
@@ -243,19 +233,16 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
             out[cid] = Decision(cid, True, model, params, "all", "trusted: the mapping starts from it")
         else:
             start = "COLMAP's view-graph focal" if opts.untrusted_start == "view_graph" else "COLMAP's camera"
-            refine = opts.untrusted_refine if cc.principal_point_observable else "default"
+            refine = opts.untrusted_refine
             what = ("bundle adjustment refining focal length, principal point and distortion" if refine == "all"
                     else "COLMAP's default refinement")
-            if not cc.principal_point_observable:
-                what += " (the principal point held at COLMAP's: the motion does not observe it)"
             pinhole = cc.distortion_absent and not np.any(_extra_params(cc.camera))
             start += " (PINHOLE: no distortion found)" if pinhole else ""
             action = f"the database keeps COLMAP's camera; the mapping starts from {start} with {what}"
             out[cid] = Decision(cid, False, None, None, refine,
                                 "not trusted (" + "; ".join(cc.trust_reasons) + "): " + action, action=action,
                                 start=opts.untrusted_start,
-                                pinhole_start=pinhole, forward_motion=not cc.principal_point_observable,
-                                unit_aspect="unit_aspect" in cc.model_constraints)
+                                pinhole_start=pinhole, forward_motion=cc.forward_motion)
     return out
 
 
@@ -336,9 +323,9 @@ def _view_graph_start(copy: Path, decisions: dict[int, Decision], opts: Pipeline
 def _pinhole_start(copy: Path, decisions: dict[int, Decision]) -> None:
     """Untrusted cameras without distortion (stored none, the test found none) start as PINHOLE in the private
     mapping copy: the distortion term COLMAP's SIMPLE_RADIAL adds is a parameter the data do not ask for
-    (measured: it costs accuracy on undistorted images, and let forward motion drift); SIMPLE_PINHOLE where the
-    calibration's model selection kept fx = fy, for the same reason (measured on kitti-seq1: PINHOLE's free
-    aspect ended 5 % off, fx 684.6 / fy 651.6 for 707)."""
+    (measured: it costs accuracy on undistorted images, and let forward motion drift). PINHOLE rather than
+    SIMPLE_PINHOLE even where the calibration kept fx = fy: measured on the synthetic orbit, SIMPLE_PINHOLE's
+    start ended at 0.197° rotation error against PINHOLE's 0.035°."""
     stored = database_write.read_cameras(copy)
     todo = {}
     for cid, d in decisions.items():
@@ -348,8 +335,7 @@ def _pinhole_start(copy: Path, decisions: dict[int, Decision]) -> None:
         cam = pycolmap.Camera(model=model, width=width, height=height, params=params)
         f = [float(cam.params[i]) for i in cam.focal_length_idxs()]
         cx, cy = (float(cam.params[i]) for i in cam.principal_point_idxs())
-        todo[cid] = ("SIMPLE_PINHOLE", [float(np.mean(f)), cx, cy]) if d.unit_aspect else \
-            ("PINHOLE", [f[0], f[-1], cx, cy])
+        todo[cid] = ("PINHOLE", [f[0], f[-1], cx, cy])
     if todo:
         database_write.write_cameras(copy, todo, backup=False)
 
@@ -362,10 +348,8 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
         degenerate = any(r.startswith("degenerate") for r in cc.trust_reasons)
         ok = np.all(np.isfinite(cc.covariance)) and cc.focal_rel_std > 0
         screwcal[cid] = None if degenerate or not ok else intrinsics_fusion.screwcal_observation(cc.K, cc.covariance)
-    held = {cid: tuple(cc.camera.K[:2, 2]) for cid, cc in calibrations.items()
-            if not cc.principal_point_observable and cid in rec.cameras}
     return intrinsics_fusion.fuse_reconstruction(rec, screwcal, options=opts.calibration.fusion,
-                                                 num_threads=opts.num_threads, hold_principal_point=held)
+                                                 num_threads=opts.num_threads)
 
 
 def export_ply(rec: "pycolmap.Reconstruction", output: Path) -> Path:

@@ -50,7 +50,7 @@ def test_general_motion_is_recovered_exactly_and_trusted():
     assert cc.focal_rel_std < 1e-4
     assert "zero_skew" in cc.model_constraints and "unit_aspect" not in cc.model_constraints
     assert cc.summary()["trusted"] is True
-    assert cc.principal_point_observable
+    assert not cc.forward_motion
 
 
 def test_orbit_is_named_and_not_trusted():
@@ -71,8 +71,8 @@ def test_pure_translation_is_named_and_not_trusted():
     with np.errstate(all="ignore"):
         cc = calibrate_camera(_pairs(R, t), _camera())
     assert not cc.trusted and cc.trust_reasons
-    # the motion does not observe the principal point: the pipeline keeps COLMAP's centred one
-    assert not cc.principal_point_observable and cc.summary()["principal_point_observable"] is False
+    # named as forward motion (the pipeline's mapper "auto" maps it with the global mapper)
+    assert cc.forward_motion and cc.summary()["forward_motion"] is True
 
 
 def test_focal_prior_constrains_what_the_orbit_leaves_open():

@@ -103,9 +103,6 @@ def test_a_held_principal_point_is_observed_where_the_mapping_left_it(synthetic_
     x = np.linalg.lstsq(o.H, o.z, rcond=None)[0]
     np.testing.assert_allclose(x[2:], pp)
     assert np.all(np.diag(o.cov)[-2:] == fz._HELD_VARIANCE) and np.all(np.diag(o.cov)[:-2] > 0)
-    shifted = [pp[0] + 3.0, pp[1] - 2.0]  # a principal point the data do not observe goes where it is told
-    final, info = fz.fuse_reconstruction(rec, {cid: None}, hold_principal_point={cid: tuple(shifted)})
-    np.testing.assert_allclose([info[cid]["K_fused"]["cx"], info[cid]["K_fused"]["cy"]], shifted)
-    np.testing.assert_allclose([float(final.cameras[cid].params[i]) for i in final.cameras[cid].principal_point_idxs()],
-                               shifted, atol=1e-6)
-    assert rec.cameras[cid].params.tolist() == s.reconstruction.cameras[cid].params.tolist()  # input untouched
+    final, info = fz.fuse_reconstruction(rec, {cid: None})  # nothing joins: the input reconstruction stands
+    np.testing.assert_allclose(final.cameras[cid].params, rec.cameras[cid].params, atol=1e-6)
+    assert info[cid]["used"] == ["bundle_adjustment"]

@@ -210,22 +210,19 @@ def test_mapper_auto_is_global_only_for_an_untrusted_camera_in_forward_motion():
     assert resolve_mapper({3: drive}, PipelineOptions(database="db.db", mapper="incremental")) == "incremental"
 
 
-def test_untrusted_start_without_distortion_keeps_only_the_parameters_the_data_ask_for(synthetic_database):
-    from colmap_screwcal import database_write
+def test_untrusted_start_without_distortion_is_pinhole_from_the_stored_camera(synthetic_database):
     from colmap_screwcal.stages import Decision, _pinhole_start
 
     db = synthetic_database.database_path
     cid = synthetic_database.camera_ids[0]
     before = database_write.read_cameras(db)[cid]
-    square = Decision(cid, False, None, None, "all", "not trusted", pinhole_start=True, unit_aspect=True)
-    _pinhole_start(db, {cid: square})
+    _pinhole_start(db, {cid: Decision(cid, False, None, None, "all", "not trusted", pinhole_start=True)})
     model, params = database_write.read_cameras(db)[cid][:2]
-    assert model == "SIMPLE_PINHOLE" and len(params) == 3
-    free = Decision(cid, False, None, None, "all", "not trusted", pinhole_start=True, unit_aspect=False)
-    _pinhole_start(db, {cid: free})
-    model, params = database_write.read_cameras(db)[cid][:2]
-    assert model == "PINHOLE" and len(params) == 4
     stored = pycolmap.Camera(model=before[0], width=before[2], height=before[3], params=before[1])
     pp = [float(stored.params[i]) for i in stored.principal_point_idxs()]
     f = [float(stored.params[i]) for i in stored.focal_length_idxs()]
+    assert model == "PINHOLE"
     np.testing.assert_allclose(params, [f[0], f[-1], *pp])  # the stored camera's focal and principal point
+    # a camera that keeps its model (distortion found or stored) is not touched
+    _pinhole_start(db, {cid: Decision(cid, False, None, None, "all", "not trusted", pinhole_start=False)})
+    assert database_write.read_cameras(db)[cid][0] == "PINHOLE"
