@@ -288,7 +288,7 @@ def fuse_camera(camera: "pycolmap.Camera", fusion: FusionResult) -> np.ndarray:
 
 
 def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,
-                        num_threads: int = 2):
+                        num_threads: int = 2, keep_unchanged: bool = False):
     """All the evidence on each camera's K, after mapping.
 
     Args:
@@ -297,12 +297,13 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             calibration is degenerate and carries no information}.
         options: :class:`FusionOptions`.
         num_threads: Ceres threads.
+        keep_unchanged: where the fusion changes nothing, return ``rec`` itself rather than the information
+            bundle adjustment's result (for a mapper whose final bundle adjustment is not pycolmap's default).
 
     Returns:
         (final reconstruction, {camera_id: dict with the bundle-adjustment K, the tests, the sources used and
-        rejected and the fused K}). The final reconstruction is a copy of ``rec`` where the fusion changes
-        nothing (measured after the global mapper: pycolmap's default bundle adjustment raised the median centre
-        error by 19 % on the synthetic street and by 13 % on kitti-seq1, lowered it by 7 % in a third run), else a last bundle adjustment of the
+        rejected and the fused K}). Where the fusion changes nothing, the information bundle adjustment's
+        result (intrinsics free), or with ``keep_unchanged`` a copy of ``rec``; else a last bundle adjustment of the
         information bundle adjustment's result with the fused pinhole parameters held fixed and the distortion
         free.
     """
@@ -333,8 +334,8 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
                      "std_fused": dict(zip(_X_NAMES, np.sqrt(np.diag(res.cov)).tolist()))}
         if float(change.max()) > opt.min_change_sigma:
             new_params[cid] = fuse_camera(cam, res)
-    if not new_params:  # nothing to change: the mapper's own reconstruction stands (its final bundle adjustment
-        return pycolmap.Reconstruction(rec), info  # is its own: the global mapper's differs from pycolmap's default)
+    if not new_params:
+        return (pycolmap.Reconstruction(rec) if keep_unchanged else adjusted), info
     final = pycolmap.Reconstruction(adjusted)
     for cid, params in new_params.items():
         final.cameras[cid].params = params

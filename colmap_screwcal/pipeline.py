@@ -53,7 +53,7 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     report["mapper_run"] = mapper
     info = None
     if opts.refine == "auto":
-        rec, info = con.stage("fusion", lambda: stages.fuse_intrinsics(rec, cals, opts),
+        rec, info = con.stage("fusion", lambda: stages.fuse_intrinsics(rec, cals, opts, mapper),
                               lambda res: [f"camera {cid}: {', '.join(i.get('used', []))} "
                                            f"{'(rejected: ' + ', '.join(i['rejected']) + ')' if i.get('rejected') else ''}"
                                            for cid, i in res[1].items()])

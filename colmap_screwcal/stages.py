@@ -341,15 +341,20 @@ def _pinhole_start(copy: Path, decisions: dict[int, Decision]) -> None:
 
 
 def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, CameraCalibration],
-                    opts: PipelineOptions):
+                    opts: PipelineOptions, mapper: str = "incremental"):
     """The fusion of all the evidence on K (refine="auto" only); returns (reconstruction, per-camera info)."""
     screwcal = {}
     for cid, cc in calibrations.items():
         degenerate = any(r.startswith("degenerate") for r in cc.trust_reasons)
         ok = np.all(np.isfinite(cc.covariance)) and cc.focal_rel_std > 0
         screwcal[cid] = None if degenerate or not ok else intrinsics_fusion.screwcal_observation(cc.K, cc.covariance)
+    # after the global mapper (its final bundle adjustment has a robust loss; pycolmap's default has none) an
+    # unchanged K keeps the mapper's reconstruction: measured, re-adjusting raised the median centre error by
+    # 19 % on the synthetic street and 13 % on kitti-seq1 (−7 % in a third run); after the incremental mapper,
+    # whose own bundle adjustment it is, it stays (measured: dtu-scan37's centres 1.13x refine-all without it)
     return intrinsics_fusion.fuse_reconstruction(rec, screwcal, options=opts.calibration.fusion,
-                                                 num_threads=opts.num_threads)
+                                                 num_threads=opts.num_threads,
+                                                 keep_unchanged=mapper == "global")
 
 
 def export_ply(rec: "pycolmap.Reconstruction", output: Path) -> Path:

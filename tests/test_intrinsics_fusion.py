@@ -103,6 +103,6 @@ def test_a_held_principal_point_is_observed_where_the_mapping_left_it(synthetic_
     x = np.linalg.lstsq(o.H, o.z, rcond=None)[0]
     np.testing.assert_allclose(x[2:], pp)
     assert np.all(np.diag(o.cov)[-2:] == fz._HELD_VARIANCE) and np.all(np.diag(o.cov)[:-2] > 0)
-    final, info = fz.fuse_reconstruction(rec, {cid: None})  # nothing joins: the input reconstruction stands
+    final, info = fz.fuse_reconstruction(rec, {cid: None}, keep_unchanged=True)  # nothing joins: rec stands
     np.testing.assert_allclose(final.cameras[cid].params, rec.cameras[cid].params, atol=1e-6)
     assert info[cid]["used"] == ["bundle_adjustment"]
