@@ -30,6 +30,7 @@ from scipy.stats import chi2
 from .errors import ScrewcalError
 
 __all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "information_bundle_adjustment",
+           "consistency_test", "hold_principal_point",
            "bundle_adjust", "pinhole_of_params", "fuse_camera", "with_pinhole"]
 
 _X_NAMES = ("fx", "fy", "cx", "cy")
@@ -343,3 +344,35 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
     bundle_adjust(final, refine_focal=False, refine_principal_point=False, refine_extra=True,
                   num_threads=num_threads)
     return final, info
+
+
+def consistency_test(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.ndarray, alpha: float) -> dict:
+    """χ² test that two independent Gaussian estimates of one quantity agree.
+
+    Args:
+        a, b: (k,) the estimates. cov_a, cov_b: (k, k) their covariances. alpha: the test's level.
+
+    Returns:
+        {"chi2", "threshold", "dof", "consistent"}: dᵀ (Σa + Σb)⁻¹ d for d = a − b against the (1 − α) quantile.
+    """
+    d = np.asarray(a, float) - np.asarray(b, float)
+    S = np.asarray(cov_a, float) + np.asarray(cov_b, float)
+    if not np.all(np.isfinite(S)):
+        return {"chi2": 0.0, "threshold": float("inf"), "dof": int(d.size), "consistent": True}
+    stat = float(d @ np.linalg.pinv(S) @ d)
+    thr = float(chi2.ppf(1.0 - alpha, d.size))
+    return {"chi2": stat, "threshold": thr, "dof": int(d.size), "consistent": bool(stat <= thr)}
+
+
+def hold_principal_point(rec: "pycolmap.Reconstruction", held: dict, *, num_threads: int = 2):
+    """A copy of ``rec`` with the principal points of ``held`` ({camera_id: (cx, cy)}) set and a bundle adjustment
+    holding every principal point (pycolmap's switch is global), focal length(s) and distortion free."""
+    out = pycolmap.Reconstruction(rec)
+    for cid, (cx, cy) in held.items():
+        cam = out.cameras[cid]
+        p = np.asarray(cam.params, float).copy()
+        i, j = cam.principal_point_idxs()
+        p[i], p[j] = cx, cy
+        cam.params = p
+    bundle_adjust(out, refine_focal=True, refine_principal_point=False, refine_extra=True, num_threads=num_threads)
+    return out

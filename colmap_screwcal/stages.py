@@ -352,9 +352,39 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     # unchanged K keeps the mapper's reconstruction: measured, re-adjusting raised the median centre error by
     # 19 % on the synthetic street and 13 % on kitti-seq1 (−7 % in a third run); after the incremental mapper,
     # whose own bundle adjustment it is, it stays (measured: dtu-scan37's centres 1.13x refine-all without it)
-    return intrinsics_fusion.fuse_reconstruction(rec, screwcal, options=opts.calibration.fusion,
-                                                 num_threads=opts.num_threads,
-                                                 keep_unchanged=mapper == "global")
+    final, info = intrinsics_fusion.fuse_reconstruction(rec, screwcal, options=opts.calibration.fusion,
+                                                        num_threads=opts.num_threads,
+                                                        keep_unchanged=mapper == "global")
+    return _principal_point_check(final, info, calibrations, opts)
+
+
+def _principal_point_check(rec, info: dict, calibrations: dict[int, CameraCalibration], opts: PipelineOptions):
+    """Forward motion: bundle adjustment's principal point against the F's (χ², 2 dof, level ``fusion.alpha``).
+
+    In forward motion a principal-point shift is nearly a rotation of every camera, so bundle adjustment can
+    drift it while stating a small σ (measured on kitti-seq1: 50-65 px off, σ ~5 px); the F's hold their own
+    estimate. Where the two contradict each other, the principal point goes back to the stored camera's
+    (COLMAP's: the image centre) and a bundle adjustment holds it there (measured on kitti-seq1: centres
+    0.0184 → 0.0118, rotations 0.055° → 0.041°; on the synthetic street the two agree and nothing changes).
+    """
+    held = {}
+    for cid, cc in calibrations.items():
+        i = info.get(cid)
+        if not cc.forward_motion or i is None or "K_bundle_adjustment" not in i:
+            continue
+        ba = np.array([i["K_bundle_adjustment"]["cx"], i["K_bundle_adjustment"]["cy"]])
+        ba_var = np.array([i["std_bundle_adjustment"]["cx"], i["std_bundle_adjustment"]["cy"]]) ** 2
+        f_xy, f_cov = cc.K[:2, 2], np.asarray(cc.covariance, float)[3:5, 3:5]
+        test = intrinsics_fusion.consistency_test(ba, np.diag(ba_var), f_xy, f_cov, opts.calibration.fusion.alpha)
+        i["principal_point_test"] = test
+        if not test["consistent"]:
+            held[cid] = tuple(float(v) for v in cc.camera.K[:2, 2])
+    if not held:
+        return rec, info
+    out = intrinsics_fusion.hold_principal_point(rec, held, num_threads=opts.num_threads)
+    for cid, xy in held.items():
+        info[cid]["principal_point_held_at"] = list(xy)
+    return out, info
 
 
 def export_ply(rec: "pycolmap.Reconstruction", output: Path) -> Path:
