@@ -351,7 +351,7 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     # after the global mapper (its final bundle adjustment has a robust loss; pycolmap's default has none) an
     # unchanged K keeps the mapper's reconstruction: measured, re-adjusting raised the median centre error by
     # 19 % on the synthetic street and 13 % on kitti-seq1 (−7 % in a third run); after the incremental mapper,
-    # whose own bundle adjustment it is, it stays (measured: dtu-scan37's centres 1.13x refine-all without it)
+    # whose own bundle adjustment it is, the re-adjusted one stays (on dtu-scan37 the two are identical)
     final, info = intrinsics_fusion.fuse_reconstruction(rec, screwcal, options=opts.calibration.fusion,
                                                         num_threads=opts.num_threads,
                                                         keep_unchanged=mapper == "global")
