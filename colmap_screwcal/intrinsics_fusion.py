@@ -30,7 +30,7 @@ from scipy.stats import chi2
 from .errors import ScrewcalError
 
 __all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "information_bundle_adjustment",
-           "consistency_test", "hold_principal_point",
+           "consistency_test",
            "bundle_adjust", "pinhole_of_params", "fuse_camera", "with_pinhole"]
 
 _X_NAMES = ("fx", "fy", "cx", "cy")
@@ -363,16 +363,3 @@ def consistency_test(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.
     thr = float(chi2.ppf(1.0 - alpha, d.size))
     return {"chi2": stat, "threshold": thr, "dof": int(d.size), "consistent": bool(stat <= thr)}
 
-
-def hold_principal_point(rec: "pycolmap.Reconstruction", held: dict, *, num_threads: int = 2):
-    """A copy of ``rec`` with the principal points of ``held`` ({camera_id: (cx, cy)}) set and a bundle adjustment
-    holding every principal point (pycolmap's switch is global), focal length(s) and distortion free."""
-    out = pycolmap.Reconstruction(rec)
-    for cid, (cx, cy) in held.items():
-        cam = out.cameras[cid]
-        p = np.asarray(cam.params, float).copy()
-        i, j = cam.principal_point_idxs()
-        p[i], p[j] = cx, cy
-        cam.params = p
-    bundle_adjust(out, refine_focal=True, refine_principal_point=False, refine_extra=True, num_threads=num_threads)
-    return out

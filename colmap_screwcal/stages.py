@@ -12,7 +12,8 @@ measures where it still does):
   view-graph focal on a private copy (PINHOLE where no distortion was found), bundle adjustment refining focal
   length, principal point and distortion (``untrusted_refine="default"``: COLMAP's default refinement); under
   near-pure translation ``mapper="auto"`` maps with the global mapper (incremental registration from an
-  unknown focal is fragile there);
+  unknown focal is fragile there) holding the principal point, which the fusion frees only where bundle
+  adjustment's and the F's agree (χ² test);
 * after mapping, bundle adjustment's own information on K (its covariance) is fused with screwcal's, admitted
   only where a χ² test says the matches do not contradict it (:mod:`intrinsics_fusion`); the fused K is held
   fixed in a last bundle adjustment.
@@ -233,9 +234,12 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
             out[cid] = Decision(cid, True, model, params, "all", "trusted: the mapping starts from it")
         else:
             start = "COLMAP's view-graph focal" if opts.untrusted_start == "view_graph" else "COLMAP's camera"
-            refine = opts.untrusted_refine
+            refine = "default" if cc.forward_motion else opts.untrusted_refine
             what = ("bundle adjustment refining focal length, principal point and distortion" if refine == "all"
                     else "COLMAP's default refinement")
+            if cc.forward_motion:
+                what += (" (forward motion: the principal point held while mapping, freed afterwards only where "
+                         "the fundamental matrices agree)")
             pinhole = cc.distortion_absent and not np.any(_extra_params(cc.camera))
             start += " (PINHOLE: no distortion found)" if pinhole else ""
             action = f"the database keeps COLMAP's camera; the mapping starts from {start} with {what}"
@@ -355,19 +359,23 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     final, info = intrinsics_fusion.fuse_reconstruction(rec, screwcal, options=opts.calibration.fusion,
                                                         num_threads=opts.num_threads,
                                                         keep_unchanged=mapper == "global")
-    return _principal_point_check(final, info, calibrations, opts)
+    if _principal_point_contradicted(info, calibrations, opts):
+        return pycolmap.Reconstruction(rec), info
+    return final, info
 
 
-def _principal_point_check(rec, info: dict, calibrations: dict[int, CameraCalibration], opts: PipelineOptions):
-    """Forward motion: bundle adjustment's principal point against the F's (χ², 2 dof, level ``fusion.alpha``).
+def _principal_point_contradicted(info: dict, calibrations: dict[int, CameraCalibration],
+                                  opts: PipelineOptions) -> bool:
+    """Forward motion: bundle adjustment's principal point (freed after a mapping that held it) against the F's
+    (χ², 2 dof, level ``fusion.alpha``); True where they contradict each other (the mapping's reconstruction,
+    with COLMAP's principal point, then stands, for every camera: pycolmap's switch is global).
 
     In forward motion a principal-point shift is nearly a rotation of every camera, so bundle adjustment can
-    drift it while stating a small σ (measured on kitti-seq1: 50-65 px off, σ ~5 px); the F's hold their own
-    estimate. Where the two contradict each other, the principal point goes back to the stored camera's
-    (COLMAP's: the image centre) and a bundle adjustment holds it there (measured on kitti-seq1: centres
-    0.0184 → 0.0118, rotations 0.055° → 0.041°; on the synthetic street the two agree and nothing changes).
+    drift it while stating a small σ (measured on kitti-seq1: 50-65 px off with σ ~5 px, while the F's say
+    13 px with σ 3 px); on the synthetic street the two agree within 2 px and the freed one is kept
+    (0.8 px from the truth, against COLMAP's 6.7 px).
     """
-    held = {}
+    bad = False
     for cid, cc in calibrations.items():
         i = info.get(cid)
         if not cc.forward_motion or i is None or "K_bundle_adjustment" not in i:
@@ -378,13 +386,10 @@ def _principal_point_check(rec, info: dict, calibrations: dict[int, CameraCalibr
         test = intrinsics_fusion.consistency_test(ba, np.diag(ba_var), f_xy, f_cov, opts.calibration.fusion.alpha)
         i["principal_point_test"] = test
         if not test["consistent"]:
-            held[cid] = tuple(float(v) for v in cc.camera.K[:2, 2])
-    if not held:
-        return rec, info
-    out = intrinsics_fusion.hold_principal_point(rec, held, num_threads=opts.num_threads)
-    for cid, xy in held.items():
-        info[cid]["principal_point_held_at"] = list(xy)
-    return out, info
+            i["status"] = ("bundle adjustment's principal point contradicts the fundamental matrices' (forward "
+                           "motion): the mapping's reconstruction stands, principal point as stored")
+            bad = True
+    return bad
 
 
 def export_ply(rec: "pycolmap.Reconstruction", output: Path) -> Path:

@@ -115,13 +115,3 @@ def test_consistency_test_known_answers():
     bad = fz.consistency_test(np.array([10.0, 0.0]), np.eye(2), np.array([0.0, 0.0]), np.eye(2), 0.01)
     assert not bad["consistent"] and bad["chi2"] == pytest.approx(50.0)
 
-
-def test_hold_principal_point_sets_it_and_keeps_the_input(synthetic_database):
-    s = synthetic_database
-    rec = pycolmap.Reconstruction(s.reconstruction)
-    cid = s.camera_ids[0]
-    pp = [float(rec.cameras[cid].params[i]) for i in rec.cameras[cid].principal_point_idxs()]
-    out = fz.hold_principal_point(rec, {cid: (pp[0] + 4.0, pp[1] - 3.0)})
-    moved = [float(out.cameras[cid].params[i]) for i in out.cameras[cid].principal_point_idxs()]
-    assert moved == [pp[0] + 4.0, pp[1] - 3.0]
-    assert [float(rec.cameras[cid].params[i]) for i in rec.cameras[cid].principal_point_idxs()] == pp
