@@ -355,10 +355,12 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     # after the global mapper (its final bundle adjustment has a robust loss; pycolmap's default has none) an
     # unchanged K keeps the mapper's reconstruction: measured, re-adjusting raised the median centre error by
     # 19 % on the synthetic street and 13 % on kitti-seq1 (−7 % in a third run); after the incremental mapper,
-    # whose own bundle adjustment it is, the re-adjusted one stays (on dtu-scan37 the two are identical)
+    # whose own bundle adjustment it is, the re-adjusted one stays (on dtu-scan37 the two are identical); and
+    # under forward motion it is the information bundle adjustment that frees the principal point the mapping held
+    forward = any(cc.forward_motion for cc in calibrations.values())
     final, info = intrinsics_fusion.fuse_reconstruction(rec, screwcal, options=opts.calibration.fusion,
                                                         num_threads=opts.num_threads,
-                                                        keep_unchanged=mapper == "global")
+                                                        keep_unchanged=mapper == "global" and not forward)
     if _principal_point_contradicted(info, calibrations, opts):
         return pycolmap.Reconstruction(rec), info
     return final, info
