@@ -3,9 +3,12 @@
 
 Every scene of a later report replaces that scene in the earlier ones (its rows, scene entry and database: a
 scene's methods are only comparable on one database); the medians, ratios and coverage are recomputed.
+Reports given with --append add their rows (extra methods, e.g. a --variant) to the merged scenes instead; a
+row whose database differs from its scene's is refused.
 
 Example:
   python scripts/merge_bench.py docs/policy_bench.json /work/bench_out/kitti.json --out docs/policy_bench.json
+  python scripts/merge_bench.py docs/policy_bench.json --append /work/bench_out/fixed.json --out docs/policy_bench.json
   python scripts/bench_policy.py --from-json docs/policy_bench.json --markdown docs/policy_bench.md
 """
 
@@ -39,12 +42,34 @@ def merge(reports: list[dict]) -> dict:
     return bench_policy.finalize(out)
 
 
+def append(report: dict, extra: list[dict]) -> dict:
+    """``report`` with the rows of ``extra`` added (same databases only: ValueError otherwise)."""
+    shas = {}
+    for r in report["rows"]:
+        if r.get("database_sha1"):
+            shas.setdefault(r["scene"], r["database_sha1"])
+    keys = {bench_policy.row_key(r) for r in report["rows"]}
+    for rep in extra:
+        for r in rep.get("rows", []):
+            if r["scene"] not in shas:
+                raise ValueError(f"--append: scene {r['scene']} is not in the merged report")
+            if r.get("database_sha1") and r["database_sha1"] != shas[r["scene"]]:
+                raise ValueError(f"--append: {r['scene']} {r['method']} ran on another database")
+            if bench_policy.row_key(r) not in keys:
+                report["rows"].append(r)
+        report.setdefault("screwcal_args", {}).update(rep.get("screwcal_args", {}))
+    return bench_policy.finalize(report)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("reports", nargs="+", type=Path, help="reports, earliest first")
+    ap.add_argument("--append", nargs="+", type=Path, default=[], help="reports whose rows are added, not merged")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     merged = merge([json.loads(p.read_text()) for p in args.reports])
+    if args.append:
+        merged = append(merged, [json.loads(p.read_text()) for p in args.append])
     args.out.write_text(bench_policy.dump_report(merged))
     print(f"{len(merged['rows'])} rows over {len({r['scene'] for r in merged['rows']})} scenes -> {args.out}")
     return 0
