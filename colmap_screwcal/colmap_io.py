@@ -14,6 +14,7 @@ Conventions
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import logging
 import math
@@ -250,7 +251,7 @@ def _enforce_rank2(F: np.ndarray) -> np.ndarray:
 
 
 def reestimate_fundamental(
-    pts1: np.ndarray, pts2: np.ndarray, *, threshold: float = 1.5, max_points: int = 1500, seed: int = 0
+    pts1: np.ndarray, pts2: np.ndarray, *, threshold: float = F_INLIER_PX, max_points: int = 1500, seed: int = 0
 ) -> np.ndarray | None:
     """F (x2ᵀ F x1 = 0, unit norm, rank 2) from matched points (N×2 each, any pixel convention).
 
@@ -518,10 +519,10 @@ def _stored_F(c: _Candidate, cam: CameraInfo) -> tuple[np.ndarray | None, str]:
     return None, "reestimated"
 
 
-def _has_parallax(c: _Candidate, F: np.ndarray, job, min_inliers: int) -> bool:
-    """Whether a plane-dominated pair's F rests on at least ``min_inliers`` off-plane matches."""
+def _has_parallax(c: _Candidate, F: np.ndarray, job, min_inliers: int, max_error: float) -> bool:
+    """Whether a plane-dominated pair's F rests on at least ``min_inliers`` matches off its plane (transfer
+    error above ``max_error`` px, COLMAP's homography threshold)."""
     p1, p2 = job
-    max_error = float(pycolmap.TwoViewGeometryOptions().ransac.max_error)
     H = _homography_of(c.geometry, p1, p2, max_error)
     return H is not None and off_plane_support(F, H, p1, p2, h_threshold=max_error) >= min_inliers
 
@@ -609,14 +610,10 @@ def read_database(
             cameras[cid].image_ids.append(image_id)
 
         # --- candidates (cheap: nothing estimated yet)
-        raw_counts: dict[int, int] = {}
-
+        @functools.cache
         def num_raw() -> dict[int, int]:  # raw match counts, read once and only if a planar pair needs them
-            if not raw_counts:
-                ids, counts = db.read_num_matches()
-                raw_counts.update(zip((int(i) for i in ids), (int(c) for c in counts)))
-                raw_counts.setdefault(-1, 0)
-            return raw_counts
+            ids, counts = db.read_num_matches()
+            return dict(zip((int(i) for i in ids), (int(c) for c in counts)))
 
         candidates: dict[int, list[_Candidate]] = {cid: [] for cid in cameras}
         for pair_id, g in zip(pair_ids, geometries):
@@ -672,6 +669,7 @@ def read_database(
         failed: dict[int, set[int]] = {cid: set() for cid in cameras}
         n_reest: Counter[int] = Counter()
         cap = int(max_pairs_per_camera or 0)
+        h_max_error = float(pycolmap.TwoViewGeometryOptions().ransac.max_error)  # COLMAP's homography threshold
         try:
             while True:
                 todo: list[tuple[int, int]] = []  # (camera, candidate index) to re-estimate this round
@@ -704,7 +702,8 @@ def read_database(
                 for (cid, j), F, job in zip(todo, Fs, jobs):
                     n_reest[cid] += 1
                     c = candidates[cid][j]
-                    if c.planar and F is not None and _valid_rank2(F) and not _has_parallax(c, F, job, min_inliers):
+                    if c.planar and F is not None and _valid_rank2(F) and not _has_parallax(c, F, job, min_inliers,
+                                                                                           h_max_error):
                         skipped[f"config_{c.config_name}"] += 1
                         failed[cid].add(j)
                     elif F is None or not _valid_rank2(F):

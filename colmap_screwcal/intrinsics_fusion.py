@@ -30,11 +30,9 @@ from scipy.stats import chi2
 from .errors import ScrewcalError
 
 __all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "information_bundle_adjustment",
-           "consistency_test",
-           "bundle_adjust", "pinhole_of_params", "fuse_camera", "with_pinhole"]
+           "consistency_test", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
 
 _X_NAMES = ("fx", "fy", "cx", "cy")
-_HELD_VARIANCE = 1e-8  # px², of a parameter bundle adjustment held fixed
 
 
 @dataclass
@@ -230,27 +228,21 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
     return sigma2, covs
 
 
-def information_bundle_adjustment(rec: "pycolmap.Reconstruction", *, num_threads: int = 2,
-                                  refine_principal_point: bool = True):
-    """Bundle adjustment of a copy of ``rec`` with focal length(s), distortion and (``refine_principal_point``)
-    the principal point free.
+def information_bundle_adjustment(rec: "pycolmap.Reconstruction", *, num_threads: int = 2):
+    """Bundle adjustment of a copy of ``rec`` with focal length(s), principal point and distortion free.
 
     Returns:
-        (adjusted copy, sigma2, {camera_id: GaussianObservation of its pinhole part}); a held principal point
-        is observed exactly where the mapping left it (variance ``_HELD_VARIANCE``).
+        (adjusted copy, sigma2, {camera_id: GaussianObservation of its pinhole part}).
     """
     work = pycolmap.Reconstruction(rec)
-    sigma2, covs = bundle_adjust(work, refine_focal=True, refine_principal_point=refine_principal_point,
-                                 refine_extra=True, num_threads=num_threads, covariance=True)
+    sigma2, covs = bundle_adjust(work, refine_focal=True, refine_principal_point=True, refine_extra=True,
+                                 num_threads=num_threads, covariance=True)
     obs = {}
     for cid, (cov, var) in covs.items():
         cam = work.cameras[cid]
         z, H, idx = pinhole_of_params(cam)
-        full = np.diag(np.full(len(idx), _HELD_VARIANCE))  # a held parameter is known: where it was left
-        free = [k for k, i in enumerate(idx) if i in var]
-        pos = [var.index(idx[k]) for k in free]
-        full[np.ix_(free, free)] = cov[np.ix_(pos, pos)]
-        obs[cid] = GaussianObservation("bundle_adjustment", z, H, full)
+        pos = [var.index(i) for i in idx]
+        obs[cid] = GaussianObservation("bundle_adjustment", z, H, cov[np.ix_(pos, pos)])
     return work, sigma2, obs
 
 
@@ -281,11 +273,6 @@ def with_pinhole(camera: "pycolmap.Camera", x) -> np.ndarray:
         params[f_idx[0]], params[f_idx[1]] = fx, fy
     params[pp_idx[0]], params[pp_idx[1]] = cx, cy
     return params
-
-
-def fuse_camera(camera: "pycolmap.Camera", fusion: FusionResult) -> np.ndarray:
-    """Camera parameters with the pinhole part set to the fused x."""
-    return with_pinhole(camera, fusion.x)
 
 
 def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,
@@ -334,7 +321,7 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
                      "K_fused": dict(zip(_X_NAMES, res.x.tolist())),
                      "std_fused": dict(zip(_X_NAMES, np.sqrt(np.diag(res.cov)).tolist()))}
         if float(change.max()) > opt.min_change_sigma:
-            new_params[cid] = fuse_camera(cam, res)
+            new_params[cid] = with_pinhole(cam, res.x)
     if not new_params:
         return (pycolmap.Reconstruction(rec) if keep_unchanged else adjusted), info
     final = pycolmap.Reconstruction(adjusted)

@@ -91,18 +91,10 @@ def test_bundle_adjustment_information_and_fusion_on_a_real_reconstruction(synth
     assert rec.cameras[cid].params.tolist() == s.reconstruction.cameras[cid].params.tolist()  # input untouched
 
 
-def test_a_held_principal_point_is_observed_where_the_mapping_left_it(synthetic_database):
+def test_an_unchanged_K_keeps_the_input_reconstruction_on_request(synthetic_database):
     s = synthetic_database
     rec = pycolmap.Reconstruction(s.reconstruction)
     cid = s.camera_ids[0]
-    pp = [float(rec.cameras[cid].params[i]) for i in rec.cameras[cid].principal_point_idxs()]
-    work, _, obs = fz.information_bundle_adjustment(rec, refine_principal_point=False)
-    o = obs[cid]
-    moved = [float(work.cameras[cid].params[i]) for i in work.cameras[cid].principal_point_idxs()]
-    assert moved == pp  # bundle adjustment held it
-    x = np.linalg.lstsq(o.H, o.z, rcond=None)[0]
-    np.testing.assert_allclose(x[2:], pp)
-    assert np.all(np.diag(o.cov)[-2:] == fz._HELD_VARIANCE) and np.all(np.diag(o.cov)[:-2] > 0)
     final, info = fz.fuse_reconstruction(rec, {cid: None}, keep_unchanged=True)  # nothing joins: rec stands
     np.testing.assert_allclose(final.cameras[cid].params, rec.cameras[cid].params, atol=1e-6)
     assert info[cid]["used"] == ["bundle_adjustment"]
