@@ -30,7 +30,7 @@ from scipy.stats import chi2
 from .errors import ScrewcalError
 
 __all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "information_bundle_adjustment",
-           "consistency_test", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
+           "consistency_test", "principal_point_test", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
 
 _X_NAMES = ("fx", "fy", "cx", "cy")
 
@@ -276,7 +276,8 @@ def with_pinhole(camera: "pycolmap.Camera", x) -> np.ndarray:
 
 
 def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,
-                        num_threads: int = 2, keep_unchanged: bool = False):
+                        num_threads: int = 2, keep_unchanged: bool = False,
+                        principal_point_checks: dict | None = None):
     """All the evidence on each camera's K, after mapping.
 
     Args:
@@ -287,6 +288,9 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         num_threads: Ceres threads.
         keep_unchanged: where the fusion changes nothing, return ``rec`` itself rather than the information
             bundle adjustment's result (for a mapper whose final bundle adjustment is not pycolmap's default).
+        principal_point_checks: {camera_id: (pp (2,), its covariance (2, 2))}, another estimate of the principal
+            point to test bundle adjustment's against (:func:`principal_point_test`; the result goes to the
+            camera's info as "principal_point_test"; it does not change the fusion).
 
     Returns:
         (final reconstruction, {camera_id: dict with the bundle-adjustment K, the tests, the sources used and
@@ -320,6 +324,9 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
                      "tests": {k: {"chi2": v[0], "threshold": v[1], "dof": v[2]} for k, v in res.tests.items()},
                      "K_fused": dict(zip(_X_NAMES, res.x.tolist())),
                      "std_fused": dict(zip(_X_NAMES, np.sqrt(np.diag(res.cov)).tolist()))}
+        if principal_point_checks and cid in principal_point_checks:
+            pp, pp_cov = principal_point_checks[cid]
+            info[cid]["principal_point_test"] = principal_point_test(ref, pp, pp_cov, opt.alpha)
         if float(change.max()) > opt.min_change_sigma:
             new_params[cid] = with_pinhole(cam, res.x)
     if not new_params:
@@ -350,3 +357,22 @@ def consistency_test(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.
     thr = float(chi2.ppf(1.0 - alpha, d.size))
     return {"chi2": stat, "threshold": thr, "dof": int(d.size), "consistent": bool(stat <= thr)}
 
+
+
+def principal_point_test(reference: GaussianObservation, pp: np.ndarray, pp_cov: np.ndarray, alpha: float) -> dict:
+    """χ² test (2 dof) that bundle adjustment's principal point agrees with another, independent estimate.
+
+    Args:
+        reference: bundle adjustment's observation (:func:`information_bundle_adjustment`); its principal-point
+            rows and their full 2×2 covariance are used.
+        pp: (2,) the other estimate (cx, cy), pixels. pp_cov: (2, 2) its covariance. alpha: the test's level.
+
+    Returns:
+        :func:`consistency_test`'s dict, plus "bundle_adjustment" (its cx, cy) and "other" (pp).
+    """
+    H = np.asarray(reference.H, float)
+    rows = [int(np.flatnonzero(np.all(H == e, axis=1))[0]) for e in np.eye(4)[2:]]
+    z = np.asarray(reference.z, float)[rows]
+    cov = np.asarray(reference.cov, float)[np.ix_(rows, rows)]
+    test = consistency_test(z, cov, np.asarray(pp, float), np.asarray(pp_cov, float), alpha)
+    return {**test, "bundle_adjustment": z.tolist(), "other": np.asarray(pp, float).tolist()}

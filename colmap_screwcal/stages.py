@@ -358,40 +358,26 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     # whose own bundle adjustment it is, the re-adjusted one stays (on dtu-scan37 the two are identical); and
     # under forward motion it is the information bundle adjustment that frees the principal point the mapping held
     forward = any(cc.forward_motion for cc in calibrations.values())
+    # forward motion: bundle adjustment's principal point (freed after a mapping that held it) is tested
+    # against the F's; where they contradict each other the mapping's reconstruction stands, for every camera
+    # (pycolmap's refinement switch is global). In forward motion a principal-point shift is nearly a rotation
+    # of every camera, so bundle adjustment can drift it while stating a small σ (measured on kitti-seq1:
+    # 50-65 px off with σ ~5 px, while the F's say 13 px with σ 3 px); on the synthetic street the two agree
+    # within 2 px and the freed one is kept (0.8 px from the truth, against COLMAP's 6.7 px).
+    checks = {cid: (cc.K[:2, 2], np.asarray(cc.covariance, float)[3:5, 3:5])
+              for cid, cc in calibrations.items() if cc.forward_motion}
     final, info = intrinsics_fusion.fuse_reconstruction(rec, screwcal, options=opts.calibration.fusion,
                                                         num_threads=opts.num_threads,
-                                                        keep_unchanged=mapper == "global" and not forward)
-    if _principal_point_contradicted(info, calibrations, opts):
+                                                        keep_unchanged=mapper == "global" and not forward,
+                                                        principal_point_checks=checks)
+    contradicted = [cid for cid in checks if not info.get(cid, {}).get("principal_point_test", {}).get(
+        "consistent", True)]
+    for cid in contradicted:
+        info[cid]["status"] = ("bundle adjustment's principal point contradicts the fundamental matrices' (forward "
+                               "motion): the mapping's reconstruction stands, principal point as stored")
+    if contradicted:
         return pycolmap.Reconstruction(rec), info
     return final, info
-
-
-def _principal_point_contradicted(info: dict, calibrations: dict[int, CameraCalibration],
-                                  opts: PipelineOptions) -> bool:
-    """Forward motion: bundle adjustment's principal point (freed after a mapping that held it) against the F's
-    (χ², 2 dof, level ``fusion.alpha``); True where they contradict each other (the mapping's reconstruction,
-    with COLMAP's principal point, then stands, for every camera: pycolmap's switch is global).
-
-    In forward motion a principal-point shift is nearly a rotation of every camera, so bundle adjustment can
-    drift it while stating a small σ (measured on kitti-seq1: 50-65 px off with σ ~5 px, while the F's say
-    13 px with σ 3 px); on the synthetic street the two agree within 2 px and the freed one is kept
-    (0.8 px from the truth, against COLMAP's 6.7 px).
-    """
-    bad = False
-    for cid, cc in calibrations.items():
-        i = info.get(cid)
-        if not cc.forward_motion or i is None or "K_bundle_adjustment" not in i:
-            continue
-        ba = np.array([i["K_bundle_adjustment"]["cx"], i["K_bundle_adjustment"]["cy"]])
-        ba_var = np.array([i["std_bundle_adjustment"]["cx"], i["std_bundle_adjustment"]["cy"]]) ** 2
-        f_xy, f_cov = cc.K[:2, 2], np.asarray(cc.covariance, float)[3:5, 3:5]
-        test = intrinsics_fusion.consistency_test(ba, np.diag(ba_var), f_xy, f_cov, opts.calibration.fusion.alpha)
-        i["principal_point_test"] = test
-        if not test["consistent"]:
-            i["status"] = ("bundle adjustment's principal point contradicts the fundamental matrices' (forward "
-                           "motion): the mapping's reconstruction stands, principal point as stored")
-            bad = True
-    return bad
 
 
 def export_ply(rec: "pycolmap.Reconstruction", output: Path) -> Path:

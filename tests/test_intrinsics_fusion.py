@@ -107,3 +107,20 @@ def test_consistency_test_known_answers():
     bad = fz.consistency_test(np.array([10.0, 0.0]), np.eye(2), np.array([0.0, 0.0]), np.eye(2), 0.01)
     assert not bad["consistent"] and bad["chi2"] == pytest.approx(50.0)
 
+
+
+def test_principal_point_test_uses_the_full_covariance():
+    # a single-focal model: z = (f, cx, cy); cx and cy strongly correlated in bundle adjustment
+    cov = np.array([[4.0, 0.0, 0.0], [0.0, 25.0, 20.0], [0.0, 20.0, 25.0]])
+    ref = fz.GaussianObservation("bundle_adjustment", np.array([1000.0, 510.0, 390.0]),
+                                 np.array([[0.5, 0.5, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]]), cov)
+    other, other_cov = np.array([500.0, 400.0]), np.eye(2)
+    t = fz.principal_point_test(ref, other, other_cov, 0.01)
+    d = np.array([10.0, -10.0])  # against the correlation: far less likely than its diagonal says
+    S = cov[1:, 1:] + other_cov
+    assert t["chi2"] == pytest.approx(float(d @ np.linalg.solve(S, d)))
+    assert t["chi2"] > float(d @ (d / np.diag(S))) * 4
+    assert t["bundle_adjustment"] == [510.0, 390.0] and t["other"] == [500.0, 400.0]
+    assert t["dof"] == 2 and t["consistent"] is False
+    same = fz.principal_point_test(ref, np.array([510.0, 390.0]), other_cov, 0.01)
+    assert same["chi2"] == pytest.approx(0.0) and same["consistent"] is True

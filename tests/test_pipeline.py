@@ -226,3 +226,34 @@ def test_untrusted_start_without_distortion_is_pinhole_from_the_stored_camera(sy
     # a camera that keeps its model (distortion found or stored) is not touched
     _pinhole_start(db, {cid: Decision(cid, False, None, None, "all", "not trusted", pinhole_start=False)})
     assert database_write.read_cameras(db)[cid][0] == "PINHOLE"
+
+
+def test_forward_motion_principal_point_contradicted_keeps_the_mapping(synthetic_database):
+    """Forward motion: bundle adjustment's freed principal point is tested against the F's (χ², 2 dof); where
+    the F's state it 60 px away with σ 1 px, the mapping's reconstruction (principal point as mapped) stands."""
+    import dataclasses
+
+    from colmap_screwcal.camera_calibration import calibrate_camera
+
+    s = synthetic_database
+    read = colmap_io.read_database(s.database_path)
+    cid = s.camera_ids[0]
+    cc = calibrate_camera(read.pairs[cid], read.cameras[cid])
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    cov = np.zeros((5, 5))
+    cov[3:5, 3:5] = np.eye(2)
+    K = s.K[cid].copy()
+    agree = dataclasses.replace(cc, forward_motion=True, K=K, covariance=cov * 1e4)
+    final, info = stages.fuse_intrinsics(rec, {cid: agree}, PipelineOptions(), mapper="global")
+    assert info[cid]["principal_point_test"]["consistent"] is True
+    K_off = K.copy()
+    K_off[0, 2] += 60.0
+    off = dataclasses.replace(cc, forward_motion=True, K=K_off, covariance=cov)
+    final, info = stages.fuse_intrinsics(rec, {cid: off}, PipelineOptions(), mapper="global")
+    test = info[cid]["principal_point_test"]
+    assert test["consistent"] is False and test["chi2"] > test["threshold"] and test["dof"] == 2
+    assert "contradicts" in info[cid]["status"]
+    np.testing.assert_allclose(final.cameras[cid].params, rec.cameras[cid].params)
+    calm = dataclasses.replace(off, forward_motion=False)  # not forward motion: no test
+    _, info = stages.fuse_intrinsics(rec, {cid: calm}, PipelineOptions(), mapper="global")
+    assert "principal_point_test" not in info[cid]
