@@ -215,11 +215,14 @@ class Decision:
     action: str = ""  # what is done instead, for the console's one-line warning
     start: str = "screwcal"  # the mapping's start: "screwcal", "view_graph" or "colmap" (the stored camera)
     pinhole_start: bool = False  # untrusted: the stored camera has no distortion and the test found none
+    distortion_start: object | None = None  # untrusted: the distortion.DivisionModel found, the mapping's start k
     forward_motion: bool = False  # untrusted, motion near-pure translation: mapper "auto" picks the global mapper
 
     def summary(self) -> dict:
         return {"written": self.write, "model_written": self.model, "params_written": self.params,
-                "mapping_start": self.start, "mapping_refine": self.mapping_refine, "reason": self.reason}
+                "mapping_start": self.start, "mapping_refine": self.mapping_refine, "reason": self.reason,
+                "mapping_start_model": ("PINHOLE" if self.pinhole_start else
+                                        "RADIAL" if self.distortion_start is not None else None)}
 
 
 def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) -> dict[int, Decision]:
@@ -241,12 +244,15 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
                 what += (" (forward motion: the principal point held while mapping, freed afterwards only where "
                          "the fundamental matrices agree)")
             pinhole = cc.distortion_absent and not np.any(_extra_params(cc.camera))
+            radial = cc.distortion is not None and cc.camera.model_name in _RADIAL_START_FROM
             start += " (PINHOLE: no distortion found)" if pinhole else ""
+            start += " (RADIAL: the distortion found, k1 and k2 at that focal)" if radial else ""
             action = f"the database keeps COLMAP's camera; the mapping starts from {start} with {what}"
             out[cid] = Decision(cid, False, None, None, refine,
                                 "not trusted (" + "; ".join(cc.trust_reasons) + "): " + action, action=action,
                                 start=opts.untrusted_start,
-                                pinhole_start=pinhole, forward_motion=cc.forward_motion)
+                                pinhole_start=pinhole, forward_motion=cc.forward_motion,
+                                distortion_start=cc.distortion if radial else None)
     return out
 
 
@@ -303,6 +309,7 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
             _view_graph_start(copy, decisions, opts)
         if opts.refine == "auto":
             _pinhole_start(copy, decisions)
+            _distortion_start(copy, decisions)
         return mapping.run_mapping(copy, paths.images, paths.output, mapper=resolve_mapper(decisions, opts),
                                    refine=_mapping_refine(decisions), num_threads=opts.num_threads, seed=opts.seed)
     except sqlite3.Error as exc:
@@ -340,6 +347,34 @@ def _pinhole_start(copy: Path, decisions: dict[int, Decision]) -> None:
         f = [float(cam.params[i]) for i in cam.focal_length_idxs()]
         cx, cy = (float(cam.params[i]) for i in cam.principal_point_idxs())
         todo[cid] = ("PINHOLE", [f[0], f[-1], cx, cy])
+    if todo:
+        database_write.write_cameras(copy, todo, backup=False)
+
+
+#: Stored models an untrusted camera's found distortion may replace in the mapping copy (COLMAP's guesses: a
+#: single focal length and at most one radial term, all of them zero where the distortion test ran).
+_RADIAL_START_FROM = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL")
+
+
+def _distortion_start(copy: Path, decisions: dict[int, Decision]) -> None:
+    """Untrusted cameras in which the distortion test found distortion start as RADIAL in the private mapping
+    copy: the focal length is not trusted, the distortion is (|λ| > 3σ_λ from every pair's matches, a test of
+    its own); k1, k2 are the division model's at the copy's start focal (COLMAP's or the view graph's) and
+    principal point. Bundle adjustment refines them as it refines COLMAP's k (measured on herzjesu-P8-pincushion,
+    k1 = 0.06, k2 = 0.01, untrusted at σ_f 0.68 %: COLMAP's SIMPLE_RADIAL has no k2 and ends at 1.8× the
+    rotation error of a re-adjustment with the four radial terms free)."""
+    stored = database_write.read_cameras(copy)
+    todo = {}
+    for cid, d in decisions.items():
+        if d.write or d.distortion_start is None or cid not in stored:
+            continue
+        model, params, width, height, _ = stored[cid]
+        cam = pycolmap.Camera(model=model, width=width, height=height, params=params)
+        f = float(np.mean([cam.params[i] for i in cam.focal_length_idxs()]))
+        cx, cy = (float(cam.params[i]) for i in cam.principal_point_idxs())
+        K = np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+        k1, k2 = distortion.division_to_colmap(d.distortion_start, K, (width, height), "RADIAL")
+        todo[cid] = ("RADIAL", [f, cx, cy, float(k1), float(k2)])
     if todo:
         database_write.write_cameras(copy, todo, backup=False)
 

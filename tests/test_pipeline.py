@@ -228,6 +228,30 @@ def test_untrusted_start_without_distortion_is_pinhole_from_the_stored_camera(sy
     assert database_write.read_cameras(db)[cid][0] == "PINHOLE"
 
 
+def test_untrusted_start_with_distortion_found_is_radial_at_the_stored_focal(synthetic_database):
+    from colmap_screwcal import distortion
+    from colmap_screwcal.stages import Decision, _distortion_start
+
+    db = synthetic_database.database_path
+    cid = synthetic_database.camera_ids[0]
+    model0, params0, w, h, _ = database_write.read_cameras(db)[cid]
+    stored = pycolmap.Camera(model=model0, width=w, height=h, params=params0)
+    f = float(stored.params[stored.focal_length_idxs()[0]])
+    pp = [float(stored.params[i]) for i in stored.principal_point_idxs()]
+    found = distortion.DivisionModel(lam=-0.1, image_size=(w, h), lam_estimate=-0.1, lam_std=0.001, present=True)
+    _distortion_start(db, {cid: Decision(cid, False, None, None, "all", "not trusted", distortion_start=found)})
+    model, params = database_write.read_cameras(db)[cid][:2]
+    K = np.array([[f, 0, pp[0]], [0, f, pp[1]], [0, 0, 1.0]])
+    assert model == "RADIAL"
+    np.testing.assert_allclose(params, [f, *pp, *distortion.division_to_colmap(found, K, (w, h), "RADIAL")])
+    assert params[3] < 0  # barrel: λ < 0 gives k1 < 0
+    # a trusted (written) camera or one without a found distortion is not touched
+    before = database_write.read_cameras(db)[cid]
+    _distortion_start(db, {cid: Decision(cid, True, "PINHOLE", [1, 1, 1, 1], "all", "trusted", distortion_start=found)})
+    _distortion_start(db, {cid: Decision(cid, False, None, None, "all", "not trusted")})
+    assert database_write.read_cameras(db)[cid][:2] == before[:2]
+
+
 def test_forward_motion_principal_point_contradicted_keeps_the_mapping(synthetic_database):
     """Forward motion: bundle adjustment's freed principal point is tested against the F's (χ², 2 dof); where
     the F's state it 60 px away with σ 1 px, the mapping's reconstruction (principal point as mapped) stands."""
