@@ -244,7 +244,11 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
                 what += (" (forward motion: the principal point held while mapping, freed afterwards only where "
                          "the fundamental matrices agree)")
             pinhole = cc.distortion_absent and not np.any(_extra_params(cc.camera))
-            radial = cc.distortion is not None and cc.camera.model_name in _RADIAL_START_FROM
+            # not in forward motion: the epipolar lines run radially from the focus of expansion, near the
+            # distortion centre, so radial distortion moves points along them and the F's cannot see it
+            # (measured on kitti-seq1, rectified images: λ = 0.19 "found" at 10 σ_λ)
+            radial = (cc.distortion is not None and not cc.forward_motion
+                      and cc.camera.model_name in _RADIAL_START_FROM)
             start += " (PINHOLE: no distortion found)" if pinhole else ""
             start += " (RADIAL: the distortion found, k1 and k2 at that focal)" if radial else ""
             action = f"the database keeps COLMAP's camera; the mapping starts from {start} with {what}"
