@@ -4,11 +4,14 @@
 Every scene of a later report replaces that scene in the earlier ones (its rows, scene entry and database: a
 scene's methods are only comparable on one database); the medians, ratios and coverage are recomputed.
 Reports given with --append add their rows (extra methods, e.g. a --variant) to the merged scenes instead; a
-row whose database differs from its scene's is refused.
+row whose database differs from its scene's is refused. Reports given with --replace do the same, but their rows
+replace the merged rows of the same scene and method (a method rerun on the same databases, e.g. screwcal after
+a change of the product).
 
 Example:
   python scripts/merge_bench.py docs/policy_bench.json /work/bench_out/kitti.json --out docs/policy_bench.json
   python scripts/merge_bench.py docs/policy_bench.json --append /work/bench_out/fixed.json --out docs/policy_bench.json
+  python scripts/merge_bench.py docs/policy_bench.json --replace /work/bench_out/rerun.json --out docs/policy_bench.json
   python scripts/bench_policy.py --from-json docs/policy_bench.json --markdown docs/policy_bench.md
 """
 
@@ -42,12 +45,16 @@ def merge(reports: list[dict]) -> dict:
     return bench_policy.finalize(out)
 
 
-def append(report: dict, extra: list[dict]) -> dict:
-    """``report`` with the rows of ``extra`` added (same databases only: ValueError otherwise)."""
+def append(report: dict, extra: list[dict], replace: bool = False) -> dict:
+    """``report`` with the rows of ``extra`` added (same databases only: ValueError otherwise); with ``replace``
+    they replace the report's rows of the same (scene, method)."""
     shas = {}
     for r in report["rows"]:
         if r.get("database_sha1"):
             shas.setdefault(r["scene"], r["database_sha1"])
+    if replace:
+        rerun = {(r["scene"], r["method"]) for rep in extra for r in rep.get("rows", [])}
+        report["rows"] = [r for r in report["rows"] if (r["scene"], r["method"]) not in rerun]
     keys = {bench_policy.row_key(r) for r in report["rows"]}
     for rep in extra:
         for r in rep.get("rows", []):
@@ -65,11 +72,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("reports", nargs="+", type=Path, help="reports, earliest first")
     ap.add_argument("--append", nargs="+", type=Path, default=[], help="reports whose rows are added, not merged")
+    ap.add_argument("--replace", nargs="+", type=Path, default=[],
+                    help="reports whose rows replace the merged rows of the same scene and method")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     merged = merge([json.loads(p.read_text()) for p in args.reports])
     if args.append:
         merged = append(merged, [json.loads(p.read_text()) for p in args.append])
+    if args.replace:
+        merged = append(merged, [json.loads(p.read_text()) for p in args.replace], replace=True)
     args.out.write_text(bench_policy.dump_report(merged))
     print(f"{len(merged['rows'])} rows over {len({r['scene'] for r in merged['rows']})} scenes -> {args.out}")
     return 0

@@ -345,3 +345,18 @@ def test_build_database_defers_to_a_concurrent_builder(tmp_path):
     db.with_suffix(".json").write_text(
         '{"fingerprint": "%s", "max_image_size": 1600, "features_s": 1.0}' % bm.image_fingerprint(images))
     assert bm.build_database(images, db, wait=False)["cached"] is True
+
+
+def test_merge_bench_replace_keeps_the_baselines_and_swaps_the_rerun_method():
+    spec = importlib.util.spec_from_file_location("merge_bench", _SCRIPT.parent / "merge_bench.py")
+    mb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mb)
+    base = {"scenes": {"x": {"K_gt": [[1000, 0, 500], [0, 1000, 400], [0, 0, 1]]}}, "seeds": [0],
+            "rows": [_row("x", "colmap_default", 0, database_sha1="a"),
+                     _row("x", "screwcal", 0, center_err=0.5, database_sha1="a")]}
+    rerun = {"rows": [_row("x", "screwcal", 0, center_err=0.2, database_sha1="a")]}
+    out = mb.append(base, [rerun], replace=True)
+    got = {(r["method"], r["seed"]): r["center_err"] for r in out["rows"]}
+    assert got == {("colmap_default", 0): 0.01, ("screwcal", 0): 0.2}
+    with pytest.raises(ValueError, match="another database"):
+        mb.append(base, [{"rows": [_row("x", "screwcal", 0, database_sha1="b")]}], replace=True)
