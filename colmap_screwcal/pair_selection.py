@@ -45,9 +45,10 @@ from .errors import ScrewcalError
 
 __all__ = ["DEFAULT_MAX_PAIRS", "DEFAULT_MIN_PAIRS_PER_IMAGE", "select_pairs"]
 
-#: Default cap of pairs per camera, chosen by measurement (docs/scale_bench.md, 300 images, 3 seeds): the
-#: median K error is 2.97× that of all 44 600 pairs with 200, 1.18× with 400, for ~2 s more (≈ 6 % of
-#: COLMAP's incremental mapping of the same database).
+#: Default cap of pairs per camera, chosen by measurement (docs/scale_bench.md, 300 images, 3 seeds: the
+#: median K error 2.97× that of all 44 600 pairs with 200, for ~2 s less than 400, ≈ 6 % of COLMAP's incremental
+#: mapping of the same database; docs/cap_seeds.md, 9 seeds: 400 pairs give 1.00× the error of all pairs at the
+#: median, 800 pairs 0.63×).
 DEFAULT_MAX_PAIRS = 400
 #: Default number of selected pairs every image should take part in (when the cap allows it).
 DEFAULT_MIN_PAIRS_PER_IMAGE = 3
