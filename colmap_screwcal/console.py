@@ -61,6 +61,12 @@ class Console:
             self.say(f"[{name}] {line}  {dt:.1f} s".replace("]   ", "] "))
         return value
 
+    def background(self, name: str, fn: Callable[[], Any]) -> "BackgroundStage":
+        """Start ``fn`` in a thread, for work that may overlap a stage which releases the GIL (pycolmap's
+        mapping does); :meth:`BackgroundStage.join` waits for it, prints its line and books the WAIT under
+        ``timings[name]`` (what it adds to the pipeline) and its own duration under ``timings[name + "_thread"]``."""
+        return BackgroundStage(self, name, fn)
+
     def _ticker(self, name: str, stop: threading.Event):
         """A tqdm elapsed-time line for long stages, on a terminal only."""
         if self.verbosity < 1 or not sys.stderr.isatty():
@@ -79,3 +85,36 @@ class Console:
         thread = threading.Thread(target=tick, daemon=True)
         thread.start()
         return thread
+
+
+class BackgroundStage:
+    """A stage running in a thread (see :meth:`Console.background`); its exception is raised by :meth:`join`."""
+
+    def __init__(self, console: Console, name: str, fn: Callable[[], Any]):
+        self.console, self.name = console, name
+        self._value: Any = None
+        self._error: BaseException | None = None
+        self._seconds = 0.0
+
+        def work():
+            t0 = time.perf_counter()
+            try:
+                self._value = fn()
+            except BaseException as exc:  # re-raised in the caller's thread by join()
+                self._error = exc
+            finally:
+                self._seconds = time.perf_counter() - t0
+
+        self._thread = threading.Thread(target=work, name=f"screwcal-{name}", daemon=True)
+        self._thread.start()
+
+    def join(self, describe: Callable[[Any], Any] | None = None) -> Any:
+        """Wait for the work; its value, or its exception raised here."""
+        def wait():
+            self._thread.join()
+            self.console.timings[self.name + "_thread"] = self._seconds
+            if self._error is not None:
+                raise self._error
+            return self._value
+
+        return self.console.stage(self.name, wait, describe)

@@ -67,10 +67,11 @@ def plot_calibration(cal, fundamentals, image_size, path: str | os.PathLike, *, 
 
     The cost is bounded: the manifolds of at most ``max_pairs`` pairs are drawn (:func:`figure_pair_sample`:
     the voting pairs first; None or 0: all), ``n`` samples each; the title says how many of how many."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    # matplotlib's object API with its Agg canvas, no pyplot: no global state and no GUI backend, so the figure
+    # can be drawn in a thread while the mapping runs (pipeline.run)
+    from matplotlib import colormaps
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     from .manifold_intersection import sketch_manifolds
 
@@ -86,9 +87,11 @@ def plot_calibration(cal, fundamentals, image_size, path: str | os.PathLike, *, 
     rejected_all = set(int(i) for i in np.asarray(cal.pairs_rejected).ravel())
     rejected = {k for k, i in enumerate(shown) if int(i) in rejected_all}  # positions in the sample
     cov = np.asarray(cal.covariance, float)
-    cmap = plt.get_cmap("tab20")
+    cmap = colormaps["tab20"]
 
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.8))
+    fig = Figure(figsize=(15, 4.8))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 3)
     panels = ((axes[0], 0, 1, "fx [px]", "fy [px]", (K[0, 0], K[1, 1])),
               (axes[1], 3, 4, "cx [px]", "cy [px]", (K[0, 2], K[1, 2])))
     for ax, a, b, xl, yl, est in panels:
@@ -129,5 +132,4 @@ def plot_calibration(cal, fundamentals, image_size, path: str | os.PathLike, *, 
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
-    plt.close(fig)
     return path

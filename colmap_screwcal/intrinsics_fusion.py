@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pycolmap
-from scipy.stats import chi2
+from scipy.special import chdtri  # chdtri(k, α): the χ²(k) (1 − α) quantile, without scipy.stats' 0.3 s import
 
 from .errors import ScrewcalError
 
@@ -144,7 +144,7 @@ def fuse(reference: GaussianObservation, others: list[GaussianObservation], *, s
         S = obs.cov + obs.H @ cov_ref @ obs.H.T
         stat = float(innovation @ np.linalg.pinv(S) @ innovation)
         dof = len(obs.z)
-        threshold = float(chi2.ppf(1 - opt.alpha, dof))
+        threshold = float(chdtri(dof, opt.alpha))
         tests[obs.name] = (stat, threshold, dof)
         if stat <= threshold:
             I_o, b_o = obs.information()
@@ -354,7 +354,7 @@ def consistency_test(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.
     if not np.all(np.isfinite(S)):
         return {"chi2": 0.0, "threshold": float("inf"), "dof": int(d.size), "consistent": True}
     stat = float(d @ np.linalg.pinv(S) @ d)
-    thr = float(chi2.ppf(1.0 - alpha, d.size))
+    thr = float(chdtri(d.size, alpha))
     return {"chi2": stat, "threshold": thr, "dof": int(d.size), "consistent": bool(stat <= thr)}
 
 

@@ -113,11 +113,17 @@ def run(options: PipelineOptions, console: Console | None = None) -> dict:
                                   if b else "database unchanged"))
     report["database_backup"] = str(backup) if backup else None
     paths.output.mkdir(parents=True, exist_ok=True)
-    if opts.figure:
-        report["figures"] = con.stage("figure", lambda: _figures(cals, paths.output),
-                                      lambda ps: ", ".join(str(p) for p in ps))
-    if paths.images is not None and opts.mapping:
-        _map(con, paths, cals, decisions, opts, report)
+    describe = lambda ps: ", ".join(str(p) for p in ps)  # noqa: E731
+    mapping = paths.images is not None and opts.mapping
+    figure = None
+    if opts.figure and mapping:  # drawn while the mapper runs (it releases the GIL): ~1 s off the pipeline
+        figure = con.background("figure", lambda: _figures(cals, paths.output))
+    elif opts.figure:
+        report["figures"] = con.stage("figure", lambda: _figures(cals, paths.output), describe)
+    if mapping:
+        _map(con, paths, cals, decisions, opts, report)  # on an error the figure thread (a daemon) is left
+    if figure is not None:
+        report["figures"] = figure.join(describe)
     report["total_time_s"] = time.perf_counter() - t_start
     rpath = write_report(report, paths.output / "report.json")
     con.say(f"[report] {rpath}  total {report['total_time_s']:.1f} s")
