@@ -37,7 +37,8 @@ from colmap_screwcal import intrinsics_fusion  # noqa: E402
 from colmap_screwcal.research.bench_methods import evaluate, gt_from_json  # noqa: E402
 
 DEFAULT_SCENES = ("fountain-P11-barrel", "fountain-P11-plain", "herzjesu-P8-barrel", "herzjesu-P8-plain",
-                  "herzjesu-P8-barrel-strong", "herzjesu-P8-pincushion", "facade-barrel", "fountain-P11-topleft")
+                  "herzjesu-P8-barrel-strong", "herzjesu-P8-pincushion", "facade-barrel", "fountain-P11-topleft",
+                  "forward", "kitti-seq1")
 #: (label, refine focal, refine principal point, refine distortion)
 CONDITIONS = (("true K, k held", False, False, False), ("pp free", False, True, False),
               ("f free", True, False, False), ("f, pp free", True, True, False),
