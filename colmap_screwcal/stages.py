@@ -22,6 +22,7 @@ measures where it still does):
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -293,7 +294,6 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
     pycolmap migrates a database it opens to its own schema (a COLMAP 3.x file would become unreadable to
     COLMAP 3.x): the mapper reads an SQLite backup-API copy in the output folder, removed afterwards.
     """
-    import shutil
     import sqlite3
 
     work = paths.output / "_mapping_db"
@@ -309,12 +309,13 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
             dst.close()
             src.close()
         untrusted = [cid for cid, d in decisions.items() if not d.write]
+        mapper = resolve_mapper(decisions, opts)
         if untrusted and opts.refine == "auto" and opts.untrusted_start == "view_graph":
-            _view_graph_start(copy, decisions, opts)
+            _view_graph_start(copy, decisions, opts, focal_only=mapper != "global")
         if opts.refine == "auto":
             _pinhole_start(copy, decisions)
             _distortion_start(copy, decisions)
-        return mapping.run_mapping(copy, paths.images, paths.output, mapper=resolve_mapper(decisions, opts),
+        return mapping.run_mapping(copy, paths.images, paths.output, mapper=mapper,
                                    refine=_mapping_refine(decisions), num_threads=opts.num_threads, seed=opts.seed)
     except sqlite3.Error as exc:
         raise ScrewcalError(f"cannot copy {paths.database} for mapping: {exc}") from None
@@ -322,16 +323,33 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
         shutil.rmtree(work, ignore_errors=True)
 
 
-def _view_graph_start(copy: Path, decisions: dict[int, Decision], opts: PipelineOptions) -> bool:
+def _view_graph_start(copy: Path, decisions: dict[int, Decision], opts: PipelineOptions, *,
+                      focal_only: bool = False) -> bool:
     """COLMAP's own focal estimate from the view graph (``pycolmap.calibrate_view_graph``) as the mapping's
     start for the untrusted cameras, in the private mapping copy only; the trusted cameras keep screwcal's
-    K. Returns whether pycolmap calibrated the view graph (else COLMAP's guess stays)."""
+    K. Returns whether pycolmap calibrated the view graph (else COLMAP's guess stays).
+
+    ``calibrate_view_graph`` also re-estimates every pair's relative pose with its focal and turns the pairs
+    it cannot explain DEGENERATE: what the global mapper consumes, but where the focal is wrong it takes the
+    pairs away from the incremental mapper, which estimates its own two-view geometry (measured on the
+    synthetic orbit-long, f = 5·w: view-graph focal 66 % off, 27 of 32 verified pairs made DEGENERATE, 11 of 16
+    images registered against COLMAP's 16). With ``focal_only`` (for the incremental mapper) it runs on a
+    scratch copy and only the cameras it calibrated are carried into ``copy``; the verified pairs stay COLMAP's.
+    """
     vg = pycolmap.ViewGraphCalibrationOptions()
     vg.random_seed = int(opts.seed)
-    ok = bool(pycolmap.calibrate_view_graph(str(copy), vg))
-    trusted = {cid: (d.model, d.params) for cid, d in decisions.items() if d.write}
-    if trusted:
-        database_write.write_cameras(copy, trusted, backup=False)
+    target = copy.with_name("view_graph.db") if focal_only else copy
+    if focal_only:
+        shutil.copyfile(copy, target)
+    ok = bool(pycolmap.calibrate_view_graph(str(target), vg))
+    todo = {cid: (d.model, d.params) for cid, d in decisions.items() if d.write}
+    if focal_only:
+        calibrated = database_write.read_cameras(target)
+        todo.update({cid: tuple(calibrated[cid][:2]) for cid, d in decisions.items()
+                     if not d.write and cid in calibrated})
+        target.unlink(missing_ok=True)
+    if todo:
+        database_write.write_cameras(copy, todo, backup=False)
     return ok
 
 

@@ -281,3 +281,33 @@ def test_forward_motion_principal_point_contradicted_keeps_the_mapping(synthetic
     calm = dataclasses.replace(off, forward_motion=False)  # not forward motion: no test
     _, info = stages.fuse_intrinsics(rec, {cid: calm}, PipelineOptions(), mapper="global")
     assert "principal_point_test" not in info[cid]
+
+
+def test_view_graph_start_for_the_incremental_mapper_keeps_colmaps_verified_pairs(synthetic_database, tmp_path):
+    """focal_only: the view-graph focal reaches the mapping copy, its re-estimated pairs do not (with a wrong
+    focal they turn DEGENERATE and the incremental mapper loses them); the full start upgrades the pairs."""
+    import shutil
+
+    from colmap_screwcal.stages import Decision, _view_graph_start
+
+    cid = synthetic_database.camera_ids[0]
+
+    def pairs(path):
+        with pycolmap.Database.open(str(path)) as db:
+            ids, geoms = db.read_two_view_geometries()
+            return sorted((int(i), int(g.config), len(g.inlier_matches)) for i, g in zip(ids, geoms))
+
+    decision = {cid: Decision(cid, False, None, None, "all", "not trusted", start="view_graph")}
+    focal_only, full = tmp_path / "a.db", tmp_path / "b.db"
+    shutil.copyfile(synthetic_database.database_path, focal_only)
+    shutil.copyfile(synthetic_database.database_path, full)
+    before_pairs = pairs(focal_only)
+    before_cam = database_write.read_cameras(focal_only)[cid]
+    opts = PipelineOptions(database="db.db")
+    assert _view_graph_start(full, decision, opts) is True
+    assert _view_graph_start(focal_only, decision, opts, focal_only=True) is True
+    assert pairs(focal_only) == before_pairs  # COLMAP's verified pairs untouched
+    assert pairs(full) != before_pairs  # the full start re-estimated them
+    cam_focal_only, cam_full = database_write.read_cameras(focal_only)[cid], database_write.read_cameras(full)[cid]
+    assert cam_focal_only[:2] == cam_full[:2] and cam_focal_only[1] != before_cam[1]
+    assert not (tmp_path / "view_graph.db").exists()
