@@ -44,7 +44,8 @@ class FusionOptions:
     centre_prior_sigma: σ of COLMAP's principal-point-at-the-centre assumption, as a fraction of max(w, h)
         (default 0.05: real, uncropped cameras have their principal point within a few % of the centre).
     regulariser_sigma: σ, as a fraction of max(w, h), of the very broad prior that keeps directions no source
-        observes finite in the consistency tests (default 1.0; it has no effect on observed directions).
+        observes finite in the consistency tests (default 1.0; centred on bundle adjustment's own estimate, it
+        does not move it).
     min_change_sigma: the last bundle adjustment is skipped when the fused K is within this many of bundle
         adjustment's standard deviations of its own K in every entry (default 0.05).
     centre_prior_after_mapping: whether the centre prior also joins the post-mapping fusion (default False:
@@ -113,8 +114,15 @@ class FusionResult:
     tests: dict[str, tuple[float, float, int]] = field(default_factory=dict)
 
 
-def _regulariser(scale: float, sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    return np.eye(4) / (sigma * scale) ** 2, np.zeros(4)
+def _regulariser(reference: GaussianObservation, scale: float, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """A very broad prior N(x₀, (sigma·scale)² I), centred on the reference's own least-squares x₀ (minimum
+    norm where it leaves a direction open, e.g. fx − fy for a single focal length), so that it makes the
+    information finite without moving the estimate: centred at 0, as it was, it pulled a weakly observed
+    focal length towards 0 (measured on the synthetic orbit-long, f = 5·w: by ~0.02 % of f, enough to
+    trigger the held-K bundle adjustment, which moved the principal point 5.4 → 9.2 px)."""
+    I_reg = np.eye(4) / (sigma * scale) ** 2
+    x0 = np.linalg.lstsq(reference.H, reference.z, rcond=None)[0]
+    return I_reg, I_reg @ x0
 
 
 def fuse(reference: GaussianObservation, others: list[GaussianObservation], *, scale: float,
@@ -132,7 +140,7 @@ def fuse(reference: GaussianObservation, others: list[GaussianObservation], *, s
         :class:`FusionResult`.
     """
     opt = (options or FusionOptions()).check()
-    I_reg, b_reg = _regulariser(scale, opt.regulariser_sigma)
+    I_reg, b_reg = _regulariser(reference, scale, opt.regulariser_sigma)
     I_ref, b_ref = reference.information()
     I_ref = I_ref + I_reg
     cov_ref = np.linalg.inv(I_ref)

@@ -124,3 +124,14 @@ def test_principal_point_test_uses_the_full_covariance():
     assert t["dof"] == 2 and t["consistent"] is False
     same = fz.principal_point_test(ref, np.array([510.0, 390.0]), other_cov, 0.01)
     assert same["chi2"] == pytest.approx(0.0) and same["consistent"] is True
+
+
+def test_the_broad_regulariser_does_not_move_a_weakly_observed_reference():
+    # a long focal length on a small image (orbit-long: f = 5·w), bundle adjustment's σ_f 50 px: alone in the
+    # fusion, its estimate must come out unchanged (a regulariser centred at 0 pulled f by f·σ²/(σ_reg·scale)²)
+    H = np.array([[0.5, 0.5, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
+    ref = fz.GaussianObservation("bundle_adjustment", np.array([3200.0, 332.0, 231.0]), H,
+                                 np.diag([50.0, 10.0, 10.0]) ** 2)
+    res = fz.fuse(ref, [], scale=640.0)
+    np.testing.assert_allclose(res.x, [3200.0, 3200.0, 332.0, 231.0], atol=1e-6)
+    assert res.used == ["bundle_adjustment"]
