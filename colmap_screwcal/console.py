@@ -108,6 +108,10 @@ class BackgroundStage:
         self._thread = threading.Thread(target=work, name=f"screwcal-{name}", daemon=True)
         self._thread.start()
 
+    def finish(self) -> None:
+        """Wait for the work and drop its value and error (the caller is failing for another reason)."""
+        self._thread.join()
+
     def join(self, describe: Callable[[Any], Any] | None = None) -> Any:
         """Wait for the work; its value, or its exception raised here."""
         def wait():

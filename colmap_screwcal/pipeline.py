@@ -121,7 +121,12 @@ def run(options: PipelineOptions, console: Console | None = None) -> dict:
     elif opts.figure:
         report["figures"] = con.stage("figure", lambda: _figures(cals, paths.output), describe)
     if mapping:
-        _map(con, paths, cals, decisions, opts, report)  # on an error the figure thread (a daemon) is left
+        try:
+            _map(con, paths, cals, decisions, opts, report)
+        except BaseException:
+            if figure is not None:
+                figure.finish()  # no half-written calibration.png behind the mapping's error
+            raise
     if figure is not None:
         report["figures"] = figure.join(describe)
     report["total_time_s"] = time.perf_counter() - t_start

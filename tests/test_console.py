@@ -38,3 +38,17 @@ def test_background_stage_raises_its_error_in_the_caller():
     with pytest.raises(ScrewcalError, match="cannot write the figure"):
         job.join()
     assert "figure_thread" in con.timings
+
+
+def test_background_stage_finish_waits_and_drops_the_error():
+    con = Console(verbosity=0)
+    done = threading.Event()
+
+    def slow_fail():
+        time.sleep(0.2)
+        done.set()
+        raise ScrewcalError("ignored")
+
+    job = con.background("figure", slow_fail)
+    job.finish()  # returns only once the work has ended, raising nothing
+    assert done.is_set() and "figure" not in con.timings
