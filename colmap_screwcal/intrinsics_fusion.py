@@ -86,6 +86,10 @@ class GaussianObservation:
     H: np.ndarray
     cov: np.ndarray
 
+    def least_squares(self) -> np.ndarray:
+        """(4,) the x minimising |H x − z| (minimum norm where H leaves a direction open, e.g. fx − fy)."""
+        return np.linalg.lstsq(self.H, self.z, rcond=None)[0]
+
     def information(self) -> tuple[np.ndarray, np.ndarray]:
         """(Hᵀ Σ⁻¹ H, Hᵀ Σ⁻¹ z), with Σ's eigenvalues floored at 1e-12 of its largest (a constraint such as
         fx = fy gives a singular Σ: the floor turns it into a very strong, finite observation)."""
@@ -121,8 +125,7 @@ def _regulariser(reference: GaussianObservation, scale: float, sigma: float) -> 
     focal length towards 0 (measured on the synthetic orbit-long, f = 5·w: by ~0.02 % of f, enough to
     trigger the held-K bundle adjustment, which moved the principal point 5.4 → 9.2 px)."""
     I_reg = np.eye(4) / (sigma * scale) ** 2
-    x0 = np.linalg.lstsq(reference.H, reference.z, rcond=None)[0]
-    return I_reg, I_reg @ x0
+    return I_reg, I_reg @ reference.least_squares()
 
 
 def fuse(reference: GaussianObservation, others: list[GaussianObservation], *, scale: float,
@@ -323,7 +326,7 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             others.append(centre_observation(w, h, opt.centre_prior_sigma * scale))
         res = fuse(ba_obs[cid], others, scale=scale, options=opt)
         ref = ba_obs[cid]
-        x_ba = np.linalg.lstsq(ref.H, ref.z, rcond=None)[0]
+        x_ba = ref.least_squares()
         sd_ba = np.sqrt(np.clip(np.diag(ref.H.T @ ref.cov @ ref.H), 1e-300, None))
         change = np.abs(ref.H @ res.x - ref.z) / np.sqrt(np.clip(np.diag(ref.cov), 1e-300, None))
         info[cid] = {"sigma2_px2": sigma2, "K_bundle_adjustment": dict(zip(_X_NAMES, x_ba.tolist())),

@@ -313,8 +313,7 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
         if untrusted and opts.refine == "auto" and opts.untrusted_start == "view_graph":
             _view_graph_start(copy, decisions, opts, focal_only=mapper != "global")
         if opts.refine == "auto":
-            _pinhole_start(copy, decisions)
-            _distortion_start(copy, decisions)
+            _start_models(copy, decisions)
         return mapping.run_mapping(copy, paths.images, paths.output, mapper=mapper,
                                    refine=_mapping_refine(decisions), num_threads=opts.num_threads, seed=opts.seed)
     except sqlite3.Error as exc:
@@ -353,50 +352,42 @@ def _view_graph_start(copy: Path, decisions: dict[int, Decision], opts: Pipeline
     return ok
 
 
-def _pinhole_start(copy: Path, decisions: dict[int, Decision]) -> None:
-    """Untrusted cameras without distortion (stored none, the test found none) start as PINHOLE in the private
-    mapping copy: the distortion term COLMAP's SIMPLE_RADIAL adds is a parameter the data do not ask for
-    (measured: it costs accuracy on undistorted images, and let forward motion drift). PINHOLE rather than
-    SIMPLE_PINHOLE even where the calibration kept fx = fy: measured on the synthetic orbit, SIMPLE_PINHOLE's
-    start ended at 0.197° rotation error against PINHOLE's 0.035°."""
-    stored = database_write.read_cameras(copy)
-    todo = {}
-    for cid, d in decisions.items():
-        if d.write or not d.pinhole_start or cid not in stored:
-            continue
-        model, params, width, height, _ = stored[cid]
-        cam = pycolmap.Camera(model=model, width=width, height=height, params=params)
-        f = [float(cam.params[i]) for i in cam.focal_length_idxs()]
-        cx, cy = (float(cam.params[i]) for i in cam.principal_point_idxs())
-        todo[cid] = ("PINHOLE", [f[0], f[-1], cx, cy])
-    if todo:
-        database_write.write_cameras(copy, todo, backup=False)
-
-
 #: Stored models an untrusted camera's found distortion may replace in the mapping copy (COLMAP's guesses: a
 #: single focal length and at most one radial term, all of them zero where the distortion test ran).
 _RADIAL_START_FROM = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL")
 
 
-def _distortion_start(copy: Path, decisions: dict[int, Decision]) -> None:
-    """Untrusted cameras in which the distortion test found distortion start as RADIAL in the private mapping
-    copy: the focal length is not trusted, the distortion is (|λ| > 3σ_λ from every pair's matches, a test of
-    its own); k1, k2 are the division model's at the copy's start focal (COLMAP's or the view graph's) and
-    principal point. Bundle adjustment refines them as it refines COLMAP's k (measured on herzjesu-P8-pincushion,
-    k1 = 0.06, k2 = 0.01, untrusted at σ_f 0.68 %: COLMAP's SIMPLE_RADIAL has no k2 and ends at 1.8× the
-    rotation error of a re-adjustment with the four radial terms free)."""
+def _start_models(copy: Path, decisions: dict[int, Decision]) -> None:
+    """The camera model an untrusted camera starts the mapping with, in the private mapping copy (one read,
+    one write), from the stored (or view-graph) focal and principal point:
+
+    * ``pinhole_start`` (stored no distortion, the test found none): PINHOLE. The distortion term COLMAP's
+      SIMPLE_RADIAL adds is a parameter the data do not ask for (measured: it costs accuracy on undistorted
+      images, and let forward motion drift); PINHOLE rather than SIMPLE_PINHOLE even where the calibration kept
+      fx = fy: measured on the synthetic orbit, SIMPLE_PINHOLE's start ended at 0.197° rotation error against
+      PINHOLE's 0.035°.
+    * ``distortion_start`` (the test found distortion): RADIAL. The focal length is not trusted, the
+      distortion is (|λ| > 3σ_λ from every pair's matches, a test of its own); k1, k2 are the division model's at
+      the start focal and principal point, and bundle adjustment refines them as it refines COLMAP's k (measured
+      on herzjesu-P8-pincushion, k1 = 0.06, k2 = 0.01, untrusted at σ_f 0.68 %: COLMAP's SIMPLE_RADIAL has no k2
+      and ends at 1.8× the rotation error of a re-adjustment with the four radial terms free).
+    """
     stored = database_write.read_cameras(copy)
     todo = {}
     for cid, d in decisions.items():
-        if d.write or d.distortion_start is None or cid not in stored:
+        if d.write or cid not in stored or not (d.pinhole_start or d.distortion_start is not None):
             continue
         model, params, width, height, _ = stored[cid]
         cam = pycolmap.Camera(model=model, width=width, height=height, params=params)
-        f = float(np.mean([cam.params[i] for i in cam.focal_length_idxs()]))
+        f = [float(cam.params[i]) for i in cam.focal_length_idxs()]
         cx, cy = (float(cam.params[i]) for i in cam.principal_point_idxs())
-        K = np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
-        k1, k2 = distortion.division_to_colmap(d.distortion_start, K, (width, height), "RADIAL")
-        todo[cid] = ("RADIAL", [f, cx, cy, float(k1), float(k2)])
+        if d.pinhole_start:
+            todo[cid] = ("PINHOLE", [f[0], f[-1], cx, cy])
+        else:
+            f_mean = float(np.mean(f))
+            K = np.array([[f_mean, 0.0, cx], [0.0, f_mean, cy], [0.0, 0.0, 1.0]])
+            k1, k2 = distortion.division_to_colmap(d.distortion_start, K, (width, height), "RADIAL")
+            todo[cid] = ("RADIAL", [f_mean, cx, cy, float(k1), float(k2)])
     if todo:
         database_write.write_cameras(copy, todo, backup=False)
 

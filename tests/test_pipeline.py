@@ -211,12 +211,12 @@ def test_mapper_auto_is_global_only_for_an_untrusted_camera_in_forward_motion():
 
 
 def test_untrusted_start_without_distortion_is_pinhole_from_the_stored_camera(synthetic_database):
-    from colmap_screwcal.stages import Decision, _pinhole_start
+    from colmap_screwcal.stages import Decision, _start_models
 
     db = synthetic_database.database_path
     cid = synthetic_database.camera_ids[0]
     before = database_write.read_cameras(db)[cid]
-    _pinhole_start(db, {cid: Decision(cid, False, None, None, "all", "not trusted", pinhole_start=True)})
+    _start_models(db, {cid: Decision(cid, False, None, None, "all", "not trusted", pinhole_start=True)})
     model, params = database_write.read_cameras(db)[cid][:2]
     stored = pycolmap.Camera(model=before[0], width=before[2], height=before[3], params=before[1])
     pp = [float(stored.params[i]) for i in stored.principal_point_idxs()]
@@ -224,13 +224,13 @@ def test_untrusted_start_without_distortion_is_pinhole_from_the_stored_camera(sy
     assert model == "PINHOLE"
     np.testing.assert_allclose(params, [f[0], f[-1], *pp])  # the stored camera's focal and principal point
     # a camera that keeps its model (distortion found or stored) is not touched
-    _pinhole_start(db, {cid: Decision(cid, False, None, None, "all", "not trusted", pinhole_start=False)})
+    _start_models(db, {cid: Decision(cid, False, None, None, "all", "not trusted", pinhole_start=False)})
     assert database_write.read_cameras(db)[cid][0] == "PINHOLE"
 
 
 def test_untrusted_start_with_distortion_found_is_radial_at_the_stored_focal(synthetic_database):
     from colmap_screwcal import distortion
-    from colmap_screwcal.stages import Decision, _distortion_start
+    from colmap_screwcal.stages import Decision, _start_models
 
     db = synthetic_database.database_path
     cid = synthetic_database.camera_ids[0]
@@ -239,7 +239,7 @@ def test_untrusted_start_with_distortion_found_is_radial_at_the_stored_focal(syn
     f = float(stored.params[stored.focal_length_idxs()[0]])
     pp = [float(stored.params[i]) for i in stored.principal_point_idxs()]
     found = distortion.DivisionModel(lam=-0.1, image_size=(w, h), lam_estimate=-0.1, lam_std=0.001, present=True)
-    _distortion_start(db, {cid: Decision(cid, False, None, None, "all", "not trusted", distortion_start=found)})
+    _start_models(db, {cid: Decision(cid, False, None, None, "all", "not trusted", distortion_start=found)})
     model, params = database_write.read_cameras(db)[cid][:2]
     K = np.array([[f, 0, pp[0]], [0, f, pp[1]], [0, 0, 1.0]])
     assert model == "RADIAL"
@@ -247,8 +247,8 @@ def test_untrusted_start_with_distortion_found_is_radial_at_the_stored_focal(syn
     assert params[3] < 0  # barrel: λ < 0 gives k1 < 0
     # a trusted (written) camera or one without a found distortion is not touched
     before = database_write.read_cameras(db)[cid]
-    _distortion_start(db, {cid: Decision(cid, True, "PINHOLE", [1, 1, 1, 1], "all", "trusted", distortion_start=found)})
-    _distortion_start(db, {cid: Decision(cid, False, None, None, "all", "not trusted")})
+    _start_models(db, {cid: Decision(cid, True, "PINHOLE", [1, 1, 1, 1], "all", "trusted", distortion_start=found)})
+    _start_models(db, {cid: Decision(cid, False, None, None, "all", "not trusted")})
     assert database_write.read_cameras(db)[cid][:2] == before[:2]
 
 
