@@ -301,75 +301,105 @@ def division_to_colmap(model: DivisionModel, K, image_size, colmap_model: str = 
 
 
 @dataclass
-class _PairData:
-    p1: np.ndarray  # (n, 2) normalised distorted coordinates (x − c) / s
+class _PairBatch:
+    """The pairs of one camera stacked for a vectorised cost: zero-padded to the largest pair, with a mask."""
+
+    p1: np.ndarray  # (P, N, 2) normalised distorted coordinates (x − c) / s, zero rows past each pair's n
     p2: np.ndarray
-    r1: np.ndarray  # (n,) r²
+    r1: np.ndarray  # (P, N) r²
     r2: np.ndarray
+    mask: np.ndarray  # (P, N) 1.0 for a real match, 0.0 for padding
+    n: np.ndarray  # (P,) matches per pair
+
+    def __len__(self) -> int:
+        return len(self.n)
 
 
-def _hartley(x: np.ndarray) -> np.ndarray:
-    c = x.mean(axis=0)
-    d = np.sqrt(((x - c) ** 2).sum(axis=1)).mean()
-    s = np.sqrt(2.0) / d if d > 0 else 1.0
-    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
+def _hartley(u: np.ndarray, mask: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """(P, 3, 3) Hartley normalisations of the masked point sets u (P, N, 2)."""
+    c = np.einsum("pni,pn->pi", u, mask) / n[:, None]
+    d = np.einsum("pn,pn->p", np.sqrt(np.sum((u - c[:, None, :]) ** 2, axis=2)), mask) / n
+    s = np.where(d > 0, np.sqrt(2.0) / np.where(d > 0, d, 1.0), 1.0)
+    T = np.zeros((len(n), 3, 3))
+    T[:, 0, 0] = T[:, 1, 1] = s
+    T[:, 0, 2] = -s * c[:, 0]
+    T[:, 1, 2] = -s * c[:, 1]
+    T[:, 2, 2] = 1.0
+    return T
 
 
 def _rank2(F: np.ndarray) -> np.ndarray:
+    """Nearest rank-2 matrices of a stack (P, 3, 3) in the Frobenius norm."""
     U, sv, Vt = np.linalg.svd(F)
-    sv[2] = 0.0
-    return (U * sv) @ Vt
+    sv[:, 2] = 0.0
+    return (U * sv[:, None, :]) @ Vt
 
 
-def _pair_cost(pd: _PairData, lam: float, opt: DistortionOptions, scale: float) -> tuple[float, float, int]:
-    """(robust cost, sum of squared Sampson distances in px², n) of one pair at λ, its F profiled out."""
-    D1 = 1.0 + lam * pd.r1
-    D2 = 1.0 + lam * pd.r2
-    if np.any(D1 <= 0) or np.any(D2 <= 0):
-        return float("inf"), float("inf"), len(pd.r1)
-    u1 = pd.p1 / D1[:, None]
-    u2 = pd.p2 / D2[:, None]
-    T1, T2 = _hartley(u1), _hartley(u2)
-    h1 = np.c_[u1, np.ones(len(u1))]
-    h2 = np.c_[u2, np.ones(len(u2))]
-    n1 = h1 @ T1.T
-    n2 = h2 @ T2.T
-    A = (n2[:, :, None] * n1[:, None, :]).reshape(len(n1), 9)  # rows of Fitzgibbon's A(λ), Hartley-normalised
-    # Jacobians of the undistortion u = p / (1 + λ|p|²): J = I/D − 2λ p pᵀ / D²
+def _pair_costs(pb: _PairBatch, lam: float, opt: DistortionOptions, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per pair at λ, its F profiled out: (robust cost, sum of squared Sampson distances in px²), each (P,).
+
+    A pair whose undistortion 1 + λ r² is not positive at one of its points costs inf.
+    """
+    m = pb.mask
+    valid = m > 0
+    D1 = 1.0 + lam * pb.r1
+    D2 = 1.0 + lam * pb.r2
+    bad = np.any(valid & ((D1 <= 0) | (D2 <= 0)), axis=1)
+    D1 = np.where(D1 > 0, D1, 1.0)
+    D2 = np.where(D2 > 0, D2, 1.0)
+    u1 = pb.p1 / D1[..., None]
+    u2 = pb.p2 / D2[..., None]
+    T1, T2 = _hartley(u1, m, pb.n), _hartley(u2, m, pb.n)
+    one = np.ones(m.shape + (1,))
+    h1 = np.concatenate([u1, one], axis=2)
+    h2 = np.concatenate([u2, one], axis=2)
+    n1 = h1 @ np.transpose(T1, (0, 2, 1))
+    n2 = h2 @ np.transpose(T2, (0, 2, 1))
+    P, N = m.shape
+    A = (n2[:, :, :, None] * n1[:, :, None, :]).reshape(P, N, 9)  # rows of Fitzgibbon's A(λ), normalised
     tau2 = (opt.robust_scale_px / scale) ** 2
 
+    def dot(a, b):  # row-wise dot products over the last axis (faster than np.sum on an axis of 2 or 3)
+        out = a[..., 0] * b[..., 0]
+        for i in range(1, a.shape[-1]):
+            out = out + a[..., i] * b[..., i]
+        return out
+
     def sampson(F):
-        Fu1 = h1 @ F.T  # F u1
+        Fu1 = h1 @ np.transpose(F, (0, 2, 1))  # F u1
         Ftu2 = h2 @ F  # Fᵀ u2
-        g = np.sum(h2 * Fu1, axis=1)
-        a1, a2 = Ftu2[:, :2], Fu1[:, :2]
-        # Jᵀ a = a / D − 2λ p (p·a) / D²  (J symmetric)
-        j1 = a1 / D1[:, None] - (2 * lam * np.sum(pd.p1 * a1, axis=1) / D1 ** 2)[:, None] * pd.p1
-        j2 = a2 / D2[:, None] - (2 * lam * np.sum(pd.p2 * a2, axis=1) / D2 ** 2)[:, None] * pd.p2
-        den = np.sum(j1 * j1, axis=1) + np.sum(j2 * j2, axis=1)
-        d2 = g * g / np.maximum(den, 1e-300)
+        g = dot(h2, Fu1)
+        a1, a2 = Ftu2[..., :2], Fu1[..., :2]
+        # Jacobians of the undistortion u = p / (1 + λ|p|²): J = I/D − 2λ p pᵀ / D²; Jᵀ a = a / D − 2λ p (p·a) / D²
+        j1 = a1 / D1[..., None] - (2 * lam * dot(pb.p1, a1) / D1 ** 2)[..., None] * pb.p1
+        j2 = a2 / D2[..., None] - (2 * lam * dot(pb.p2, a2) / D2 ** 2)[..., None] * pb.p2
+        den = np.maximum(dot(j1, j1) + dot(j2, j2), 1e-300)
+        d2 = np.where(valid, g * g / den, 0.0)
         return d2, den
 
-    w = np.ones(len(A))
+    w = m.copy()
     F = None
     for _ in range(int(opt.irls_iterations) + 1):
-        # smallest eigenvector of the 9×9 weighted normal matrix (Hartley-normalised: well conditioned)
-        _, V = np.linalg.eigh((A * w[:, None]).T @ A)
-        Fn = _rank2(V[:, 0].reshape(3, 3))
-        F = T2.T @ Fn @ T1
+        # smallest eigenvector of each 9×9 weighted normal matrix (Hartley-normalised: well conditioned)
+        _, V = np.linalg.eigh(np.transpose(A * w[..., None], (0, 2, 1)) @ A)
+        Fn = _rank2(V[:, :, 0].reshape(P, 3, 3))
+        F = np.transpose(T2, (0, 2, 1)) @ Fn @ T1
         d2, den = sampson(F)
         # weight of the algebraic residual: 1/|∇g|² (Sampson) × Cauchy weight 1/(1 + d²/τ²); in the
         # normalised coordinates the algebraic residual of a row is g / (‖T2‖‖T1‖) up to a constant factor
-        w = 1.0 / (np.maximum(den, 1e-300) * (1.0 + d2 / tau2))
-        w = w / np.max(w)
+        w = m / (den * (1.0 + d2 / tau2))
+        w = w / np.max(w, axis=1, keepdims=True)
     d2, _ = sampson(F)
     d2_px = d2 * scale ** 2
     tau2_px = opt.robust_scale_px ** 2
-    cost = float(np.sum(tau2_px * np.log1p(d2_px / tau2_px)))
-    return cost, float(np.sum(d2_px)), len(d2_px)
+    cost = np.sum(tau2_px * np.log1p(d2_px / tau2_px), axis=1)
+    ssq = np.sum(d2_px, axis=1)
+    cost[bad] = np.inf
+    ssq[bad] = np.inf
+    return cost, ssq
 
 
-def _prepare_pairs(correspondences, size, opt: DistortionOptions) -> list[_PairData]:
+def _prepare_pairs(correspondences, size, opt: DistortionOptions) -> _PairBatch:
     w, h = size
     c = np.array([w / 2.0, h / 2.0])
     s = float(max(w, h))
@@ -396,9 +426,13 @@ def _prepare_pairs(correspondences, size, opt: DistortionOptions) -> list[_PairD
         if len(x1) > opt.max_points_per_pair:
             sel = np.sort(rng.choice(len(x1), opt.max_points_per_pair, replace=False))
             x1, x2 = x1[sel], x2[sel]
-        p1, p2 = (x1 - c) / s, (x2 - c) / s
-        out.append(_PairData(p1, p2, np.sum(p1 * p1, axis=1), np.sum(p2 * p2, axis=1)))
-    return out
+        out.append(((x1 - c) / s, (x2 - c) / s))
+    n = np.array([len(p1) for p1, _ in out], dtype=int)
+    N = int(n.max()) if len(out) else 0
+    p1s, p2s, mask = np.zeros((len(out), N, 2)), np.zeros((len(out), N, 2)), np.zeros((len(out), N))
+    for k, (p1, p2) in enumerate(out):
+        p1s[k, :len(p1)], p2s[k, :len(p2)], mask[k, :len(p1)] = p1, p2, 1.0
+    return _PairBatch(p1s, p2s, np.sum(p1s ** 2, axis=2), np.sum(p2s ** 2, axis=2), mask, n)
 
 
 def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarray]], image_size,
@@ -422,14 +456,22 @@ def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarr
     size = _size(image_size)
     pairs = _prepare_pairs(correspondences, size, opt)
     s = float(max(size))
-    n_pts = int(sum(len(p.r1) for p in pairs))
+    n_pts = int(pairs.n.sum())
     if len(pairs) < opt.min_pairs:
         return DivisionModel(0.0, size, num_pairs=len(pairs), num_points=n_pts,
                              reason=f"too few pairs with {opt.min_points_per_pair}+ matches ({len(pairs)} < "
                                     f"{opt.min_pairs}): λ = 0 kept", time_s=time.perf_counter() - t0)
 
+    evaluated: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # λ -> per-pair (cost, ssq): λ's recur
+
+    def evaluate(lam: float) -> tuple[np.ndarray, np.ndarray]:
+        lam = float(lam)
+        if lam not in evaluated:
+            evaluated[lam] = _pair_costs(pairs, lam, opt, s)
+        return evaluated[lam]
+
     def per_pair(lam: float) -> np.ndarray:
-        return np.array([_pair_cost(p, lam, opt, s)[0] for p in pairs])
+        return evaluate(lam)[0]
 
     def total(lam: float) -> float:
         v = float(np.sum(per_pair(lam)))
@@ -453,10 +495,10 @@ def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarr
     d1 = (cp - cm) / (2 * hstep)
     d2 = (cp - 2 * c0 + cm) / hstep ** 2
     D1, D2 = float(d1.sum()), float(d2.sum())
-    sq = [_pair_cost(p, lam_hat, opt, s) for p in pairs]
-    ssq = float(sum(v[1] for v in sq))
+    cost_hat, ssq_hat = evaluate(lam_hat)
+    ssq = float(ssq_hat.sum())
     dof = max(1, n_pts - 1 - 7 * len(pairs))
-    sigma2 = float(sum(v[0] for v in sq)) / dof  # robust residual variance (px², ≈ Σd²/dof for small d)
+    sigma2 = float(cost_hat.sum()) / dof  # robust residual variance (px², ≈ Σd²/dof for small d)
     std_curv = float(np.sqrt(2.0 * sigma2 / D2)) if D2 > 0 else float("inf")
     std_jack = float("nan")
     K = len(pairs)

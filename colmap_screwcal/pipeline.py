@@ -45,7 +45,7 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     from . import mapping
 
     mapper = stages.resolve_mapper(decisions, opts)
-    rec = con.stage("mapping", lambda: stages.map_database(paths, decisions, opts),
+    rec = con.stage("mapping", lambda: stages.map_database(paths, decisions, opts, mapper),
                     lambda r: f"{mapper}: {r.num_reg_images()}/{len(r.images)} images registered, "
                               f"{r.num_points3D()} points, mean reprojection error "
                               f"{r.compute_mean_reprojection_error():.3f} px", long=True)

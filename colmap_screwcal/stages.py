@@ -288,8 +288,10 @@ def resolve_mapper(decisions: dict[int, Decision], opts: PipelineOptions) -> str
     return "global" if any(d.forward_motion for d in decisions.values()) else "incremental"
 
 
-def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOptions) -> "pycolmap.Reconstruction":
-    """pycolmap's mapper with the refinement the decisions ask for, on a private copy of the database.
+def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOptions,
+                 mapper: str | None = None) -> "pycolmap.Reconstruction":
+    """pycolmap's mapper (``mapper``, default :func:`resolve_mapper`) with the refinement the decisions ask for,
+    on a private copy of the database.
 
     pycolmap migrates a database it opens to its own schema (a COLMAP 3.x file would become unreadable to
     COLMAP 3.x): the mapper reads an SQLite backup-API copy in the output folder, removed afterwards.
@@ -309,7 +311,7 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
             dst.close()
             src.close()
         untrusted = [cid for cid, d in decisions.items() if not d.write]
-        mapper = resolve_mapper(decisions, opts)
+        mapper = mapper or resolve_mapper(decisions, opts)
         if untrusted and opts.refine == "auto" and opts.untrusted_start == "view_graph":
             _view_graph_start(copy, decisions, opts, focal_only=mapper != "global")
         if opts.refine == "auto":

@@ -116,6 +116,31 @@ def test_division_model_recovered_exactly(scene_points):
     assert f_raw > 1.0  # the bias the correction removes
 
 
+def test_pair_costs_do_not_depend_on_the_batch(scene_points):
+    """Each pair's profile cost is its own: the same whether alone or zero-padded beside a larger pair."""
+    from colmap_screwcal.distortion import _pair_costs, _prepare_pairs
+    xd = np.stack([distort_points(x, DivisionModel(-0.1, SIZE)) for x in scene_points])
+    rng = np.random.default_rng(3)
+    noisy = add_noise(rng, xd, 0.5)
+    short = (noisy[0][:40], noisy[1][:40])
+    long = (noisy[2], noisy[3])
+    opt = DistortionOptions()
+    s = float(max(SIZE))
+    for lam in (-0.12, 0.0, 0.05):
+        both = _pair_costs(_prepare_pairs([short, long], SIZE, opt), lam, opt, s)
+        alone = [_pair_costs(_prepare_pairs([p], SIZE, opt), lam, opt, s) for p in (short, long)]
+        for k in range(2):
+            assert both[0][k] == pytest.approx(alone[k][0][0], rel=1e-9)
+            assert both[1][k] == pytest.approx(alone[k][1][0], rel=1e-9)
+    # a λ that folds a point of one pair (1 + λ r² ≤ 0) makes only that pair infinite
+    c = np.array(SIZE) / 2.0
+    r2 = np.maximum(np.sum(((noisy[0] - c) / s) ** 2, axis=1), np.sum(((noisy[1] - c) / s) ** 2, axis=1))
+    central = (noisy[0][r2 < 0.02], noisy[1][r2 < 0.02])
+    assert len(central[0]) >= 15 and np.max(np.sum(((noisy[2] - c) / s) ** 2, axis=1)) > 0.06
+    cost, _ = _pair_costs(_prepare_pairs([central, long], SIZE, opt), -20.0, opt, s)
+    assert np.isfinite(cost[0]) and np.isinf(cost[1])
+
+
 @pytest.mark.parametrize("k1,k2", [(-0.08, 0.0), (-0.15, 0.02), (0.06, 0.01)])
 def test_polynomial_distortion_approximated(scene_points, k1, k2):
     xd = _poly_distort(scene_points, k1, k2)
