@@ -59,8 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--images", help="folder of the images (needed for mapping and for creating a database)")
     p.add_argument("--output", default="screwcal-out", help="output folder (default: %(default)s)")
     p.add_argument("--mapper", choices=MAPPERS, default="auto",
-                   help="pycolmap mapper (default: %(default)s: incremental, or global for an untrusted camera in "
-                        "near-pure translation, e.g. a street drive)")
+                   help="pycolmap mapper (default: %(default)s: incremental; for an untrusted camera in near-pure "
+                        "translation, e.g. a street drive, global too when incremental leaves images out)")
     p.add_argument("--refine", choices=REFINES, default="auto",
                    help="intrinsics refined by bundle adjustment; auto: a trusted calibration is the mapping's "
                         "start, an untrusted one leaves COLMAP's camera, and all the evidence on K is fused "

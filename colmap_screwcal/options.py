@@ -21,11 +21,12 @@ __all__ = ["PipelineOptions", "REFINES", "CAMERA_MODELS", "DEFAULT_MAX_PAIRS"]
 #: :data:`mapping.MAPPING_REFINES`, applied as given with the calibrated K written whatever its trust (no fusion).
 REFINES = ("auto",) + tuple(mapping.MAPPING_REFINES)
 
-#: Mapper names. "auto" (default): COLMAP's incremental mapper, except for a camera whose calibration is not
-#: trusted and whose motion is near-pure translation: then the global mapper. Measured on kitti-seq1 (51 frames,
-#: focal unknown: COLMAP's guess and the view-graph focal both ~2x the truth): incremental mapping registered all
-#: 51 images in 2 of 3 seeds with PINHOLE refine-all, 1 of 3 with COLMAP's default, 1 of 3 from the view-graph
-#: focal, and the global mapper in 3 of 3 (docs/policy_bench.md).
+#: Mapper names. "auto" (default): COLMAP's incremental mapper; for a camera whose calibration is not trusted and
+#: whose motion is near-pure translation, the global mapper too when the incremental one leaves images out (the
+#: model registering more images is kept). Measured (docs/forward_mapper.md, 3 seeds): on the synthetic street the
+#: incremental mapper registered 40 of 40 with 0.91x / 0.98x the best COLMAP mode's centre / rotation error where
+#: the global mapper gave 1.14x / 1.40x; on kitti-seq1 it registered 51 of 51 in two seeds and 3 of 51 in the
+#: third, which the global mapper (51 of 51 in 3 of 3) replaces.
 MAPPERS = ("auto",) + tuple(mapping.MAPPERS)
 
 #: Camera models written back. "auto": keep the database's distortion family (SIMPLE_RADIAL / RADIAL where

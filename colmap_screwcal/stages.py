@@ -21,6 +21,7 @@ measures where it still does):
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 import tempfile
@@ -36,7 +37,9 @@ from .errors import ScrewcalError
 from .options import PipelineOptions
 
 __all__ = ["Paths", "resolve_paths", "build_database", "calibrate_database", "camera_parameters", "decide",
-           "write_back", "resolve_mapper", "map_database", "fuse_intrinsics", "export_ply"]
+           "write_back", "resolve_mapper", "fallback_mapper", "map_database", "fuse_intrinsics", "export_ply"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -217,7 +220,7 @@ class Decision:
     start: str = "screwcal"  # the mapping's start: "screwcal", "view_graph" or "colmap" (the stored camera)
     pinhole_start: bool = False  # untrusted: the stored camera has no distortion and the test found none
     distortion_start: object | None = None  # untrusted: the distortion.DivisionModel found, the mapping's start k
-    forward_motion: bool = False  # untrusted, motion near-pure translation: mapper "auto" picks the global mapper
+    forward_motion: bool = False  # untrusted, motion near-pure translation: mapper "auto" may fall back to global
 
     def summary(self) -> dict:
         return {"written": self.write, "model_written": self.model, "params_written": self.params,
@@ -280,44 +283,90 @@ def _mapping_refine(decisions: dict[int, Decision]) -> str:
 
 
 def resolve_mapper(decisions: dict[int, Decision], opts: PipelineOptions) -> str:
-    """The mapper to run: ``opts.mapper``, with "auto" resolved (:data:`options.MAPPERS`): the global mapper
-    when an untrusted camera moves in near-pure translation (incremental registration from an unknown focal
-    is fragile there), else the incremental one."""
+    """The mapper to run first: ``opts.mapper``, with "auto" resolved (:data:`options.MAPPERS`): the incremental
+    one (:func:`fallback_mapper` says what follows it when it leaves images out)."""
+    return "incremental" if opts.mapper == "auto" else opts.mapper
+
+
+def fallback_mapper(decisions: dict[int, Decision], opts: PipelineOptions) -> str | None:
+    """The mapper run when the first one registers only part of the images (or none): with "auto", the global
+    mapper where an untrusted camera moves in near-pure translation (incremental registration from an unknown
+    focal is fragile there: kitti-seq1 registered 3 of 51 images in one of three seeds, docs/forward_mapper.md);
+    else None."""
     if opts.mapper != "auto":
-        return opts.mapper
-    return "global" if any(d.forward_motion for d in decisions.values()) else "incremental"
+        return None
+    return "global" if any(d.forward_motion and not d.write for d in decisions.values()) else None
+
+
+def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts: PipelineOptions,
+                  mapper: str) -> None:
+    """The private database the mapper reads: an SQLite backup-API copy with the start the decisions ask for."""
+    import sqlite3
+
+    src = sqlite3.connect(f"file:{paths.database}?mode=ro", uri=True)
+    dst = sqlite3.connect(str(copy))
+    try:
+        src.backup(dst)
+    finally:
+        dst.close()
+        src.close()
+    untrusted = [cid for cid, d in decisions.items() if not d.write]
+    if untrusted and opts.refine == "auto" and opts.untrusted_start == "view_graph":
+        _view_graph_start(copy, decisions, opts, focal_only=mapper != "global")
+    if opts.refine == "auto":
+        _start_models(copy, decisions)
 
 
 def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOptions,
-                 mapper: str | None = None) -> "pycolmap.Reconstruction":
+                 mapper: str | None = None) -> tuple["pycolmap.Reconstruction", str]:
     """pycolmap's mapper (``mapper``, default :func:`resolve_mapper`) with the refinement the decisions ask for,
-    on a private copy of the database.
+    on a private copy of the database; where the first mapper leaves images out, the :func:`fallback_mapper`
+    too, and the model that registers more images is kept (the first one on a tie).
 
     pycolmap migrates a database it opens to its own schema (a COLMAP 3.x file would become unreadable to
     COLMAP 3.x): the mapper reads an SQLite backup-API copy in the output folder, removed afterwards.
+
+    Returns:
+        (the largest model, also written to ``output/sparse/0``; the name of the mapper that made it).
     """
     import sqlite3
 
     work = paths.output / "_mapping_db"
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
-    copy = work / "database.db"
+    mapper = mapper or resolve_mapper(decisions, opts)
+    fallback = fallback_mapper(decisions, opts)
+    refine = _mapping_refine(decisions)
     try:
-        src = sqlite3.connect(f"file:{paths.database}?mode=ro", uri=True)
-        dst = sqlite3.connect(str(copy))
+        copy = work / "database.db"
+        _mapping_copy(paths, copy, decisions, opts, mapper)
         try:
-            src.backup(dst)
-        finally:
-            dst.close()
-            src.close()
-        untrusted = [cid for cid, d in decisions.items() if not d.write]
-        mapper = mapper or resolve_mapper(decisions, opts)
-        if untrusted and opts.refine == "auto" and opts.untrusted_start == "view_graph":
-            _view_graph_start(copy, decisions, opts, focal_only=mapper != "global")
-        if opts.refine == "auto":
-            _start_models(copy, decisions)
-        return mapping.run_mapping(copy, paths.images, paths.output, mapper=mapper,
-                                   refine=_mapping_refine(decisions), num_threads=opts.num_threads, seed=opts.seed)
+            rec = mapping.run_mapping(copy, paths.images, paths.output, mapper=mapper, refine=refine,
+                                      num_threads=opts.num_threads, seed=opts.seed)
+        except ScrewcalError:
+            if fallback is None:
+                raise
+            rec = None
+        if fallback is None or (rec is not None and rec.num_reg_images() >= len(rec.images)):
+            return rec, mapper
+        log.info("%s mapper registered %s images: trying the %s mapper", mapper,
+                 "no" if rec is None else f"{rec.num_reg_images()} of {len(rec.images)}", fallback)
+        copy2 = work / "fallback.db"
+        _mapping_copy(paths, copy2, decisions, opts, fallback)
+        try:
+            alt = mapping.run_mapping(copy2, paths.images, work / "fallback", mapper=fallback, refine=refine,
+                                      num_threads=opts.num_threads, seed=opts.seed)
+        except ScrewcalError:
+            if rec is None:
+                raise
+            return rec, mapper
+        if rec is not None and alt.num_reg_images() <= rec.num_reg_images():
+            return rec, mapper
+        sparse = paths.output / "sparse" / "0"
+        shutil.rmtree(sparse, ignore_errors=True)
+        sparse.mkdir(parents=True)
+        alt.write(sparse)
+        return alt, fallback
     except sqlite3.Error as exc:
         raise ScrewcalError(f"cannot copy {paths.database} for mapping: {exc}") from None
     finally:

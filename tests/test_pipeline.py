@@ -197,8 +197,8 @@ def test_lens_distortion_is_found_undone_and_written(synthetic_database):
     assert np.max(np.abs(_rel(biased.K, s.K[1], s.image_size[0]))) > 0.01
 
 
-def test_mapper_auto_is_global_only_for_an_untrusted_camera_in_forward_motion():
-    from colmap_screwcal.stages import Decision, resolve_mapper
+def test_mapper_auto_is_incremental_with_a_global_fallback_only_for_an_untrusted_camera_in_forward_motion():
+    from colmap_screwcal.stages import Decision, fallback_mapper, resolve_mapper
 
     trusted = Decision(1, True, "PINHOLE", [1.0, 1.0, 0.0, 0.0], "all", "trusted")
     orbit = Decision(2, False, None, None, "all", "not trusted", start="view_graph")
@@ -206,8 +206,28 @@ def test_mapper_auto_is_global_only_for_an_untrusted_camera_in_forward_motion():
     auto = PipelineOptions(database="db.db")
     assert auto.mapper == "auto"
     assert resolve_mapper({1: trusted, 2: orbit}, auto) == "incremental"
-    assert resolve_mapper({1: trusted, 3: drive}, auto) == "global"
-    assert resolve_mapper({3: drive}, PipelineOptions(database="db.db", mapper="incremental")) == "incremental"
+    assert resolve_mapper({1: trusted, 3: drive}, auto) == "incremental"
+    assert fallback_mapper({1: trusted, 2: orbit}, auto) is None
+    assert fallback_mapper({1: trusted, 3: drive}, auto) == "global"
+    chosen = PipelineOptions(database="db.db", mapper="incremental")
+    assert resolve_mapper({3: drive}, chosen) == "incremental" and fallback_mapper({3: drive}, chosen) is None
+    assert resolve_mapper({3: drive}, PipelineOptions(database="db.db", mapper="global")) == "global"
+
+
+def test_map_database_keeps_a_complete_first_model_and_names_its_mapper(synthetic_database, tmp_path):
+    """A forward-motion camera gets the fallback only when the incremental mapper leaves images out."""
+    from colmap_screwcal.stages import Decision, Paths, map_database
+
+    s = synthetic_database
+    out, images = tmp_path / "out", tmp_path / "images"
+    out.mkdir()
+    images.mkdir()
+    paths = Paths(Path(s.database_path), images, out, False)
+    drive = {1: Decision(1, False, None, None, "default", "not trusted", start="stored", forward_motion=True)}
+    rec, mapper = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
+    assert mapper == "incremental"
+    assert rec.num_reg_images() == len(rec.images)
+    assert (out / "sparse" / "0" / "cameras.bin").is_file() and not (out / "_mapping_db").exists()
 
 
 def test_untrusted_start_without_distortion_is_pinhole_from_the_stored_camera(synthetic_database):
