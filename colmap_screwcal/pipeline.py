@@ -44,8 +44,9 @@ def _K_line(K) -> str:
 def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     from . import mapping
 
+    total = stages.database_image_count(paths.database)
     rec, mapper = con.stage("mapping", lambda: stages.map_database(paths, decisions, opts),
-                            lambda r: f"{r[1]}: {r[0].num_reg_images()}/{len(r[0].images)} images registered, "
+                            lambda r: f"{r[1]}: {r[0].num_reg_images()}/{total} images registered, "
                                       f"{r[0].num_points3D()} points, mean reprojection error "
                                       f"{r[0].compute_mean_reprojection_error():.3f} px", long=True)
     report["mapping_refine"] = stages._mapping_refine(decisions)

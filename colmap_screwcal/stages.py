@@ -37,7 +37,7 @@ from .errors import ScrewcalError
 from .options import PipelineOptions
 
 __all__ = ["Paths", "resolve_paths", "build_database", "calibrate_database", "camera_parameters", "decide",
-           "write_back", "resolve_mapper", "fallback_mapper", "map_database", "fuse_intrinsics", "export_ply"]
+           "write_back", "resolve_mapper", "fallback_mapper", "database_image_count", "map_database", "fuse_intrinsics", "export_ply"]
 
 log = logging.getLogger(__name__)
 
@@ -298,6 +298,21 @@ def fallback_mapper(decisions: dict[int, Decision], opts: PipelineOptions) -> st
     return "global" if any(d.forward_motion and not d.write for d in decisions.values()) else None
 
 
+def database_image_count(path: Path) -> int:
+    """The number of images a COLMAP database holds (read-only SQLite; a reconstruction's ``images`` are only
+    the ones it registered)."""
+    import sqlite3
+
+    try:
+        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        try:
+            return int(con.execute("SELECT COUNT(*) FROM images").fetchone()[0])
+        finally:
+            con.close()
+    except sqlite3.Error as exc:
+        raise ScrewcalError(f"cannot count the images of {path}: {exc}") from None
+
+
 def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts: PipelineOptions,
                   mapper: str) -> None:
     """The private database the mapper reads: an SQLite backup-API copy with the start the decisions ask for."""
@@ -347,10 +362,13 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
             if fallback is None:
                 raise
             rec = None
-        if fallback is None or (rec is not None and rec.num_reg_images() >= len(rec.images)):
+        if fallback is None:
             return rec, mapper
-        log.info("%s mapper registered %s images: trying the %s mapper", mapper,
-                 "no" if rec is None else f"{rec.num_reg_images()} of {len(rec.images)}", fallback)
+        total = database_image_count(copy)
+        if rec is not None and rec.num_reg_images() >= total:
+            return rec, mapper
+        log.info("%s mapper registered %s of %d images: trying the %s mapper", mapper,
+                 0 if rec is None else rec.num_reg_images(), total, fallback)
         copy2 = work / "fallback.db"
         _mapping_copy(paths, copy2, decisions, opts, fallback)
         try:

@@ -216,7 +216,7 @@ def test_mapper_auto_is_incremental_with_a_global_fallback_only_for_an_untrusted
 
 def test_map_database_keeps_a_complete_first_model_and_names_its_mapper(synthetic_database, tmp_path):
     """A forward-motion camera gets the fallback only when the incremental mapper leaves images out."""
-    from colmap_screwcal.stages import Decision, Paths, map_database
+    from colmap_screwcal.stages import Decision, Paths, database_image_count, map_database
 
     s = synthetic_database
     out, images = tmp_path / "out", tmp_path / "images"
@@ -226,8 +226,36 @@ def test_map_database_keeps_a_complete_first_model_and_names_its_mapper(syntheti
     drive = {1: Decision(1, False, None, None, "default", "not trusted", start="stored", forward_motion=True)}
     rec, mapper = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
     assert mapper == "incremental"
-    assert rec.num_reg_images() == len(rec.images)
+    assert rec.num_reg_images() == database_image_count(paths.database) == 6
     assert (out / "sparse" / "0" / "cameras.bin").is_file() and not (out / "_mapping_db").exists()
+
+
+def test_map_database_tries_the_fallback_when_images_are_left_out(synthetic_database, tmp_path, caplog):
+    """An image without any verified pair cannot register: the global mapper is tried, registers no more, and
+    the incremental model (first on a tie) is kept; the user's database is not touched."""
+    import logging
+    import sqlite3
+
+    from colmap_screwcal.stages import Decision, Paths, database_image_count, map_database
+
+    s = synthetic_database
+    con = sqlite3.connect(s.database_path)
+    with con:
+        for table in ("two_view_geometries", "matches"):
+            con.execute(f"DELETE FROM {table} WHERE pair_id % 2147483647 = 6 OR pair_id / 2147483647 = 6")
+    con.close()
+    before = database_fingerprint(s.database_path)
+    out, images = tmp_path / "out", tmp_path / "images"
+    out.mkdir()
+    images.mkdir()
+    paths = Paths(Path(s.database_path), images, out, False)
+    drive = {1: Decision(1, False, None, None, "default", "not trusted", start="stored", forward_motion=True)}
+    with caplog.at_level(logging.INFO, logger="colmap_screwcal.stages"):
+        rec, mapper = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
+    assert "registered 5 of 6 images: trying the global mapper" in caplog.text
+    assert mapper == "incremental" and rec.num_reg_images() == 5
+    assert database_fingerprint(s.database_path) == before
+    assert not (out / "_mapping_db").exists()
 
 
 def test_untrusted_start_without_distortion_is_pinhole_from_the_stored_camera(synthetic_database):
