@@ -48,6 +48,11 @@ class FusionOptions:
         does not move it).
     min_change_sigma: the last bundle adjustment is skipped when the fused K is within this many of bundle
         adjustment's standard deviations of its own K in every entry (default 0.05).
+    stop_within_sigma: the fusion's bundle adjustments stop once a step lowers the cost by less than t²/dof of it,
+        t = this value (default 0.1): with the cost C = ½Σr² and σ² = 2C/dof, the decrease still to come is
+        ½ m² σ² for an estimate m standard deviations (Mahalanobis, all parameters jointly) from the optimum, so
+        the estimate is left within ~t σ of it. Measured on fountain-P11: 1 iteration instead of 13, the
+        intrinsics 0.05–0.09 σ from the converged ones, their σ unchanged. 0: run to Ceres' gradient tolerance.
     centre_prior_after_mapping: whether the centre prior also joins the post-mapping fusion (default False:
         measured on the synthetic orbit, whose principal point is 9 px off-centre, it moved cy 1 px the wrong way
         and doubled the rotation error, 0.040° → 0.093°; before mapping it still draws a principal point the F's
@@ -58,6 +63,7 @@ class FusionOptions:
     centre_prior_sigma: float = 0.05
     regulariser_sigma: float = 1.0
     min_change_sigma: float = 0.05
+    stop_within_sigma: float = 0.1
     centre_prior_after_mapping: bool = False
 
     def check(self) -> "FusionOptions":
@@ -67,6 +73,9 @@ class FusionOptions:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ScrewcalError(f"FusionOptions.{name} must be a positive number, got {v}")
+        v = self.stop_within_sigma
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v >= 0):
+            raise ScrewcalError(f"FusionOptions.stop_within_sigma must be a number >= 0, got {v!r}")
         return self
 
 
@@ -198,8 +207,10 @@ def _ba_config(rec: "pycolmap.Reconstruction") -> "pycolmap.BundleAdjustmentConf
 
 
 def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_principal_point: bool,
-                  refine_extra: bool, num_threads: int = 2, covariance: bool = False):
-    """One global bundle adjustment of ``rec`` in place (pycolmap's Ceres adjuster, COLMAP's defaults).
+                  refine_extra: bool, num_threads: int = 2, covariance: bool = False,
+                  stop_within_sigma: float = 0.0):
+    """One global bundle adjustment of ``rec`` in place (pycolmap's Ceres adjuster, COLMAP's defaults; with
+    ``stop_within_sigma`` t > 0, Ceres' function tolerance t²/dof: see FusionOptions.stop_within_sigma).
 
     Returns:
         (sigma2, covariances): the residual variance per coordinate, px², and with ``covariance`` the
@@ -211,6 +222,10 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
     opts.refine_principal_point = bool(refine_principal_point)
     opts.refine_extra_params = bool(refine_extra)
     opts.ceres.solver_options.num_threads = int(num_threads)
+    if stop_within_sigma > 0:
+        obs = sum(p.track.length() for p in rec.points3D.values())
+        dof = 2 * obs - 3 * rec.num_points3D() - 6 * rec.num_reg_images()
+        opts.ceres.solver_options.function_tolerance = float(stop_within_sigma) ** 2 / max(dof, 1)
     config = _ba_config(rec)
     if covariance:  # the intrinsics' covariance is gauge-invariant; a fixed gauge makes the Schur system regular
         config.fix_gauge(pycolmap.BundleAdjustmentGauge.THREE_POINTS)
@@ -239,7 +254,8 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
     return sigma2, covs
 
 
-def information_bundle_adjustment(rec: "pycolmap.Reconstruction", *, num_threads: int = 2):
+def information_bundle_adjustment(rec: "pycolmap.Reconstruction", *, num_threads: int = 2,
+                                  stop_within_sigma: float = 0.0):
     """Bundle adjustment of a copy of ``rec`` with focal length(s), principal point and distortion free.
 
     Returns:
@@ -247,7 +263,7 @@ def information_bundle_adjustment(rec: "pycolmap.Reconstruction", *, num_threads
     """
     work = pycolmap.Reconstruction(rec)
     sigma2, covs = bundle_adjust(work, refine_focal=True, refine_principal_point=True, refine_extra=True,
-                                 num_threads=num_threads, covariance=True)
+                                 num_threads=num_threads, covariance=True, stop_within_sigma=stop_within_sigma)
     obs = {}
     for cid, (cov, var) in covs.items():
         cam = work.cameras[cid]
@@ -311,7 +327,8 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         free.
     """
     opt = (options or FusionOptions()).check()
-    adjusted, sigma2, ba_obs = information_bundle_adjustment(rec, num_threads=num_threads)
+    adjusted, sigma2, ba_obs = information_bundle_adjustment(rec, num_threads=num_threads,
+                                                             stop_within_sigma=opt.stop_within_sigma)
     info: dict[int, dict] = {}
     new_params: dict[int, np.ndarray] = {}
     for cid, cam in adjusted.cameras.items():
@@ -347,7 +364,7 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         final.cameras[cid].params = params
         info[cid]["held_fixed"] = True
     bundle_adjust(final, refine_focal=False, refine_principal_point=False, refine_extra=True,
-                  num_threads=num_threads)
+                  num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma)
     return final, info
 
 

@@ -91,6 +91,29 @@ def test_bundle_adjustment_information_and_fusion_on_a_real_reconstruction(synth
     assert rec.cameras[cid].params.tolist() == s.reconstruction.cameras[cid].params.tolist()  # input untouched
 
 
+def test_stopping_within_a_tenth_of_sigma_of_the_optimum(synthetic_database):
+    """The fusion's early stop (FusionOptions.stop_within_sigma) leaves K within ~0.1σ of the converged one."""
+    s = synthetic_database
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    cid = s.camera_ids[0]
+    rng = np.random.default_rng(7)
+    for image_id in rec.reg_image_ids():
+        image = rec.image(image_id)
+        for p in image.points2D:
+            p.xy = np.asarray(p.xy) + rng.normal(0.0, 0.5, 2)
+    cam = rec.cameras[cid]
+    params = np.asarray(cam.params, float)
+    params[list(cam.focal_length_idxs())] *= 1.005
+    cam.params = params
+    _, _, full = fz.information_bundle_adjustment(rec, stop_within_sigma=0.0)
+    _, _, early = fz.information_bundle_adjustment(rec, stop_within_sigma=0.1)
+    sd = np.sqrt(np.diag(full[cid].cov))
+    assert np.all(np.abs(early[cid].z - full[cid].z) <= 0.2 * sd), ((early[cid].z - full[cid].z) / sd)
+    np.testing.assert_allclose(np.sqrt(np.diag(early[cid].cov)), sd, rtol=0.02)
+    with pytest.raises(ScrewcalError, match="stop_within_sigma"):
+        fz.FusionOptions(stop_within_sigma=-1.0).check()
+
+
 def test_an_unchanged_K_keeps_the_input_reconstruction_on_request(synthetic_database):
     s = synthetic_database
     rec = pycolmap.Reconstruction(s.reconstruction)
