@@ -302,7 +302,10 @@ def default_num_workers() -> int:
 
 
 def _worker_init() -> None:
-    cv2.setNumThreads(1)  # one process per core: no nested OpenCV threads
+    from threadpoolctl import threadpool_limits
+
+    cv2.setNumThreads(1)  # one process per core: no nested OpenCV or BLAS threads
+    threadpool_limits(limits=1, user_api="blas")
 
 
 def _reestimate_job(job: tuple[np.ndarray, np.ndarray]) -> np.ndarray | None:

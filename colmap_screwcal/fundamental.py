@@ -101,19 +101,29 @@ def fundamental_refined(x1, x2) -> np.ndarray:
         Vt = V0t @ _rodrigues(p[3:6]).T
         return (U * np.array([1.0, p[6], 0.0])) @ Vt
 
-    def fun(p):
-        # Sampson distance in pixels from the normalised F (T2ᵀ Fn T1): the pixel gradients are the
-        # normalised ones times the isotropic scales of T1, T2.
-        Fn = build_n(p)
-        Fx1 = P1 @ Fn.T
-        Ftx2 = P2 @ Fn
-        num = np.einsum("ni,ni->n", P2, Fx1)
-        den = np.sqrt((sx2 * Fx1[:, 0]) ** 2 + (sx2 * Fx1[:, 1]) ** 2
-                      + (sx1 * Ftx2[:, 0]) ** 2 + (sx1 * Ftx2[:, 1]) ** 2)
+    def residuals(Fns):
+        # Sampson distances in pixels from normalised F's (T2ᵀ Fn T1), (k, 3, 3) -> (k, n): the pixel gradients
+        # are the normalised ones times the isotropic scales of T1, T2.
+        Fx1 = np.einsum("nj,kij->kni", P1, Fns)
+        Ftx2 = np.einsum("ni,kij->knj", P2, Fns)
+        num = np.einsum("ni,kni->kn", P2, Fx1)
+        den = np.sqrt((sx2 * Fx1[..., 0]) ** 2 + (sx2 * Fx1[..., 1]) ** 2
+                      + (sx1 * Ftx2[..., 0]) ** 2 + (sx1 * Ftx2[..., 1]) ** 2)
         return num / np.maximum(den, 1e-300)
 
+    def fun(p):
+        return residuals(build_n(p)[None])[0]
+
+    def jac(p):
+        # forward differences with scipy's '2-point' steps, the 7 shifted F's in one vectorised evaluation
+        h = np.sqrt(np.finfo(float).eps) * np.where(p >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(p))
+        shifted = p[None, :] + np.diag(h)
+        dx = np.diag(shifted) - p
+        r = residuals(np.stack([build_n(q) for q in np.vstack([p[None], shifted])]))
+        return ((r[1:] - r[0]) / dx[:, None]).T
+
     p0 = np.concatenate([np.zeros(6), [s0]])
-    res = scipy.optimize.least_squares(fun, p0, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    res = scipy.optimize.least_squares(fun, p0, jac=jac, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12)
     p = res.x if res.cost <= 0.5 * np.sum(fun(p0) ** 2) else p0
     F = T2.T @ build_n(p) @ T1
     return F / np.linalg.norm(F)

@@ -74,6 +74,11 @@ def run(options: PipelineOptions, console: Console | None = None) -> dict:
     Everything is validated before anything is touched. ``dry_run``: calibrate and print, write nothing.
     Without images (or with ``mapping=False``) only the calibration and write-back are done.
 
+    numpy's / OpenCV's BLAS runs one thread meanwhile: the calibration's linear algebra is on small matrices
+    (n × 9, 9 × 9), where OpenBLAS's threads cost more than they give (measured: a 1558 × 9 SVD 0.12 ms on one
+    thread, 41 ms on two with the other core busy; fountain-P11's calibration stage 3.6 s → 1.8 s under load).
+    pycolmap's own threads (OpenMP, Ceres) are not BLAS threads and are left as they are.
+
     Args:
         options: :class:`options.PipelineOptions`.
         console: where the stage lines and warnings go (default: a :class:`console.Console` of
@@ -82,6 +87,13 @@ def run(options: PipelineOptions, console: Console | None = None) -> dict:
     Returns:
         The report dict (also written to ``output/report.json`` unless dry_run). Raises ScrewcalError.
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _run(options, console)
+
+
+def _run(options: PipelineOptions, console: Console | None) -> dict:
     t_start = time.perf_counter()
     opts = options.check()
     quiet_pycolmap()
