@@ -3,7 +3,7 @@
 
 Each scene folder holds images/, gt/K.txt, gt/cameras/*.camera, gt/distortion.txt and gt/README.txt, and is read by
 colmap_screwcal.research.evaluation.read_strecha_ground_truth. Families: orbit, orbit-long, facade (also
-facade-crop, facade-barrel), forward, courtyard (also courtyard-crop), and distorted copies of the real photographs
+facade-crop, facade-barrel), forward (also forward-barrel), courtyard (also courtyard-crop), and distorted copies of the real photographs
 fountain-P11, herzjesu-P8, dtu-scan37 (NAME-barrel, NAME-pincushion, NAME-barrel-strong; skipped when
 ../shared/data is absent). The output root must lie outside the repository (the photographs must not be committed).
 

@@ -44,7 +44,8 @@ def _axes_spread(scene_dir: Path) -> float:
 
 
 def test_reduced_families_are_read_by_the_gt_reader(reduced):
-    expected = {"orbit", "orbit-long", "facade", "facade-crop", "facade-barrel", "forward", "courtyard", "courtyard-crop"}
+    expected = {"orbit", "orbit-long", "facade", "facade-crop", "facade-barrel", "forward", "forward-barrel",
+                "courtyard", "courtyard-crop"}
     assert expected <= set(reduced)
     for name, d in reduced.items():
         scene = Path(d["dir"])

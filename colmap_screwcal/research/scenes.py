@@ -780,7 +780,7 @@ def forward(out_root: str | os.PathLike = DEFAULT_OUT, *, name: str = "forward",
             pp_offset: Tuple[float, float] = (-6.0, 3.0), step_m: float = 0.8, street_width: float = 12.0,
             turn_deg: float = 12.0, turn_frames: Tuple[int, int] | None = None, jitter_deg: float = 0.3,
             camera_height: float = 1.65, seed: int = 0, supersample: int = 3,
-            texture_px_per_m: float = 100.0, barrel_k1: float | None = None, only_barrel: bool = False,
+            texture_px_per_m: float = 100.0, barrel_k1: float | None = -0.08, only_barrel: bool = False,
             verbose: bool = False) -> List[dict]:
     """Forward motion along a street (two textured facades, textured road, end wall), one gentle turn.
 
@@ -1031,7 +1031,7 @@ FAMILIES: Dict[str, Callable[..., List[dict]]] = {
     "orbit": orbit,
     "orbit-long": _orbit_long,
     "facade": facade,  # also facade-crop, facade-barrel
-    "forward": forward,
+    "forward": forward,  # also forward-barrel
     "courtyard": courtyard,  # also courtyard-crop
     "fountain-P11": lambda out_root=DEFAULT_OUT, **kw: distorted_photos(out_root, source="fountain-P11", **kw),
     "herzjesu-P8": lambda out_root=DEFAULT_OUT, **kw: distorted_photos(out_root, source="herzjesu-P8", **kw),
@@ -1039,8 +1039,8 @@ FAMILIES: Dict[str, Callable[..., List[dict]]] = {
 }
 """Family name -> generator; the photo families write NAME-barrel, NAME-pincushion, NAME-barrel-strong."""
 
-ALL_SCENES = ["orbit", "orbit-long", "facade", "facade-crop", "facade-barrel", "forward", "courtyard",
-              "courtyard-crop"] + [f"{s}-{v}" for s in _PHOTO_SOURCES for v in DISTORTION_VARIANTS]
+ALL_SCENES = ["orbit", "orbit-long", "facade", "facade-crop", "facade-barrel", "forward", "forward-barrel",
+              "courtyard", "courtyard-crop"] + [f"{s}-{v}" for s in _PHOTO_SOURCES for v in DISTORTION_VARIANTS]
 
 
 def make_scene(family: str, out_dir: str | os.PathLike = DEFAULT_OUT, reduced: bool = False, **kwargs) -> List[dict]:
