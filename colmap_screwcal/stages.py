@@ -480,7 +480,9 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     # (pycolmap's refinement switch is global). In forward motion a principal-point shift is nearly a rotation
     # of every camera, so bundle adjustment can drift it while stating a small σ (measured on kitti-seq1:
     # 50-65 px off with σ ~5 px, while the F's say 13 px with σ 3 px); on the synthetic street the two agree
-    # within 2 px and the freed one is kept (0.8 px from the truth, against COLMAP's 6.7 px).
+    # within 3 px and the freed one is kept (0.5-0.6 px from the truth, against COLMAP's 6.7 px), in two seeds of
+    # three (χ² 8.5 against 9.2; 9.4 in the third). The F's stated principal-point σ is optimistic in forward
+    # motion (errors of 2.4σ on the street, 6σ on forward-barrel, 4.5σ on kitti-seq1): the test is conservative.
     checks = {cid: (cc.K[:2, 2], np.asarray(cc.covariance, float)[3:5, 3:5])
               for cid, cc in calibrations.items() if cc.forward_motion}
     final, info = intrinsics_fusion.fuse_reconstruction(rec, screwcal, options=opts.calibration.fusion,
