@@ -64,6 +64,12 @@ class CameraCalibrationOptions:
         synthetic facade); the F's then do not determine the focal length (Bougnoux; Sturm's critical
         motions).
     fusion: :class:`intrinsics_fusion.FusionOptions` (the centre prior's σ and the χ² level).
+    jackknife_groups: in forward motion, the principal point's covariance is also estimated by a delete-a-group
+        jackknife over this many contiguous blocks of images (8; below 2: not at all), and the larger of it and
+        the stated one (by trace) is what the pipeline tests bundle adjustment's principal point against. A
+        sequence's pairs share images, so their residuals are correlated, which the Jacobian's covariance
+        ignores. Measured (stated → jackknife σ of cy, error of cy): the synthetic street 1.06 → 1.04 px, 2.6 px;
+        forward-barrel 1.0 → 3.1 px, 6.3 px; kitti-seq1 3.0 → 10.0 px, 13.3 px.
     seed: seed of the calibration's random draws (0).
     """
 
@@ -78,6 +84,7 @@ class CameraCalibrationOptions:
     planar_fraction: float = 0.5
     axes_meet_fraction: float = 0.005
     fusion: fusion.FusionOptions = field(default_factory=fusion.FusionOptions)
+    jackknife_groups: int = 8
     seed: int = 0
 
     def check(self) -> "CameraCalibrationOptions":
@@ -90,6 +97,9 @@ class CameraCalibrationOptions:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ScrewcalError(f"CameraCalibrationOptions.{name} must be a positive number, got {v}")
+        v = self.jackknife_groups
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise ScrewcalError(f"CameraCalibrationOptions.jackknife_groups must be an integer >= 0, got {v!r}")
         self.fusion.check()
         return self
 
@@ -130,7 +140,17 @@ class CameraCalibration:
     time_s: float = 0.0
     distortion: object | None = None  # distortion.DivisionModel found and undone before calibrating, if any
     distortion_absent: bool = False  # the distortion test ran on this camera and found none (|λ| ≤ 3σ)
-    forward_motion: bool = False  # near-pure translation named (the pipeline's mapper "auto" maps it globally)
+    forward_motion: bool = False  # near-pure translation named (the pipeline's mapper "auto" may map it globally)
+    principal_point_cov_jackknife: np.ndarray | None = None  # (2, 2), forward motion only (jackknife_groups)
+
+    def principal_point_test_covariance(self) -> np.ndarray:
+        """(2, 2) covariance of (cx, cy) to test another estimate against: the stated one, or the jackknife's
+        where that is larger (by trace)."""
+        stated = np.asarray(self.covariance, float)[3:5, 3:5]
+        jack = self.principal_point_cov_jackknife
+        if jack is not None and np.all(np.isfinite(jack)) and np.trace(jack) > np.trace(stated):
+            return np.asarray(jack, float)
+        return stated
 
     def line(self) -> str:
         K = self.K
@@ -151,6 +171,8 @@ class CameraCalibration:
             "confidence": self.confidence,
             "trusted": self.trusted, "trust_reasons": list(self.trust_reasons),
             "forward_motion": self.forward_motion,
+            "principal_point_std_jackknife_px": (None if self.principal_point_cov_jackknife is None else
+                                                 np.sqrt(np.diag(self.principal_point_cov_jackknife)).tolist()),
             "degeneracies": list(self.degeneracies),
             "focal_rel_std": self.focal_rel_std, "principal_point_std_px": self.principal_point_std,
             "principal_point_source": self.principal_point_source,
@@ -349,6 +371,8 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
         moved = float(np.hypot(*(K[:2, 2] - cal.K[:2, 2])))
         msgs.append(f"principal point drawn {moved:.2g} px towards the image centre: the data do not contradict "
                     "COLMAP's centred principal point (a weak prior)")
+    pp_jack = (_principal_point_jackknife(Fs, size, ids, wts, base + (extra if constraints else []), opt, cal.K)
+               if forward and opt.jackknife_groups >= 2 else None)
     return CameraCalibration(
         camera_id=cid, image_size=tuple(size), K=np.asarray(K, float), K_std=K_std, covariance=cov,
         confidence=float(cal.confidence), trusted=not reasons, trust_reasons=reasons, degeneracies=degeneracies,
@@ -356,4 +380,27 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
         model_constraints=constraints, K_full=np.asarray(full.K, float), K_full_std=np.asarray(full.K_std, float),
         focal_prior=prior_info, num_pairs=len(pairs), pairs_used=len(cal.pairs_used),
         pairs_rejected=len(cal.pairs_rejected), calibration=cal, fundamentals=Fs, image_pairs=ids, camera=camera,
-        warnings=msgs, time_s=time.perf_counter() - t0, forward_motion=forward)
+        warnings=msgs, time_s=time.perf_counter() - t0, forward_motion=forward,
+        principal_point_cov_jackknife=pp_jack)
+
+
+def _principal_point_jackknife(Fs, size, ids, wts, priors, opt: CameraCalibrationOptions, K) -> np.ndarray | None:
+    """Delete-a-group jackknife covariance (2, 2) of the principal point: G contiguous blocks of the camera's
+    images, each left out with every pair it is in, the calibration refined from K without it; None when fewer
+    than G images or a block leaves fewer than ``opt.min_pairs`` pairs."""
+    G = int(opt.jackknife_groups)
+    ids = np.asarray(ids)
+    images = np.unique(ids)
+    if len(images) < G:
+        return None
+    est = []
+    for block in np.array_split(images, G):
+        keep = ~np.isin(ids, block).any(axis=1)
+        if keep.sum() < opt.min_pairs:
+            return None
+        r = _run(Fs[keep], size, [tuple(p) for p in ids[keep]], None if wts is None else wts[keep], priors,
+                 opt.seed, start_K=K)
+        est.append(np.asarray(r.K, float)[:2, 2])
+    est = np.array(est)
+    d = est - est.mean(axis=0)
+    return (G - 1) / G * (d.T @ d)

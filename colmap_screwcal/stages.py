@@ -483,7 +483,7 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     # within 3 px and the freed one is kept (0.5-0.6 px from the truth, against COLMAP's 6.7 px), in two seeds of
     # three (χ² 8.5 against 9.2; 9.4 in the third). The F's stated principal-point σ is optimistic in forward
     # motion (errors of 2.4σ on the street, 6σ on forward-barrel, 4.5σ on kitti-seq1): the test is conservative.
-    checks = {cid: (cc.K[:2, 2], np.asarray(cc.covariance, float)[3:5, 3:5])
+    checks = {cid: (cc.K[:2, 2], cc.principal_point_test_covariance())
               for cid, cc in calibrations.items() if cc.forward_motion}
     final, info = intrinsics_fusion.fuse_reconstruction(rec, screwcal, options=opts.calibration.fusion,
                                                         num_threads=opts.num_threads,
