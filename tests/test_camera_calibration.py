@@ -75,6 +75,37 @@ def test_pure_translation_is_named_and_not_trusted():
     assert cc.forward_motion and cc.summary()["forward_motion"] is True
 
 
+def test_forward_motion_principal_point_jackknife():
+    """Forward motion with small turns: the principal point's test covariance is the stated one or the
+    delete-a-group jackknife's, whichever is larger; exact F's give a jackknife of ~0 (every block agrees)."""
+    import dataclasses
+
+    rng = np.random.default_rng(4)
+    n = 10
+    yaw = np.radians(np.linspace(0.0, 0.8, n) + rng.uniform(-0.3, 0.3, n))
+    R = np.array([[[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]] for a in yaw])
+    C = np.c_[rng.uniform(-0.05, 0.05, n), rng.uniform(-0.05, 0.05, n), np.arange(n) * 1.0]
+    t = -np.einsum("nij,nj->ni", R, C)
+    camera = dataclasses.replace(_camera(), image_ids=list(range(1, n + 1)))
+    with np.errstate(all="ignore"):
+        cc = calibrate_camera(_pairs(R, t), camera, options=CameraCalibrationOptions(jackknife_groups=5))
+    assert cc.forward_motion
+    J = cc.principal_point_cov_jackknife
+    assert J is not None and J.shape == (2, 2) and np.all(np.linalg.eigvalsh(J) >= -1e-9)
+    assert np.sqrt(np.trace(J)) < 1e-6  # exact F's: every block gives the same principal point
+    stated = np.asarray(cc.covariance)[3:5, 3:5]
+    assert np.array_equal(cc.principal_point_test_covariance(), J if np.trace(J) > np.trace(stated) else stated)
+    assert cc.summary()["principal_point_std_jackknife_px"] is not None
+    wider = dataclasses.replace(cc, principal_point_cov_jackknife=np.trace(stated) * 10 * np.eye(2) + 1.0)
+    assert np.array_equal(wider.principal_point_test_covariance(), wider.principal_point_cov_jackknife)
+    # more groups than images, or disabled: no jackknife
+    with np.errstate(all="ignore"):
+        none = calibrate_camera(_pairs(R, t), camera, options=CameraCalibrationOptions(jackknife_groups=0))
+    assert none.principal_point_cov_jackknife is None
+    with pytest.raises(ScrewcalError, match="jackknife_groups"):
+        CameraCalibrationOptions(jackknife_groups=-1).check()
+
+
 def test_focal_prior_constrains_what_the_orbit_leaves_open():
     R, t = zip(*[_look_at(np.array([4 * np.cos(a), 4 * np.sin(a), 0.0]), np.zeros(3))
                  for a in np.linspace(0, 2 * np.pi, 9)[:-1]])
