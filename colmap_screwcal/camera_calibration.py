@@ -66,7 +66,8 @@ class CameraCalibrationOptions:
     fusion: :class:`intrinsics_fusion.FusionOptions` (the centre prior's σ and the χ² level).
     jackknife_groups: in forward motion, the principal point's covariance is also estimated by a delete-a-group
         jackknife over this many contiguous blocks of images (8; below 2: not at all), and the larger of it and
-        the stated one (by trace) is what the pipeline tests bundle adjustment's principal point against. A
+        the stated one (the stated one inflated in each direction where the jackknife's is larger) is what the
+        pipeline tests bundle adjustment's principal point against. A
         sequence's pairs share images, so their residuals are correlated, which the Jacobian's covariance
         ignores. Measured (stated → jackknife σ of cy, error of cy): the synthetic street 1.06 → 1.04 px, 2.6 px;
         forward-barrel 1.0 → 3.1 px, 6.3 px; kitti-seq1 3.0 → 10.0 px, 13.3 px.
@@ -144,13 +145,20 @@ class CameraCalibration:
     principal_point_cov_jackknife: np.ndarray | None = None  # (2, 2), forward motion only (jackknife_groups)
 
     def principal_point_test_covariance(self) -> np.ndarray:
-        """(2, 2) covariance of (cx, cy) to test another estimate against: the stated one, or the jackknife's
-        where that is larger (by trace)."""
-        stated = np.asarray(self.covariance, float)[3:5, 3:5]
-        jack = self.principal_point_cov_jackknife
-        if jack is not None and np.all(np.isfinite(jack)) and np.trace(jack) > np.trace(stated):
-            return np.asarray(jack, float)
-        return stated
+        """(2, 2) covariance of (cx, cy) to test another estimate against: the stated one S, inflated where the
+        jackknife's J is larger: the smallest M with M ⪰ S and M ⪰ J of the form S^½ U max(Λ, 1) Uᵀ S^½, where
+        U Λ Uᵀ = S^-½ J S^-½ (so no direction is tested more strictly than either covariance says)."""
+        S = np.asarray(self.covariance, float)[3:5, 3:5]
+        J = self.principal_point_cov_jackknife
+        if J is None or not np.all(np.isfinite(J)) or not np.all(np.isfinite(S)):
+            return S
+        w, V = np.linalg.eigh(S)
+        if np.min(w) <= 0:
+            return S + np.asarray(J, float)
+        root, inv_root = (V * np.sqrt(w)) @ V.T, (V / np.sqrt(w)) @ V.T
+        lam, U = np.linalg.eigh(inv_root @ np.asarray(J, float) @ inv_root)
+        M = root @ (U * np.maximum(lam, 1.0)) @ U.T @ root
+        return 0.5 * (M + M.T)
 
     def line(self) -> str:
         K = self.K

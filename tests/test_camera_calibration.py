@@ -94,10 +94,18 @@ def test_forward_motion_principal_point_jackknife():
     assert J is not None and J.shape == (2, 2) and np.all(np.linalg.eigvalsh(J) >= -1e-9)
     assert np.sqrt(np.trace(J)) < 1e-6  # exact F's: every block gives the same principal point
     stated = np.asarray(cc.covariance)[3:5, 3:5]
-    assert np.array_equal(cc.principal_point_test_covariance(), J if np.trace(J) > np.trace(stated) else stated)
+    np.testing.assert_allclose(cc.principal_point_test_covariance(), stated, rtol=1e-9, atol=1e-18)  # J ⪯ S
     assert cc.summary()["principal_point_std_jackknife_px"] is not None
-    wider = dataclasses.replace(cc, principal_point_cov_jackknife=np.trace(stated) * 10 * np.eye(2) + 1.0)
-    assert np.array_equal(wider.principal_point_test_covariance(), wider.principal_point_cov_jackknife)
+    # a jackknife larger in one direction only: that direction inflated to it, the other kept, M ⪰ S and M ⪰ J
+    S = np.array([[4.0, 1.0], [1.0, 2.0]])
+    J = np.array([[1.0, 0.0], [0.0, 9.0]])
+    known = dataclasses.replace(cc, covariance=np.pad(S, ((3, 0), (3, 0))), principal_point_cov_jackknife=J)
+    M = known.principal_point_test_covariance()
+    assert np.all(np.linalg.eigvalsh(M - S) >= -1e-9) and np.all(np.linalg.eigvalsh(M - J) >= -1e-9)
+    assert M[1, 1] >= 9.0 - 1e-9 and abs(M[0, 0] - 4.0) < 2.0
+    # scaled copies: the larger one exactly
+    big = dataclasses.replace(cc, covariance=np.pad(S, ((3, 0), (3, 0))), principal_point_cov_jackknife=3 * S)
+    np.testing.assert_allclose(big.principal_point_test_covariance(), 3 * S)
     # more groups than images, or disabled: no jackknife
     with np.errstate(all="ignore"):
         none = calibrate_camera(_pairs(R, t), camera, options=CameraCalibrationOptions(jackknife_groups=0))
