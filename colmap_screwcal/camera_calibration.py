@@ -70,7 +70,8 @@ class CameraCalibrationOptions:
         pipeline tests bundle adjustment's principal point against. A
         sequence's pairs share images, so their residuals are correlated, which the Jacobian's covariance
         ignores. Measured (stated → jackknife σ of cy, error of cy): the synthetic street 1.06 → 1.04 px, 2.6 px;
-        forward-barrel 1.0 → 3.1 px, 6.3 px; kitti-seq1 3.0 → 10.0 px, 13.3 px.
+        forward-barrel 1.0 → 3.1 px, 6.3 px; kitti-seq1 3.0 → 10.0 px, 13.3 px. Cost: about 4 s of calibration on
+        those 400-pair cameras (the calibration stage 11 → 15 s; their pipelines take 70–160 s).
     seed: seed of the calibration's random draws (0).
     """
 
