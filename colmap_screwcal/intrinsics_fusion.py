@@ -386,7 +386,6 @@ def consistency_test(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.
     return {"chi2": stat, "threshold": thr, "dof": int(d.size), "consistent": bool(stat <= thr)}
 
 
-
 def principal_point_test(reference: GaussianObservation, pp: np.ndarray, pp_cov: np.ndarray, alpha: float) -> dict:
     """χ² test (2 dof) that bundle adjustment's principal point agrees with another, independent estimate.
 

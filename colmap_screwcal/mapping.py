@@ -170,12 +170,18 @@ def run_mapping(
     if not models:
         raise ScrewcalError(f"no image registered when mapping {database_path.name} ({mapper} mapper)")
     best = max(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()))
-    sparse = output_dir / "sparse" / "0"
+    write_sparse(best, output_dir)
+    return best
+
+
+def write_sparse(reconstruction: "pycolmap.Reconstruction", output_dir: str | os.PathLike) -> Path:
+    """Write a reconstruction as ``output_dir/sparse/0`` (COLMAP's binary model), replacing what was there."""
+    sparse = Path(output_dir) / "sparse" / "0"
     if sparse.exists():
         shutil.rmtree(sparse)
     sparse.mkdir(parents=True)
-    best.write(sparse)
-    return best
+    reconstruction.write(sparse)
+    return sparse
 
 
 def _colors_ok(path: Path) -> bool:

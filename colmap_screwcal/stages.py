@@ -37,7 +37,8 @@ from .errors import ScrewcalError
 from .options import PipelineOptions
 
 __all__ = ["Paths", "resolve_paths", "build_database", "calibrate_database", "camera_parameters", "decide",
-           "write_back", "resolve_mapper", "fallback_mapper", "database_image_count", "map_database", "fuse_intrinsics", "export_ply"]
+           "write_back", "resolve_mapper", "fallback_mapper", "database_image_count", "map_database",
+           "fuse_intrinsics", "export_ply"]
 
 log = logging.getLogger(__name__)
 
@@ -380,10 +381,7 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
             return rec, mapper
         if rec is not None and alt.num_reg_images() <= rec.num_reg_images():
             return rec, mapper
-        sparse = paths.output / "sparse" / "0"
-        shutil.rmtree(sparse, ignore_errors=True)
-        sparse.mkdir(parents=True)
-        alt.write(sparse)
+        mapping.write_sparse(alt, paths.output)
         return alt, fallback
     except sqlite3.Error as exc:
         raise ScrewcalError(f"cannot copy {paths.database} for mapping: {exc}") from None
@@ -501,7 +499,5 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
 
 def export_ply(rec: "pycolmap.Reconstruction", output: Path) -> Path:
     """The sparse model to ``output/sparse/0`` and its coloured points to ``output/points.ply``."""
-    sparse = output / "sparse" / "0"
-    sparse.mkdir(parents=True, exist_ok=True)
-    rec.write(sparse)
+    mapping.write_sparse(rec, output)
     return mapping.export_ply(rec, output / "points.ply")
