@@ -44,7 +44,7 @@ def _axes_spread(scene_dir: Path) -> float:
 
 
 def test_reduced_families_are_read_by_the_gt_reader(reduced):
-    expected = {"orbit", "orbit-long", "facade", "facade-crop", "facade-barrel", "forward", "forward-barrel",
+    expected = {"orbit", "orbit-barrel", "orbit-long", "facade", "facade-crop", "facade-barrel", "forward", "forward-barrel",
                 "courtyard", "courtyard-crop"}
     assert expected <= set(reduced)
     for name, d in reduced.items():
@@ -87,6 +87,7 @@ def test_crop_keeps_K_and_is_the_top_left_corner(reduced):
 
 def test_optical_axes_orbit_common_point_others_not(reduced):
     assert _axes_spread(Path(reduced["orbit"]["dir"])) < 1e-9
+    assert _axes_spread(Path(reduced["orbit-barrel"]["dir"])) < 1e-9
     assert _axes_spread(Path(reduced["orbit-long"]["dir"])) < 1e-9
     assert _axes_spread(Path(reduced["facade"]["dir"])) > 0.1
     assert _axes_spread(Path(reduced["forward"]["dir"])) > 0.01
