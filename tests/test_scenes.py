@@ -44,7 +44,7 @@ def _axes_spread(scene_dir: Path) -> float:
 
 
 def test_reduced_families_are_read_by_the_gt_reader(reduced):
-    expected = {"orbit", "orbit-barrel", "orbit-long", "facade", "facade-crop", "facade-barrel", "forward", "forward-barrel",
+    expected = {"orbit", "orbit-barrel", "orbit-long", "facade", "facade-crop", "facade-barrel", "facade-barrel-crop", "forward", "forward-barrel",
                 "courtyard", "courtyard-crop"}
     assert expected <= set(reduced)
     for name, d in reduced.items():
@@ -60,7 +60,7 @@ def test_reduced_families_are_read_by_the_gt_reader(reduced):
             dist_line = (scene / "gt" / "cameras" / f"{n}.camera").read_text().splitlines()[3].split()
             assert len(dist_line) == 3 and float(dist_line[2]) == 0.0
         dist = (scene / "gt" / "distortion.txt").read_text().split()
-        if name.endswith("-barrel"):
+        if name.endswith(("-barrel", "-barrel-crop")):
             assert dist == ["RADIAL", "-0.08", "0"] and float(dist_line[0]) == -0.08
         else:
             assert dist == ["NONE"] and float(dist_line[0]) == 0.0
@@ -72,13 +72,14 @@ def test_reduced_families_are_read_by_the_gt_reader(reduced):
     assert reduced["forward"]["background_fraction_max"] < 0.1  # some sky at the end of the street
 
 
-def test_crop_keeps_K_and_is_the_top_left_corner(reduced):
-    full, crop = Path(reduced["facade"]["dir"]), Path(reduced["facade-crop"]["dir"])
+@pytest.mark.parametrize("full_name, crop_name", [("facade", "facade-crop"), ("facade-barrel", "facade-barrel-crop")])
+def test_crop_keeps_K_and_is_the_top_left_corner(reduced, full_name, crop_name):
+    full, crop = Path(reduced[full_name]["dir"]), Path(reduced[crop_name]["dir"])
     K, _ = read_strecha_ground_truth(full)
     Kc, gtc = read_strecha_ground_truth(crop)
     np.testing.assert_array_equal(K, Kc)
     w, h = next(iter(gtc.values()))[2]
-    W, H = reduced["facade"]["size"]
+    W, H = reduced[full_name]["size"]
     assert (w, h) == (round(2 * W / 3), round(3 * H / 4))
     a = cv2.imread(str(full / "images" / "0000.jpg")).astype(float)[:h, :w]
     b = cv2.imread(str(crop / "images" / "0000.jpg")).astype(float)

@@ -15,9 +15,9 @@ Families (one function each, parameters as keyword arguments):
 - :func:`orbit` (``orbit``, ``orbit-barrel``, ``orbit-long``): boxes on a ground plane, cameras on a horizontal
   ring all looking at one point (every optical axis through that point: object photogrammetry's degenerate
   layout); a copy with barrel distortion; a long-focal ring.
-- :func:`facade` (``facade``, ``facade-crop``, ``facade-barrel``): one large wall with shallow relief seen from
-  a line of cameras (plane-dominated scene); its top-left crop (principal point far off-centre); a copy with
-  barrel distortion.
+- :func:`facade` (``facade``, ``facade-crop``, ``facade-barrel``, ``facade-barrel-crop``): one large wall with
+  shallow relief seen from a line of cameras (plane-dominated scene); its top-left crop (principal point far
+  off-centre); a copy with barrel distortion; the top-left crop of that copy (distortion centre off-centre).
 - :func:`forward` (``forward``): forward motion along a street (KITTI-like wide images, one gentle turn).
 - :func:`courtyard` (``courtyard``, ``courtyard-crop``): four walls seen from inside with general motion.
 - :func:`distorted_photos` (``NAME-barrel``, ``NAME-pincushion``, ``NAME-barrel-strong``): real photographs
@@ -692,7 +692,8 @@ def facade(out_root: str | os.PathLike = DEFAULT_OUT, *, name: str = "facade", n
     Cameras on the line y = -d, x in ``x_range``, at distances in ``distance_range`` (varying), height ~6 m,
     each turned by up to ``yaw_max_deg`` / ``pitch_max_deg`` / ``roll_max_deg``. Relief depth
     ``relief_depth`` m (~2-3 % of the viewing distance). Also writes ``NAME-crop`` (top-left 2/3 w x 3/4 h,
-    same K) and ``NAME-barrel`` (RADIAL k1 = ``barrel_k1``) when asked.
+    same K) and ``NAME-barrel`` (RADIAL k1 = ``barrel_k1``) when asked, and with both ``NAME-barrel-crop``
+    (the top-left crop of the distorted images: the distortion centre far off the image centre).
     """
     w, h = image_size
     f = focal_factor * w
@@ -782,6 +783,15 @@ def facade(out_root: str | os.PathLike = DEFAULT_OUT, *, name: str = "facade", n
             f"was rendered undistorted on a canvas with a margin, then resampled (bicubic remap, radial Newton "
             f"inversion) so no border is black. Failure family 'lens distortion' (pinhole self-calibration biased "
             f"by radial distortion). " + common), dist=(float(barrel_k1), 0.0)))
+        if crop:
+            variants.append(SceneVariant(f"{name}-barrel-crop", (
+                f"Top-left crop ({cw}x{ch}, starting at pixel 0,0) of every image of '{name}-barrel' (the synthetic "
+                f"facade scene '{name}', {scene}, with barrel distortion, COLMAP RADIAL k1 = {barrel_k1:g}, k2 = 0 on "
+                f"focal-normalised coordinates about the principal point). K is unchanged in pixels, so the principal "
+                f"point, the centre of the distortion, is {K[0, 2] - cw / 2:+.0f}, {K[1, 2] - ch / 2:+.0f} px off the "
+                f"crop centre: failure families 'lens distortion' and 'principal point far off-centre' together "
+                f"(a distortion model centred at the image centre is the wrong model). " + common),
+                crop=(cw, ch), dist=(float(barrel_k1), 0.0)))
     return write_scene(out_root, rects, cams, variants, supersample, verbose=verbose)
 
 
@@ -1041,7 +1051,7 @@ def _orbit_long(out_root=DEFAULT_OUT, **kw):
 FAMILIES: Dict[str, Callable[..., List[dict]]] = {
     "orbit": orbit,  # also orbit-barrel
     "orbit-long": _orbit_long,
-    "facade": facade,  # also facade-crop, facade-barrel
+    "facade": facade,  # also facade-crop, facade-barrel, facade-barrel-crop
     "forward": forward,  # also forward-barrel
     "courtyard": courtyard,  # also courtyard-crop
     "fountain-P11": lambda out_root=DEFAULT_OUT, **kw: distorted_photos(out_root, source="fountain-P11", **kw),
@@ -1050,8 +1060,8 @@ FAMILIES: Dict[str, Callable[..., List[dict]]] = {
 }
 """Family name -> generator; the photo families write NAME-barrel, NAME-pincushion, NAME-barrel-strong."""
 
-ALL_SCENES = ["orbit", "orbit-barrel", "orbit-long", "facade", "facade-crop", "facade-barrel", "forward", "forward-barrel",
-              "courtyard", "courtyard-crop"] + [f"{s}-{v}" for s in _PHOTO_SOURCES for v in DISTORTION_VARIANTS]
+ALL_SCENES = ["orbit", "orbit-barrel", "orbit-long", "facade", "facade-crop", "facade-barrel", "facade-barrel-crop",
+              "forward", "forward-barrel", "courtyard", "courtyard-crop"] + [f"{s}-{v}" for s in _PHOTO_SOURCES for v in DISTORTION_VARIANTS]
 
 
 def make_scene(family: str, out_dir: str | os.PathLike = DEFAULT_OUT, reduced: bool = False, **kwargs) -> List[dict]:
