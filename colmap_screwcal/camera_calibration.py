@@ -141,7 +141,8 @@ class CameraCalibration:
     warnings: list[str] = field(default_factory=list)
     time_s: float = 0.0
     distortion: object | None = None  # distortion.DivisionModel found and undone before calibrating, if any
-    distortion_absent: bool = False  # the distortion test ran on this camera and found none (|λ| ≤ 3σ)
+    distortion_absent: bool = False  # the distortion test ran on this camera and rules out a distortion worth
+    # modelling (DivisionModel.ruled_out: an equivalence test, not merely |λ| ≤ 3σ)
     forward_motion: bool = False  # near-pure translation named (the pipeline's mapper "auto" may map it globally)
     principal_point_cov_jackknife: np.ndarray | None = None  # (2, 2), forward motion only (jackknife_groups)
 

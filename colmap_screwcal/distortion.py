@@ -91,6 +91,8 @@ class DistortionOptions:
     min_corner_shift_fraction: ... and when it moves the image corner by at least this fraction of its distance
         to the centre (0.005: an effect-size floor; the demo's undistorted renders gave a 3σ λ moving the corner
         by 0.27 %, whose correction cost 0.6 % in focal; the distortions worth modelling move it by 1–4 %).
+        The same floor is the margin of the test of absence (DivisionModel.ruled_out): distortion is ruled
+        out only where every λ within detection_sigmas·σ_λ of the estimate moves the corner by less.
     reestimate_threshold_px: MAGSAC threshold of the F re-estimation on undistorted keypoints (1.5, the value
         colmap_io.read_database uses).
     seed: seed of the point subsets (0).
@@ -137,6 +139,10 @@ class DivisionModel:
 
     lam: the λ to apply (0.0 when distortion was judged absent); lam_estimate / lam_std: the estimate and its
     standard error (curvature and jackknife, the larger); present: |lam_estimate| > detection_sigmas·lam_std.
+    ruled_out: an equivalence test, not the lack of a detection: every λ within detection_sigmas·lam_std of
+    the estimate moves the image corner by less than ``min_corner_shift_fraction`` (so a distortion worth
+    modelling would have been seen). Neither present nor ruled out: the F's cannot tell (e.g. an orbit with a
+    mild lens, forward motion), and the camera keeps a distortion term for bundle adjustment to decide.
     centre: c in pixels (the image centre); scale: max(w, h) in pixels.  num_pairs / num_points: what entered
     the estimate; sigma_px: RMS Sampson distance at λ̂; cost_at_zero / cost_at_estimate: the robust cost
     C(0) and C(λ̂).  reason: why the model is what it is (one line).  corner_shift_px: the displacement
@@ -159,6 +165,7 @@ class DivisionModel:
     num_failed: int = 0
     lam_std_curvature: float = float("nan")
     lam_std_jackknife: float = float("nan")
+    ruled_out: bool = False
 
     @property
     def centre(self) -> np.ndarray:
@@ -192,7 +199,8 @@ class DivisionModel:
                 "scale": self.scale, "num_pairs": self.num_pairs, "num_points": self.num_points,
                 "sigma_px": self.sigma_px, "cost_at_zero": self.cost_at_zero,
                 "cost_at_estimate": self.cost_at_estimate, "corner_shift_px": self.corner_shift_px,
-                "reason": self.reason, "num_failed": self.num_failed, "time_s": self.time_s}
+                "ruled_out": self.ruled_out, "reason": self.reason, "num_failed": self.num_failed,
+                "time_s": self.time_s}
 
 
 def _size(image_size) -> tuple[int, int]:
@@ -514,7 +522,14 @@ def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarr
     present = bool(np.isfinite(lam_std) and abs(lam_hat) > opt.detection_sigmas * lam_std)
     edge = abs(abs(lam_hat) - b) < 2 * hstep
     r2 = (0.5 * np.hypot(*size) / max(size)) ** 2  # the corner, in the units of r
-    corner_fraction = abs(lam_hat * r2 / (1 + lam_hat * r2))
+
+    def corner_fraction_of(lam: float) -> float:
+        return abs(lam * r2 / (1 + lam * r2)) if 1 + lam * r2 > 0 else float("inf")
+
+    corner_fraction = corner_fraction_of(lam_hat)
+    half = opt.detection_sigmas * lam_std
+    ruled_out = bool(np.isfinite(half) and max(corner_fraction_of(lam_hat - half), corner_fraction_of(lam_hat + half))
+                     < opt.min_corner_shift_fraction)
     if present and edge:
         present = False
         reason = f"λ at the search bound ±{b:g}: not a moderate radial distortion, λ = 0 kept"
@@ -526,11 +541,16 @@ def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarr
         reason = f"|λ| = {abs(lam_hat):.3g} > {opt.detection_sigmas:g} σ_λ ({lam_std:.2g})"
     else:
         reason = f"|λ| = {abs(lam_hat):.3g} ≤ {opt.detection_sigmas:g} σ_λ ({lam_std:.2g}): λ = 0 kept"
+    if not present:
+        reason += ("; ruled out (within ±{0:g} σ_λ the corner moves < {1:g} %)" if ruled_out else
+                   "; not ruled out (within ±{0:g} σ_λ the corner may move ≥ {1:g} %)").format(
+                       opt.detection_sigmas, 100 * opt.min_corner_shift_fraction)
     model = DivisionModel(
         lam=lam_hat if present else 0.0, image_size=size, lam_estimate=lam_hat, lam_std=lam_std,
         present=present, num_pairs=K, num_points=n_pts, sigma_px=float(np.sqrt(ssq / max(1, n_pts))),
         cost_at_zero=total(0.0), cost_at_estimate=total(lam_hat), reason=reason,
-        time_s=time.perf_counter() - t0, lam_std_curvature=std_curv, lam_std_jackknife=std_jack)
+        time_s=time.perf_counter() - t0, lam_std_curvature=std_curv, lam_std_jackknife=std_jack,
+        ruled_out=ruled_out and not present)
     log.info("%s", model.line())
     return model
 

@@ -141,7 +141,7 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> dict[int,
                                     f"lens distortion, calibration needs at least {need}")
         cc = calibrate_camera(cam_pairs, cameras[cid], skipped=read.skipped,
                               focal_prior=stored_focal_prior(path, cid), options=opts.calibration)
-        cc.distortion_absent = model is not None and not model.present
+        cc.distortion_absent = model is not None and model.ruled_out
         if model is not None and model.present:
             cc.distortion = model
             cc.warnings.append(f"lens distortion found and undone before the calibration: {model.line()}")
@@ -181,7 +181,7 @@ def camera_parameters(cc: CameraCalibration, requested: str = "auto") -> tuple[s
     "auto" keeps the stored model — its distortion terms too (the keypoints were undistorted with them
     before the F's were estimated, so the calibrated K belongs with them) — and moves a single-focal model to
     its family's two-focal one (:data:`_TWO_FOCAL`, e.g. SIMPLE_RADIAL → OPENCV) where fx ≠ fy was resolved;
-    a camera that stores no distortion and in which the distortion test found none gets SIMPLE_PINHOLE /
+    a camera that stores no distortion and in which the distortion test rules it out gets SIMPLE_PINHOLE /
     PINHOLE; distortion the test found is written as RADIAL (OPENCV where fx ≠ fy).
     A model name writes that model with the stored radial terms carried over where it has room for them.
     """
@@ -195,8 +195,10 @@ def camera_parameters(cc: CameraCalibration, requested: str = "auto") -> tuple[s
     model = requested
     square = "unit_aspect" in cc.model_constraints
     if requested == "auto" and cc.distortion_absent and not any(extra):
-        # the distortion test found none and the camera stores none: no distortion terms, as no skew or aspect
-        # terms where the data do not ask for them (measured: k free costs accuracy on undistorted images)
+        # the distortion test rules distortion out and the camera stores none: no distortion terms, as no skew
+        # or aspect terms where the data do not ask for them (measured: k free costs accuracy on undistorted
+        # images). Not merely "not detected": where the F's cannot tell, the stored model's k stays for bundle
+        # adjustment (orbit-barrel: 1.37° as PINHOLE, the F's test 5σ but under the effect-size floor)
         model = "SIMPLE_PINHOLE" if square else "PINHOLE"
     elif requested == "auto":
         single = stored in _TWO_FOCAL
@@ -219,7 +221,7 @@ class Decision:
     reason: str
     action: str = ""  # what is done instead, for the console's one-line warning
     start: str = "screwcal"  # the mapping's start: "screwcal", "view_graph" or "colmap" (the stored camera)
-    pinhole_start: bool = False  # untrusted: the stored camera has no distortion and the test found none
+    pinhole_start: bool = False  # untrusted: the stored camera has no distortion and the test rules it out
     distortion_start: object | None = None  # untrusted: the distortion.DivisionModel found, the mapping's start k
     forward_motion: bool = False  # untrusted, motion near-pure translation: mapper "auto" may fall back to global
 
@@ -254,7 +256,7 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
             # (measured on kitti-seq1, rectified images: λ = 0.19 "found" at 10 σ_λ)
             radial = (cc.distortion is not None and not cc.forward_motion
                       and cc.camera.model_name in _RADIAL_START_FROM)
-            start += " (PINHOLE: no distortion found)" if pinhole else ""
+            start += " (PINHOLE: distortion ruled out)" if pinhole else ""
             start += " (RADIAL: the distortion found, k1 and k2 at that focal)" if radial else ""
             action = f"the database keeps COLMAP's camera; the mapping starts from {start} with {what}"
             out[cid] = Decision(cid, False, None, None, refine,
@@ -428,7 +430,7 @@ def _start_models(copy: Path, decisions: dict[int, Decision]) -> None:
     """The camera model an untrusted camera starts the mapping with, in the private mapping copy (one read,
     one write), from the stored (or view-graph) focal and principal point:
 
-    * ``pinhole_start`` (stored no distortion, the test found none): PINHOLE. The distortion term COLMAP's
+    * ``pinhole_start`` (stored no distortion, the test rules it out): PINHOLE. The distortion term COLMAP's
       SIMPLE_RADIAL adds is a parameter the data do not ask for (measured: it costs accuracy on undistorted
       images, and let forward motion drift); PINHOLE rather than SIMPLE_PINHOLE even where the calibration kept
       fx = fy: measured on the synthetic orbit, SIMPLE_PINHOLE's start ended at 0.197° rotation error against

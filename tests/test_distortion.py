@@ -170,6 +170,21 @@ def test_no_distortion_judged_absent(scene_points):
     assert estimate_division_model(_pairs(xd), SIZE).present
 
 
+def test_absence_is_ruled_out_only_where_the_test_could_have_seen_distortion(scene_points):
+    # an equivalence test: ruled out when every λ within 3σ_λ moves the corner by < 0.5 %, not merely "not found"
+    rng = np.random.default_rng(5)
+    precise = estimate_division_model(_pairs(add_noise(rng, scene_points, 0.1)), SIZE)
+    assert not precise.present and precise.ruled_out and "ruled out" in precise.reason
+    vague = estimate_division_model(_pairs(add_noise(rng, scene_points, 2.0)), SIZE)
+    assert not vague.present and not vague.ruled_out and "not ruled out" in vague.reason
+    r2 = (0.5 * np.hypot(*SIZE) / max(SIZE)) ** 2
+    bound = abs(vague.lam_estimate) + 3 * vague.lam_std
+    assert bound * r2 / (1 - bound * r2) >= 0.005  # the corner may move by more than the floor: undecided
+    distorted = estimate_division_model(_pairs(add_noise(rng, _poly_distort(scene_points, -0.15), 0.1)), SIZE)
+    assert distorted.present and not distorted.ruled_out
+    assert not estimate_division_model(_pairs(scene_points)[:1], SIZE).ruled_out  # too few pairs: undecided
+
+
 def test_too_few_pairs_keeps_zero(scene_points):
     m = estimate_division_model(_pairs(scene_points)[:1], SIZE)
     assert not m.present and m.lam == 0.0 and "too few pairs" in m.reason

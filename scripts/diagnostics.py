@@ -1,0 +1,321 @@
+#!/usr/bin/env python
+"""Diagnostics behind measured claims of README.md, on the benchmark cache (scripts/bench_policy.py's layout).
+
+Subcommands (each prints its raw numbers; nothing in the cache is modified, databases are read on private copies):
+
+  epipolar-cost      the robust (Cauchy) Sampson cost of each reconstruction over all verified matches of the
+                     database, beside its centre / rotation errors: does the lowest cost pick the best model?
+      python scripts/diagnostics.py epipolar-cost forward screwcal screwcal-incr viewgraph_global
+  recentre-division  re-centre the division distortion model at the calibrated principal point and re-calibrate,
+                     round after round: does the principal point move towards the truth?
+      python scripts/diagnostics.py recentre-division forward-barrel --rounds 4
+  pp-jackknife       the calibration's stated σ of the principal point beside its delete-a-group jackknife σ
+                     (CameraCalibration.principal_point_cov_jackknife) and its error against the truth
+      python scripts/diagnostics.py pp-jackknife forward-barrel kitti-seq1 forward
+  drop-k2            screwcal's final model re-adjusted as RADIAL and as SIMPLE_RADIAL (k2 dropped): errors and
+                     bundle adjustment's z-score of k2
+      python scripts/diagnostics.py drop-k2 herzjesu-P8-barrel --seeds 0 1 2
+
+Layout (``--cache``, default /work/bench_cache): databases CACHE/db/SCENE/sift1600/database.db; runs
+CACHE/runs/SCENE/METHOD/seedN with seedN.result.json and seedN.spec.json beside them. The true K of a scene is
+read from SCENE/gt/K.txt under the first of ``--scene-roots`` that has it (/work/bench_scenes, /work/shared/data).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from colmap_screwcal import distortion, intrinsics_fusion, stages  # noqa: E402
+from colmap_screwcal.camera_calibration import CameraCalibrationOptions  # noqa: E402
+from colmap_screwcal.options import PipelineOptions  # noqa: E402
+from colmap_screwcal.research.bench_methods import evaluate, gt_from_json  # noqa: E402
+from colmap_screwcal.research.evaluation import read_strecha_ground_truth  # noqa: E402
+
+SCENE_ROOTS = (Path("/work/bench_scenes"), Path("/work/shared/data"))
+
+
+def database_of(cache: Path, scene: str) -> Path:
+    return cache / "db" / scene / "sift1600" / "database.db"
+
+
+@contextlib.contextmanager
+def private_database(path: Path):
+    """A temporary copy of a database (with its -wal file): pycolmap migrates a database in place on open."""
+    with tempfile.TemporaryDirectory(prefix="diagnostics-") as tmp:
+        copy = Path(tmp) / "database.db"
+        shutil.copyfile(path, copy)
+        if Path(str(path) + "-wal").is_file():
+            shutil.copyfile(str(path) + "-wal", str(copy) + "-wal")
+        yield copy
+
+
+def true_K(scene: str, roots) -> np.ndarray:
+    for root in roots:
+        if (Path(root) / scene / "gt" / "K.txt").is_file():
+            return read_strecha_ground_truth(Path(root) / scene)[0]
+    raise SystemExit(f"no ground truth K for {scene} under {', '.join(map(str, roots))}")
+
+
+def sparse_dir(run: Path) -> Path | None:
+    """The reconstruction of a run: run/out/sparse/0, run/sparse/0 or any folder below run with cameras.bin."""
+    for d in (run / "out" / "sparse" / "0", run / "sparse" / "0"):
+        if d.is_dir():
+            return d
+    found = sorted(run.rglob("cameras.bin"))
+    return found[0].parent if found else None
+
+
+def calibrate(database: Path) -> dict:
+    """stages.calibrate_database with the pipeline's defaults, on a private copy."""
+    with private_database(database) as db:
+        return stages.calibrate_database(db, PipelineOptions(database=db).check())
+
+
+def pose_errors(rec, scene: dict, gt) -> dict:
+    r = evaluate(rec, scene, gt)
+    return {k: r[k] for k in ("center_err", "rot_err_deg", "f_err_pct", "pp_err_px")}
+
+
+def verified_matches(database: Path, min_matches: int = 15) -> dict:
+    """{(name1, name2): (x1, x2)} the inlier keypoints (pixels) of every verified pair with min_matches+."""
+    out = {}
+    with private_database(database) as path, pycolmap.Database.open(str(path)) as db:
+        names = {im.image_id: im.name for im in db.read_all_images()}
+        kps = {i: np.asarray(db.read_keypoints(i))[:, :2] for i in names}
+        for pid, g in zip(*db.read_two_view_geometries()):
+            a, b = pycolmap.pair_id_to_image_pair(pid)
+            m = np.asarray(g.inlier_matches).reshape(-1, 2)
+            if len(m) >= min_matches:
+                out[(names[a], names[b])] = (kps[a][m[:, 0]], kps[b][m[:, 1]])
+    return out
+
+
+def _focal(cam) -> float:
+    """The geometric mean of a camera's focal length(s), px."""
+    return float(np.exp(np.mean(np.log(np.asarray(cam.params)[list(cam.focal_length_idxs())]))))
+
+
+def sampson_cost(rec, pairs: dict, tau: float = 1.0) -> tuple[float, int, int, int]:
+    """(Σ τ² log(1 + d²/τ²), observations, pairs, registered images): d the Sampson distance (pixels, through
+    the model's cameras and relative poses) of every verified match between two registered images."""
+    posed = {im.name: im for im in rec.images.values() if im.has_pose}
+    total, n_obs, n_pairs = 0.0, 0, 0
+    for (na, nb), (x1, x2) in pairs.items():
+        if na not in posed or nb not in posed:
+            continue
+        ia, ib = posed[na], posed[nb]
+        ca, cb = rec.cameras[ia.camera_id], rec.cameras[ib.camera_id]
+        T = ib.cam_from_world() * ia.cam_from_world().inverse()
+        t = T.translation
+        E = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]]) @ T.rotation.matrix()
+        u1 = np.c_[ca.cam_from_img(x1), np.ones(len(x1))]
+        u2 = np.c_[cb.cam_from_img(x2), np.ones(len(x2))]
+        Eu1, Etu2 = u1 @ E.T, u2 @ E
+        g = np.sum(u2 * Eu1, axis=1)
+        den = np.sum(Eu1[:, :2] ** 2, axis=1) / _focal(cb) ** 2 + np.sum(Etu2[:, :2] ** 2, axis=1) / _focal(ca) ** 2
+        d2 = g * g / den  # px²: the normalised Sampson distance scaled by the focal lengths
+        total += float(np.sum(tau ** 2 * np.log1p(d2 / tau ** 2)))
+        n_obs, n_pairs = n_obs + len(d2), n_pairs + 1
+    return total, n_obs, n_pairs, len(posed)
+
+
+def epipolar_cost(cache: Path, scene: str, methods, seeds, tau: float = 1.0) -> list[dict]:
+    """The epipolar (Sampson) cost of each run's model over all verified matches, beside its pose errors.
+
+    Claim (README, "measured and not adopted"): choosing between the incremental and the global model by this
+    cost does not work: the costs differ by fractions of a per cent and the lowest need not have the lowest
+    rotation error. Prints each run, then per group (all runs, each seed) the relative spread of the costs and
+    the lowest-cost model's rotation error against the group's lowest (only models over the same pairs)."""
+    pairs = verified_matches(database_of(cache, scene))
+    print(f"{scene}: {len(pairs)} verified pairs with 15+ inlier matches, τ = {tau} px")
+    rows = []
+    for method in methods:
+        if not (cache / "runs" / scene / method).is_dir():
+            print(f"{scene} {method}: no runs, skipped")
+            continue
+        for seed in seeds:
+            run = cache / "runs" / scene / method / f"seed{seed}"
+            sp, res_path = sparse_dir(run), run.parent / f"seed{seed}.result.json"
+            if sp is None or not res_path.is_file():
+                print(f"{scene} {method:20s} seed {seed}: no model / result")
+                continue
+            res = json.loads(res_path.read_text())
+            c, n, npairs, nreg = sampson_cost(pycolmap.Reconstruction(str(sp)), pairs, tau)
+            rows.append({"method": method, "seed": seed, "cost": c, "pairs": npairs, "rot": res.get("rot_err_deg")})
+            print(f"{scene} {method:20s} seed {seed} reg {nreg:3d} pairs {npairs:4d} cost {c:10.1f} per-obs "
+                  f"{c / max(n, 1):.5f}  centre {res.get('center_err'):.5f} rot {res.get('rot_err_deg'):.5f}")
+    most = max((r["pairs"] for r in rows), default=0)
+    for label, group in [("all runs", rows)] + [(f"seed {s}", [r for r in rows if r["seed"] == s]) for s in seeds]:
+        group = [r for r in group if r["pairs"] == most]  # only costs over the same pairs compare
+        if len(group) < 2:
+            continue
+        costs = np.array([r["cost"] for r in group])
+        best, rot_min = group[int(np.argmin(costs))], min(r["rot"] for r in group)
+        print(f"{scene} {label} ({len(group)} models over {most} pairs): cost spread (max − min) / min "
+              f"{100 * (costs.max() - costs.min()) / costs.min():.3f} %; lowest cost {best['method']} seed "
+              f"{best['seed']}, rot {best['rot']:.5f}° = {best['rot'] / rot_min:.2f}× the lowest ({rot_min:.5f}°)")
+    return rows
+
+
+@contextlib.contextmanager
+def division_centre(centre):
+    """The division model centred at ``centre`` (pixels) instead of the image centre; None: unchanged.
+
+    The product has no option for it, so two things are patched for the duration (and restored after):
+    ``DivisionModel.centre`` (used by undistort_points / distort_points), and ``distortion._prepare_pairs``,
+    which normalises the estimation's points by (x − (w/2, h/2)) / s: its input is shifted by (w/2, h/2) − c,
+    so that it normalises by (x − c) / s without a copy of its code."""
+    if centre is None:
+        yield
+        return
+    c = np.asarray(centre, float)
+    orig_centre, orig_prepare = distortion.DivisionModel.centre, distortion._prepare_pairs
+
+    def prepare(correspondences, size, opt):
+        shift = np.array([size[0] / 2.0, size[1] / 2.0]) - c
+        return orig_prepare([(np.asarray(x1, float) + shift, np.asarray(x2, float) + shift)
+                             for x1, x2 in correspondences], size, opt)
+
+    distortion.DivisionModel.centre = property(lambda self: c.copy())
+    distortion._prepare_pairs = prepare
+    try:
+        yield
+    finally:
+        distortion.DivisionModel.centre, distortion._prepare_pairs = orig_centre, orig_prepare
+
+
+def recentre_division(cache: Path, scene: str, truth: np.ndarray, rounds: int = 4) -> list[np.ndarray]:
+    """The calibrated principal point when the division model is re-centred at it, round after round.
+
+    Measures whether the division model's fixed centre (the image centre) is what biases the calibrated
+    principal point of a distorted capture (README: forward-barrel's is 7 px off at a stated σ of 1 px).
+    Round 0 calibrates as the product does; each next round centres the model at the previous round's
+    principal point and calibrates again (stages.calibrate_database, defaults). Prints pp, error, σ, f, λ."""
+    centre, pps = None, []
+    for it in range(rounds):
+        with division_centre(centre):
+            cals = calibrate(database_of(cache, scene))
+        cc = cals[min(cals)]
+        pp, m = cc.K[:2, 2].copy(), cc.distortion
+        lam = "none" if m is None else f"{m.lam:.4f}"
+        where = "image centre" if centre is None else f"({centre[0]:.1f}, {centre[1]:.1f})"
+        print(f"{scene} round {it} division centre {where} -> pp ({pp[0]:.1f}, {pp[1]:.1f}) err "
+              f"{np.linalg.norm(pp - truth):.1f} px (dx {pp[0] - truth[0]:+.1f}, dy {pp[1] - truth[1]:+.1f}; σ "
+              f"{cc.K_std[0, 2]:.1f}, {cc.K_std[1, 2]:.1f}) f {cc.K[0, 0]:.1f} λ {lam} trusted {cc.trusted}",
+              flush=True)
+        pps.append(pp)
+        centre = pp
+    return pps
+
+
+def pp_jackknife(cache: Path, scene: str, truth: np.ndarray) -> dict:
+    """The calibration's stated σ of the principal point beside its jackknife σ and its actual error.
+
+    Claim (README and CameraCalibrationOptions.jackknife_groups): in forward motion the Jacobian's σ is
+    optimistic (a sequence's pairs share images) and the delete-a-group jackknife's σ is nearer the error.
+    Prints the product's own fields (K_std, principal_point_cov_jackknife, principal_point_test_covariance)."""
+    cals = calibrate(database_of(cache, scene))
+    for cid, cc in cals.items():
+        pp, J = cc.K[:2, 2], cc.principal_point_cov_jackknife
+        jack = "n/a (not forward motion)" if J is None else "({:.2f}, {:.2f})".format(*np.sqrt(np.diag(J)))
+        test = np.sqrt(np.diag(cc.principal_point_test_covariance()))
+        print(f"{scene} camera {cid}: pp ({pp[0]:.1f}, {pp[1]:.1f}) err ({pp[0] - truth[0]:+.1f}, "
+              f"{pp[1] - truth[1]:+.1f}) px; σ (cx, cy) stated ({cc.K_std[0, 2]:.2f}, {cc.K_std[1, 2]:.2f}) "
+              f"jackknife (G={CameraCalibrationOptions().jackknife_groups}) {jack} test ({test[0]:.2f}, "
+              f"{test[1]:.2f}); forward motion {cc.forward_motion}, {cc.pairs_used} pairs used", flush=True)
+    return cals
+
+
+# ------------------------------------------------------------------------------------------------ drop-k2
+
+def drop_k2(cache: Path, scene_name: str, seeds) -> list[dict]:
+    """screwcal's final model re-adjusted as RADIAL and as SIMPLE_RADIAL (k2 dropped): errors and k2's z-score.
+
+    Claim (README, "measured and not adopted"): dropping k2 lowers herzjesu-P8-barrel's rotation error, but
+    bundle adjustment states k2 at ~8σ. Each seed's final model (RUN/out/sparse/0, RADIAL) is bundle-adjusted
+    again (focal, principal point, distortion free; intrinsics_fusion.bundle_adjust with its covariance)."""
+    rows = []
+    for seed in seeds:
+        run = cache / "runs" / scene_name / "screwcal" / f"seed{seed}"
+        spec = json.loads((run.parent / f"seed{seed}.spec.json").read_text())
+        scene, gt = spec["scene"], gt_from_json(spec["gt"])
+        rec0 = pycolmap.Reconstruction(str(run / "out" / "sparse" / "0"))
+        cid0 = min(rec0.cameras)
+        e = pose_errors(rec0, scene, gt)
+        print(f"{scene_name} seed {seed} as run ({rec0.cameras[cid0].model_name}) rot {e['rot_err_deg']:.4f} "
+              f"centre {e['center_err']:.5f} f {e['f_err_pct']:.2f}% pp {e['pp_err_px']:.1f}px")
+        for model in ("RADIAL", "SIMPLE_RADIAL"):
+            rec = pycolmap.Reconstruction(rec0)
+            for cid in list(rec.cameras):
+                cam = rec.cameras[cid]
+                if cam.model_name != "RADIAL":
+                    raise SystemExit(f"{run}: camera {cid} is {cam.model_name}, not RADIAL")
+                p = list(np.asarray(cam.params, float))
+                new = pycolmap.Camera(model=model, width=cam.width, height=cam.height,
+                                      params=p if model == "RADIAL" else p[:4])
+                new.camera_id = cid
+                rec.cameras[cid] = new
+            sigma2, covs = intrinsics_fusion.bundle_adjust(rec, refine_focal=True, refine_principal_point=True,
+                                                           refine_extra=True, covariance=True)
+            e = pose_errors(rec, scene, gt)
+            cam, extra = rec.cameras[cid0], ""
+            if model == "RADIAL" and cid0 in covs:
+                cov, var = covs[cid0]
+                i = var.index(list(cam.extra_params_idxs())[1])
+                k2, s = cam.params[list(cam.extra_params_idxs())[1]], np.sqrt(cov[i, i])
+                extra = f" k2 {k2:.4f} σ {s:.4f} z {k2 / s:.1f}"
+            print(f"{scene_name} seed {seed} {model:13s} rot {e['rot_err_deg']:.4f} centre {e['center_err']:.5f} "
+                  f"f {e['f_err_pct']:.2f}% pp {e['pp_err_px']:.1f}px params "
+                  f"{[round(float(x), 4) for x in cam.params]}{extra} σ² {sigma2:.4f}", flush=True)
+            rows.append({"seed": seed, "model": model, **e})
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    ap.add_argument("--cache", type=Path, default=Path("/work/bench_cache"), help="benchmark cache root")
+    ap.add_argument("--scene-roots", type=Path, nargs="+", default=list(SCENE_ROOTS),
+                    help="folders holding SCENE/gt/K.txt (the first that has it is used)")
+    sub = ap.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("epipolar-cost", help=epipolar_cost.__doc__.splitlines()[0])
+    p.add_argument("scene")
+    p.add_argument("methods", nargs="+")
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--tau", type=float, default=1.0, help="Cauchy scale of the cost, px (1)")
+    p = sub.add_parser("recentre-division", help=recentre_division.__doc__.splitlines()[0])
+    p.add_argument("scene")
+    p.add_argument("--rounds", type=int, default=4)
+    p = sub.add_parser("pp-jackknife", help=pp_jackknife.__doc__.splitlines()[0])
+    p.add_argument("scenes", nargs="+")
+    p = sub.add_parser("drop-k2", help=drop_k2.__doc__.splitlines()[0])
+    p.add_argument("scene")
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    args = ap.parse_args(argv)
+    pycolmap.logging.logtostderr = True
+    pycolmap.logging.minloglevel = 2
+    if args.command == "epipolar-cost":
+        epipolar_cost(args.cache, args.scene, args.methods, args.seeds, args.tau)
+    elif args.command == "recentre-division":
+        recentre_division(args.cache, args.scene, true_K(args.scene, args.scene_roots)[:2, 2], args.rounds)
+    elif args.command == "pp-jackknife":
+        for scene in args.scenes:
+            pp_jackknife(args.cache, scene, true_K(scene, args.scene_roots)[:2, 2])
+    elif args.command == "drop-k2":
+        drop_k2(args.cache, args.scene, args.seeds)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
