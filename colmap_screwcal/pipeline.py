@@ -45,12 +45,15 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     from . import mapping
 
     total = stages.database_image_count(paths.database)
-    rec, mapper = con.stage("mapping", lambda: stages.map_database(paths, decisions, opts),
-                            lambda r: f"{r[1]}: {r[0].num_reg_images()}/{total} images registered, "
-                                      f"{r[0].num_points3D()} points, mean reprojection error "
-                                      f"{r[0].compute_mean_reprojection_error():.3f} px", long=True)
+    rec, mapper, selection = con.stage(
+        "mapping", lambda: stages.map_database(paths, decisions, opts),
+        lambda r: f"{r[1]}: {r[0].num_reg_images()}/{total} images registered, {r[0].num_points3D()} points, "
+                  f"mean reprojection error {r[0].compute_mean_reprojection_error():.3f} px"
+                  + (f" (kept over the other mapper's: {r[2]['reason']})" if r[2] else ""), long=True)
     report["mapping_refine"] = stages._mapping_refine(decisions)
     report["mapper_run"] = mapper
+    if selection:
+        report["mapper_selection"] = selection
     info = None
     if opts.refine == "auto":
         rec, info = con.stage("fusion", lambda: stages.fuse_intrinsics(rec, cals, opts, mapper),

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from . import colmap_io, database_write, distortion, features, intrinsics_fusion, mapping
+from . import colmap_io, database_write, distortion, features, intrinsics_fusion, mapping, model_selection
 from .camera_calibration import CameraCalibration, calibrate_camera, stored_focal_prior
 from .errors import ScrewcalError
 from .options import PipelineOptions
@@ -292,10 +292,11 @@ def resolve_mapper(decisions: dict[int, Decision], opts: PipelineOptions) -> str
 
 
 def fallback_mapper(decisions: dict[int, Decision], opts: PipelineOptions) -> str | None:
-    """The mapper run when the first one registers only part of the images (or none): with "auto", the global
-    mapper where an untrusted camera moves in near-pure translation (incremental registration from an unknown
-    focal is fragile there: kitti-seq1 registered 3 of 51 images in one of three seeds, docs/forward_mapper.md);
-    else None."""
+    """The mapper run after the first one, its model compared with the first's (:func:`map_database`): with
+    "auto", the global mapper where an untrusted camera moves in near-pure translation (which of the two is
+    better there differs by scene: incremental registration from an unknown focal is fragile — kitti-seq1
+    registered 3 of 51 images in one of three seeds —, the global mapper's centres were 0.86× the incremental
+    one's on kitti-seq1 and its rotations 7× worse on the synthetic street, docs/forward_mapper.md); else None."""
     if opts.mapper != "auto":
         return None
     return "global" if any(d.forward_motion and not d.write for d in decisions.values()) else None
@@ -336,16 +337,19 @@ def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts
 
 
 def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOptions,
-                 mapper: str | None = None) -> tuple["pycolmap.Reconstruction", str]:
+                 mapper: str | None = None) -> tuple["pycolmap.Reconstruction", str, dict]:
     """pycolmap's mapper (``mapper``, default :func:`resolve_mapper`) with the refinement the decisions ask for,
-    on a private copy of the database; where the first mapper leaves images out, the :func:`fallback_mapper`
-    too, and the model that registers more images is kept (the first one on a tie).
+    on a private copy of the database; where there is a :func:`fallback_mapper` (forward motion), that one
+    too, and the model that registers more images is kept; on a tie, the one whose relative poses explain
+    the database's verified matches better (:func:`model_selection.choose_by_epipolar_cost`: the lower robust
+    epipolar cost over the pairs both registered; the first mapper's model where the costs are equal).
 
     pycolmap migrates a database it opens to its own schema (a COLMAP 3.x file would become unreadable to
     COLMAP 3.x): the mapper reads an SQLite backup-API copy in the output folder, removed afterwards.
 
     Returns:
-        (the largest model, also written to ``output/sparse/0``; the name of the mapper that made it).
+        (the model kept, also written to ``output/sparse/0``; the name of the mapper that made it; the
+        selection: {} without a fallback, else each mapper's registered images and epipolar cost and why).
     """
     import sqlite3
 
@@ -366,25 +370,34 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
                 raise
             rec = None
         if fallback is None:
-            return rec, mapper
+            return rec, mapper, {}
         total = database_image_count(copy)
-        if rec is not None and rec.num_reg_images() >= total:
-            return rec, mapper
-        log.info("%s mapper registered %s of %d images: trying the %s mapper", mapper,
+        log.info("%s mapper registered %s of %d images: the %s mapper too (forward motion)", mapper,
                  0 if rec is None else rec.num_reg_images(), total, fallback)
         copy2 = work / "fallback.db"
         _mapping_copy(paths, copy2, decisions, opts, fallback)
         try:
             alt = mapping.run_mapping(copy2, paths.images, work / "fallback", mapper=fallback, refine=refine,
                                       num_threads=opts.num_threads, seed=opts.seed)
-        except ScrewcalError:
+        except ScrewcalError as exc:
             if rec is None:
                 raise
-            return rec, mapper
-        if rec is not None and alt.num_reg_images() <= rec.num_reg_images():
-            return rec, mapper
-        mapping.write_sparse(alt, paths.output)
-        return alt, fallback
+            return rec, mapper, {"kept": mapper, "reason": f"the {fallback} mapper failed: {exc}"}
+        runs = {name: r for name, r in ((mapper, rec), (fallback, alt)) if r is not None}
+        selection: dict = {name: {"registered_images": r.num_reg_images()} for name, r in runs.items()}
+        counts = {name: r.num_reg_images() for name, r in runs.items()}
+        top = [name for name in runs if counts[name] == max(counts.values())]
+        if len(top) == 1:
+            kept, reason = top[0], "it registered more images"
+        else:
+            kept, costs = model_selection.choose_by_epipolar_cost({n: runs[n] for n in top}, copy)
+            for n, c in costs.items():
+                selection[n]["epipolar_cost"] = c.summary()
+            reason = "the same images registered: the lower epipolar cost over all verified matches"
+        selection.update(kept=kept, reason=reason)
+        if kept != mapper:
+            mapping.write_sparse(runs[kept], paths.output)
+        return runs[kept], kept, selection
     except sqlite3.Error as exc:
         raise ScrewcalError(f"cannot copy {paths.database} for mapping: {exc}") from None
     finally:

@@ -214,8 +214,23 @@ def test_mapper_auto_is_incremental_with_a_global_fallback_only_for_an_untrusted
     assert resolve_mapper({3: drive}, PipelineOptions(database="db.db", mapper="global")) == "global"
 
 
-def test_map_database_keeps_a_complete_first_model_and_names_its_mapper(synthetic_database, tmp_path):
-    """A forward-motion camera gets the fallback only when the incremental mapper leaves images out."""
+def test_map_database_runs_one_mapper_outside_forward_motion(synthetic_database, tmp_path):
+    from colmap_screwcal.stages import Decision, Paths, map_database
+
+    s = synthetic_database
+    out, images = tmp_path / "out", tmp_path / "images"
+    out.mkdir()
+    images.mkdir()
+    paths = Paths(Path(s.database_path), images, out, False)
+    orbit = {1: Decision(1, False, None, None, "all", "not trusted", start="stored")}
+    rec, mapper, selection = map_database(paths, orbit, PipelineOptions(database=s.database_path, seed=0).check())
+    assert mapper == "incremental" and selection == {} and rec.num_reg_images() == 6
+    assert (out / "sparse" / "0" / "cameras.bin").is_file() and not (out / "_mapping_db").exists()
+
+
+def test_map_database_compares_both_mappers_in_forward_motion(synthetic_database, tmp_path):
+    """Forward motion: the global mapper runs too; both register every image, so the lower epipolar cost over
+    the verified matches decides, and the kept model is the one written to sparse/0."""
     from colmap_screwcal.stages import Decision, Paths, database_image_count, map_database
 
     s = synthetic_database
@@ -224,19 +239,23 @@ def test_map_database_keeps_a_complete_first_model_and_names_its_mapper(syntheti
     images.mkdir()
     paths = Paths(Path(s.database_path), images, out, False)
     drive = {1: Decision(1, False, None, None, "default", "not trusted", start="stored", forward_motion=True)}
-    rec, mapper = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
-    assert mapper == "incremental"
+    rec, mapper, selection = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
     assert rec.num_reg_images() == database_image_count(paths.database) == 6
-    assert (out / "sparse" / "0" / "cameras.bin").is_file() and not (out / "_mapping_db").exists()
+    assert selection["kept"] == mapper and set(selection) == {"incremental", "global", "kept", "reason"}
+    costs = {m: selection[m]["epipolar_cost"]["cost_px2"] for m in ("incremental", "global")}
+    assert costs[mapper] == min(costs.values()) and "epipolar cost" in selection["reason"]
+    assert selection["incremental"]["epipolar_cost"]["num_pairs"] == 15
+    written = pycolmap.Reconstruction(str(out / "sparse" / "0"))
+    assert written.num_points3D() == rec.num_points3D() and not (out / "_mapping_db").exists()
 
 
-def test_map_database_tries_the_fallback_when_images_are_left_out(synthetic_database, tmp_path, caplog):
-    """An image without any verified pair cannot register: the global mapper is tried, registers no more, and
-    the incremental model (first on a tie) is kept; the user's database is not touched."""
+def test_map_database_forward_motion_with_an_image_left_out(synthetic_database, tmp_path, caplog):
+    """An image without any verified pair cannot register: both mappers register 5 of 6, the epipolar cost
+    decides between them; the user's database is not touched."""
     import logging
     import sqlite3
 
-    from colmap_screwcal.stages import Decision, Paths, database_image_count, map_database
+    from colmap_screwcal.stages import Decision, Paths, map_database
 
     s = synthetic_database
     con = sqlite3.connect(s.database_path)
@@ -251,9 +270,11 @@ def test_map_database_tries_the_fallback_when_images_are_left_out(synthetic_data
     paths = Paths(Path(s.database_path), images, out, False)
     drive = {1: Decision(1, False, None, None, "default", "not trusted", start="stored", forward_motion=True)}
     with caplog.at_level(logging.INFO, logger="colmap_screwcal.stages"):
-        rec, mapper = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
-    assert "registered 5 of 6 images: trying the global mapper" in caplog.text
-    assert mapper == "incremental" and rec.num_reg_images() == 5
+        rec, mapper, selection = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
+    assert "registered 5 of 6 images: the global mapper too" in caplog.text
+    assert rec.num_reg_images() == 5 and selection["kept"] == mapper
+    assert selection["incremental"]["registered_images"] == selection["global"]["registered_images"] == 5
+    assert selection[mapper]["epipolar_cost"]["num_pairs"] == 10
     assert database_fingerprint(s.database_path) == before
     assert not (out / "_mapping_db").exists()
 

@@ -1,0 +1,163 @@
+"""Choose between reconstructions of one database by the evidence of all its verified matches.
+
+Where two mappers (the incremental and the global one) register the same images, which model to keep is a
+model comparison: both explain the same data, the database's verified inlier matches, with the same
+parameters (one pose per image, the cameras), so the one whose relative poses and cameras explain the matches
+better is the more likely one.  The measure (:func:`epipolar_cost`) is the robust epipolar cost over every
+verified pair whose two images both models registered::
+
+    C = Σ_pairs Σ_matches τ² log(1 + d² / τ²),     d² = f² (x̂₂ᵀ E x̂₁)² / (|(E x̂₁)₁,₂|² + |(Eᵀ x̂₂)₁,₂|²),
+
+with x̂ = cam_from_img(x) (the model's camera, distortion undone), E = [t]ₓ R of the model's relative pose
+and f the camera's mean focal length (Sampson's first-order distance, in pixels), τ = 1 px (Cauchy loss: a
+few mismatches survive verification).  Unlike the reprojection error it does not depend on the triangulated
+points, which each mapper filters differently, so the two costs are over exactly the same observations.
+
+Measured (scripts/diagnostics.py epipolar-cost, docs/diagnostics.md; 3 seeds each): the lower cost picked the
+model with the lower centre error in every seed of kitti-seq1 (the global mapper's, 0.0108–0.0119 against
+0.0118–0.0135), of the synthetic street (the incremental mapper's; the global one's rotation error 7× larger)
+and of its distorted copy (the incremental one's, 0.0117–0.0147° against 0.036°).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+import pycolmap
+
+from .colmap_io import _open_private_copy
+from .errors import ScrewcalError
+
+__all__ = ["EpipolarCost", "read_verified_matches", "epipolar_cost", "choose_by_epipolar_cost"]
+
+#: Pairs with fewer verified inlier matches are left out of the cost (COLMAP's own min_num_inliers is 15).
+MIN_MATCHES = 15
+#: Scale τ of the Cauchy loss, in pixels.
+TAU_PX = 1.0
+
+
+@dataclass
+class EpipolarCost:
+    """The robust epipolar cost of one reconstruction (see the module docstring).
+
+    cost: Σ τ² log(1 + d²/τ²) in px²; num_matches / num_pairs: what it sums over; tau_px: τ.
+    """
+
+    cost: float
+    num_matches: int
+    num_pairs: int
+    tau_px: float = TAU_PX
+
+    def summary(self) -> dict:
+        """JSON-friendly dict of the fields."""
+        return {"cost_px2": self.cost, "num_matches": self.num_matches, "num_pairs": self.num_pairs,
+                "tau_px": self.tau_px, "per_match_px2": self.cost / max(1, self.num_matches)}
+
+
+def read_verified_matches(database: str | Path, min_matches: int = MIN_MATCHES
+                          ) -> dict[tuple[str, str], tuple[np.ndarray, np.ndarray]]:
+    """Every verified pair's inlier matches as keypoint pixels, read from a private copy of the database.
+
+    Returns:
+        (image name 1, image name 2) -> (x1, x2), each (n, 2) float64 keypoint pixels as stored; pairs with
+        fewer than ``min_matches`` inlier matches are left out.
+    """
+    path = Path(database)
+    if not path.is_file():
+        raise ScrewcalError(f"database not found: {path}")
+    out: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
+    with _open_private_copy(path) as db:
+        try:
+            names = {int(im.image_id): str(im.name) for im in db.read_all_images()}
+            pair_ids, geometries = db.read_two_view_geometries()
+        except Exception as exc:  # noqa: BLE001 - pycolmap raises several types
+            raise ScrewcalError(f"not a readable COLMAP database: {path} ({' '.join(str(exc).split())})") from None
+        keypoints: dict[int, np.ndarray] = {}
+        for pid, g in zip(pair_ids, geometries):
+            m = np.asarray(g.inlier_matches).reshape(-1, 2).astype(np.int64)
+            if len(m) < min_matches:
+                continue
+            a, b = (int(v) for v in pycolmap.pair_id_to_image_pair(int(pid)))
+            if a not in names or b not in names:
+                continue
+            for i in (a, b):
+                if i not in keypoints:
+                    keypoints[i] = np.asarray(db.read_keypoints(i), dtype=float)[:, :2]
+            if m.min() < 0 or m[:, 0].max() >= len(keypoints[a]) or m[:, 1].max() >= len(keypoints[b]):
+                raise ScrewcalError(f"database {path}: inlier matches of ({a}, {b}) index missing keypoints")
+            out[(names[a], names[b])] = (keypoints[a][m[:, 0]], keypoints[b][m[:, 1]])
+    return out
+
+
+def _skew(t: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+
+
+def _cam_from_world(image: "pycolmap.Image") -> "pycolmap.Rigid3d":
+    pose = image.cam_from_world  # a method in pycolmap 4.x (a property in 3.x)
+    return pose() if callable(pose) else pose
+
+
+def _posed_images(rec: "pycolmap.Reconstruction") -> dict[str, "pycolmap.Image"]:
+    return {im.name: im for im in rec.images.values() if im.has_pose}
+
+
+def epipolar_cost(rec: "pycolmap.Reconstruction",
+                  matches: Mapping[tuple[str, str], tuple[np.ndarray, np.ndarray]],
+                  images: set[str] | None = None, tau_px: float = TAU_PX) -> EpipolarCost:
+    """The robust epipolar cost of ``rec`` over the verified matches of pairs whose images it registered.
+
+    Args:
+        rec: a reconstruction of the database the matches come from.
+        matches: :func:`read_verified_matches`.
+        images: only pairs of these image names (e.g. those every compared model registered); None: all.
+        tau_px: the Cauchy scale τ.
+    Returns:
+        :class:`EpipolarCost`.
+    """
+    if not (np.isfinite(tau_px) and tau_px > 0):
+        raise ScrewcalError(f"tau_px must be a positive number, got {tau_px!r}")
+    posed = _posed_images(rec)
+    total, n, npairs = 0.0, 0, 0
+    for (na, nb), (x1, x2) in matches.items():
+        if na not in posed or nb not in posed or (images is not None and not (na in images and nb in images)):
+            continue
+        ia, ib = posed[na], posed[nb]
+        ca, cb = rec.cameras[ia.camera_id], rec.cameras[ib.camera_id]
+        rel = _cam_from_world(ib) * _cam_from_world(ia).inverse()
+        E = _skew(np.asarray(rel.translation, float)) @ np.asarray(rel.rotation.matrix(), float)
+        u1 = np.c_[np.asarray(ca.cam_from_img(x1), float), np.ones(len(x1))]
+        u2 = np.c_[np.asarray(cb.cam_from_img(x2), float), np.ones(len(x2))]
+        ok = np.all(np.isfinite(u1), axis=1) & np.all(np.isfinite(u2), axis=1)
+        u1, u2 = u1[ok], u2[ok]
+        Eu1, Etu2 = u1 @ E.T, u2 @ E
+        g = np.sum(u2 * Eu1, axis=1)
+        fa, fb = float(ca.mean_focal_length()), float(cb.mean_focal_length())
+        den = (Eu1[:, 0] ** 2 + Eu1[:, 1] ** 2) / fb ** 2 + (Etu2[:, 0] ** 2 + Etu2[:, 1] ** 2) / fa ** 2
+        d2 = g * g / np.maximum(den, 1e-300)
+        total += float(np.sum(tau_px ** 2 * np.log1p(d2 / tau_px ** 2)))
+        n += int(len(d2))
+        npairs += 1
+    return EpipolarCost(total, n, npairs, float(tau_px))
+
+
+def choose_by_epipolar_cost(models: Mapping[str, "pycolmap.Reconstruction"], database: str | Path,
+                            tau_px: float = TAU_PX) -> tuple[str, dict[str, EpipolarCost]]:
+    """The model (by name) with the lowest epipolar cost over the pairs of images that ALL models registered.
+
+    Args:
+        models: name -> reconstruction of ``database`` (at least one).
+        database: the COLMAP database the models were made from (read on a private copy).
+    Returns:
+        (the chosen name — the first given on a tie —, name -> its :class:`EpipolarCost`).
+    """
+    if not models:
+        raise ScrewcalError("choose_by_epipolar_cost: no models")
+    common = set.intersection(*(set(_posed_images(r)) for r in models.values()))
+    matches = read_verified_matches(database)
+    costs = {name: epipolar_cost(rec, matches, images=common, tau_px=tau_px) for name, rec in models.items()}
+    best = min(costs, key=lambda k: (costs[k].cost, list(models).index(k)))
+    return best, costs
