@@ -141,7 +141,12 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> dict[int,
                                     f"lens distortion, calibration needs at least {need}")
         cc = calibrate_camera(cam_pairs, cameras[cid], skipped=read.skipped,
                               focal_prior=stored_focal_prior(path, cid), options=opts.calibration)
-        cc.distortion_absent = model is not None and model.ruled_out
+        # PINHOLE where the test rules distortion out. In forward motion the test has no power either way (the
+        # epipolar lines run radially from the focus of expansion, so radial distortion moves points along
+        # them: kitti-seq1's rectified images "found" λ = 0.19), and a free k there made the incremental mapper
+        # lose images from an untrusted focal (COLMAP's default on the synthetic street: 26 of 40; screwcal with
+        # k free: seed 0 left images out, 0.0146° against 0.0069° as PINHOLE): the detection decides there.
+        cc.distortion_absent = model is not None and (model.ruled_out or (cc.forward_motion and not model.present))
         if model is not None and model.present:
             cc.distortion = model
             cc.warnings.append(f"lens distortion found and undone before the calibration: {model.line()}")
