@@ -38,7 +38,7 @@ from .options import PipelineOptions
 
 __all__ = ["Paths", "resolve_paths", "build_database", "calibrate_database", "camera_parameters", "decide",
            "write_back", "resolve_mapper", "fallback_mapper", "database_image_count", "map_database",
-           "fuse_intrinsics", "export_ply"]
+           "choose_reconstruction", "fuse_intrinsics", "export_ply"]
 
 log = logging.getLogger(__name__)
 
@@ -342,19 +342,18 @@ def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts
 
 
 def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOptions,
-                 mapper: str | None = None) -> tuple["pycolmap.Reconstruction", str, dict]:
+                 mapper: str | None = None) -> list[tuple[str, "pycolmap.Reconstruction"]]:
     """pycolmap's mapper (``mapper``, default :func:`resolve_mapper`) with the refinement the decisions ask for,
     on a private copy of the database; where there is a :func:`fallback_mapper` (forward motion), that one
-    too, and the model that registers more images is kept; on a tie, the one whose relative poses explain
-    the database's verified matches better (:func:`model_selection.choose_by_epipolar_cost`: the lower robust
-    epipolar cost over the pairs both registered; the first mapper's model where the costs are equal).
+    too, on a copy of its own. :func:`choose_reconstruction` picks between the models (after the same
+    post-mapping fusion of each: the pipeline's order).
 
     pycolmap migrates a database it opens to its own schema (a COLMAP 3.x file would become unreadable to
-    COLMAP 3.x): the mapper reads an SQLite backup-API copy in the output folder, removed afterwards.
+    COLMAP 3.x): the mappers read SQLite backup-API copies in the output folder, removed afterwards.
 
     Returns:
-        (the model kept, also written to ``output/sparse/0``; the name of the mapper that made it; the
-        selection: {} without a fallback, else each mapper's registered images and epipolar cost and why).
+        [(mapper name, model)]: the first mapper's model first; a mapper that failed is left out (ScrewcalError
+        when every mapper failed). The first model is also written to ``output/sparse/0``.
     """
     import sqlite3
 
@@ -364,49 +363,64 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
     mapper = mapper or resolve_mapper(decisions, opts)
     fallback = fallback_mapper(decisions, opts)
     refine = _mapping_refine(decisions)
+    out: list[tuple[str, "pycolmap.Reconstruction"]] = []
     try:
         copy = work / "database.db"
         _mapping_copy(paths, copy, decisions, opts, mapper)
         try:
-            rec = mapping.run_mapping(copy, paths.images, paths.output, mapper=mapper, refine=refine,
-                                      num_threads=opts.num_threads, seed=opts.seed)
+            out.append((mapper, mapping.run_mapping(copy, paths.images, paths.output, mapper=mapper, refine=refine,
+                                                    num_threads=opts.num_threads, seed=opts.seed)))
         except ScrewcalError:
             if fallback is None:
                 raise
-            rec = None
         if fallback is None:
-            return rec, mapper, {}
-        total = database_image_count(copy)
+            return out
         log.info("%s mapper registered %s of %d images: the %s mapper too (forward motion)", mapper,
-                 0 if rec is None else rec.num_reg_images(), total, fallback)
+                 out[0][1].num_reg_images() if out else 0, database_image_count(copy), fallback)
         copy2 = work / "fallback.db"
         _mapping_copy(paths, copy2, decisions, opts, fallback)
         try:
-            alt = mapping.run_mapping(copy2, paths.images, work / "fallback", mapper=fallback, refine=refine,
-                                      num_threads=opts.num_threads, seed=opts.seed)
+            out.append((fallback, mapping.run_mapping(copy2, paths.images, work / "fallback", mapper=fallback,
+                                                      refine=refine, num_threads=opts.num_threads, seed=opts.seed)))
         except ScrewcalError as exc:
-            if rec is None:
+            if not out:
                 raise
-            return rec, mapper, {"kept": mapper, "reason": f"the {fallback} mapper failed: {exc}"}
-        runs = {name: r for name, r in ((mapper, rec), (fallback, alt)) if r is not None}
-        selection: dict = {name: {"registered_images": r.num_reg_images()} for name, r in runs.items()}
-        counts = {name: r.num_reg_images() for name, r in runs.items()}
-        top = [name for name in runs if counts[name] == max(counts.values())]
-        if len(top) == 1:
-            kept, reason = top[0], "it registered more images"
-        else:
-            kept, costs = model_selection.choose_by_epipolar_cost({n: runs[n] for n in top}, copy)
-            for n, c in costs.items():
-                selection[n]["epipolar_cost"] = c.summary()
-            reason = "the same images registered: the lower epipolar cost over all verified matches"
-        selection.update(kept=kept, reason=reason)
-        if kept != mapper:
-            mapping.write_sparse(runs[kept], paths.output)
-        return runs[kept], kept, selection
+            log.info("the %s mapper failed: %s", fallback, exc)
+        return out
     except sqlite3.Error as exc:
         raise ScrewcalError(f"cannot copy {paths.database} for mapping: {exc}") from None
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def choose_reconstruction(candidates: list[tuple[str, "pycolmap.Reconstruction"]], database: str | Path
+                          ) -> tuple[str, "pycolmap.Reconstruction", dict]:
+    """The model to keep among models of one database (:func:`map_database`'s, each after the same fusion):
+    the one registering the most images; on a tie, the one whose relative poses and cameras explain the
+    database's verified matches better (:func:`model_selection.choose_by_epipolar_cost`, the lower robust
+    epipolar cost over the pairs all of them registered; the first given where the costs are equal).
+
+    Returns:
+        (its mapper's name, the model, the selection for report.json: {} for a single model, else each
+        mapper's registered images (and epipolar cost on a tie), ``kept`` and ``reason``).
+    """
+    if not candidates:
+        raise ScrewcalError("no reconstruction to choose from")
+    if len(candidates) == 1:
+        return candidates[0][0], candidates[0][1], {}
+    runs = dict(candidates)
+    selection: dict = {name: {"registered_images": r.num_reg_images()} for name, r in runs.items()}
+    most = max(r.num_reg_images() for r in runs.values())
+    top = [name for name, r in runs.items() if r.num_reg_images() == most]
+    if len(top) == 1:
+        kept, reason = top[0], "it registered more images"
+    else:
+        kept, costs = model_selection.choose_by_epipolar_cost({n: runs[n] for n in top}, database)
+        for n, c in costs.items():
+            selection[n]["epipolar_cost"] = c.summary()
+        reason = "the same images registered: the lower epipolar cost over all verified matches"
+    selection.update(kept=kept, reason=reason)
+    return kept, runs[kept], selection
 
 
 def _view_graph_start(copy: Path, decisions: dict[int, Decision], opts: PipelineOptions, *,

@@ -215,7 +215,7 @@ def test_mapper_auto_is_incremental_with_a_global_fallback_only_for_an_untrusted
 
 
 def test_map_database_runs_one_mapper_outside_forward_motion(synthetic_database, tmp_path):
-    from colmap_screwcal.stages import Decision, Paths, map_database
+    from colmap_screwcal.stages import Decision, Paths, choose_reconstruction, map_database
 
     s = synthetic_database
     out, images = tmp_path / "out", tmp_path / "images"
@@ -223,15 +223,17 @@ def test_map_database_runs_one_mapper_outside_forward_motion(synthetic_database,
     images.mkdir()
     paths = Paths(Path(s.database_path), images, out, False)
     orbit = {1: Decision(1, False, None, None, "all", "not trusted", start="stored")}
-    rec, mapper, selection = map_database(paths, orbit, PipelineOptions(database=s.database_path, seed=0).check())
-    assert mapper == "incremental" and selection == {} and rec.num_reg_images() == 6
+    models = map_database(paths, orbit, PipelineOptions(database=s.database_path, seed=0).check())
+    assert [m for m, _ in models] == ["incremental"] and models[0][1].num_reg_images() == 6
     assert (out / "sparse" / "0" / "cameras.bin").is_file() and not (out / "_mapping_db").exists()
+    mapper, rec, selection = choose_reconstruction(models, paths.database)
+    assert mapper == "incremental" and rec is models[0][1] and selection == {}
 
 
-def test_map_database_compares_both_mappers_in_forward_motion(synthetic_database, tmp_path):
+def test_forward_motion_maps_with_both_mappers_and_keeps_the_better_model(synthetic_database, tmp_path):
     """Forward motion: the global mapper runs too; both register every image, so the lower epipolar cost over
-    the verified matches decides, and the kept model is the one written to sparse/0."""
-    from colmap_screwcal.stages import Decision, Paths, database_image_count, map_database
+    the verified matches decides."""
+    from colmap_screwcal.stages import Decision, Paths, choose_reconstruction, database_image_count, map_database
 
     s = synthetic_database
     out, images = tmp_path / "out", tmp_path / "images"
@@ -239,14 +241,21 @@ def test_map_database_compares_both_mappers_in_forward_motion(synthetic_database
     images.mkdir()
     paths = Paths(Path(s.database_path), images, out, False)
     drive = {1: Decision(1, False, None, None, "default", "not trusted", start="stored", forward_motion=True)}
-    rec, mapper, selection = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
-    assert rec.num_reg_images() == database_image_count(paths.database) == 6
+    models = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
+    assert [m for m, _ in models] == ["incremental", "global"]
+    assert all(r.num_reg_images() == database_image_count(paths.database) == 6 for _, r in models)
+    mapper, rec, selection = choose_reconstruction(models, paths.database)
     assert selection["kept"] == mapper and set(selection) == {"incremental", "global", "kept", "reason"}
     costs = {m: selection[m]["epipolar_cost"]["cost_px2"] for m in ("incremental", "global")}
     assert costs[mapper] == min(costs.values()) and "epipolar cost" in selection["reason"]
-    assert selection["incremental"]["epipolar_cost"]["num_pairs"] == 15
-    written = pycolmap.Reconstruction(str(out / "sparse" / "0"))
-    assert written.num_points3D() == rec.num_points3D() and not (out / "_mapping_db").exists()
+    assert selection["incremental"]["epipolar_cost"]["num_pairs"] == 15 and rec is dict(models)[mapper]
+    # fewer images registered loses whatever its cost
+    fewer = pycolmap.Reconstruction(dict(models)["global"])
+    fewer.deregister_frame(fewer.images[sorted(fewer.images)[0]].frame_id)
+    mapper, rec, selection = choose_reconstruction([("global", fewer), ("incremental", dict(models)["incremental"])],
+                                                   paths.database)
+    assert mapper == "incremental" and selection["reason"] == "it registered more images"
+    assert "epipolar_cost" not in selection["global"]
 
 
 def test_map_database_forward_motion_with_an_image_left_out(synthetic_database, tmp_path, caplog):
@@ -255,7 +264,7 @@ def test_map_database_forward_motion_with_an_image_left_out(synthetic_database, 
     import logging
     import sqlite3
 
-    from colmap_screwcal.stages import Decision, Paths, map_database
+    from colmap_screwcal.stages import Decision, Paths, choose_reconstruction, map_database
 
     s = synthetic_database
     con = sqlite3.connect(s.database_path)
@@ -270,13 +279,20 @@ def test_map_database_forward_motion_with_an_image_left_out(synthetic_database, 
     paths = Paths(Path(s.database_path), images, out, False)
     drive = {1: Decision(1, False, None, None, "default", "not trusted", start="stored", forward_motion=True)}
     with caplog.at_level(logging.INFO, logger="colmap_screwcal.stages"):
-        rec, mapper, selection = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
+        models = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
     assert "registered 5 of 6 images: the global mapper too" in caplog.text
-    assert rec.num_reg_images() == 5 and selection["kept"] == mapper
-    assert selection["incremental"]["registered_images"] == selection["global"]["registered_images"] == 5
-    assert selection[mapper]["epipolar_cost"]["num_pairs"] == 10
+    assert [r.num_reg_images() for _, r in models] == [5, 5]
+    mapper, rec, selection = choose_reconstruction(models, paths.database)
+    assert selection["kept"] == mapper and selection[mapper]["epipolar_cost"]["num_pairs"] == 10
     assert database_fingerprint(s.database_path) == before
     assert not (out / "_mapping_db").exists()
+
+
+def test_choose_reconstruction_needs_a_model(synthetic_database):
+    from colmap_screwcal.stages import choose_reconstruction
+
+    with pytest.raises(ScrewcalError, match="no reconstruction"):
+        choose_reconstruction([], synthetic_database.database_path)
 
 
 def test_untrusted_start_without_distortion_is_pinhole_from_the_stored_camera(synthetic_database):
