@@ -141,6 +141,7 @@ class CameraCalibration:
     warnings: list[str] = field(default_factory=list)
     time_s: float = 0.0
     distortion: object | None = None  # distortion.DivisionModel found and undone before calibrating, if any
+    distortion_test: object | None = None  # the distortion.DivisionModel of the test, whatever its verdict
     distortion_absent: bool = False  # the distortion test ran on this camera and rules out a distortion worth
     # modelling (DivisionModel.ruled_out: an equivalence test, not merely |λ| ≤ 3σ)
     forward_motion: bool = False  # near-pure translation named (the pipeline's mapper "auto" may map it globally)
@@ -194,6 +195,7 @@ class CameraCalibration:
             "K_stored": self.camera.K.tolist(), "model_stored": self.camera.model_name,
             "keypoints_undistorted_with": getattr(self.camera, "undistorted_with", None),
             "distortion_found": None if self.distortion is None else self.distortion.summary(),
+            "distortion_test": None if self.distortion_test is None else self.distortion_test.summary(),
             "warnings": list(self.warnings), "time_s": self.time_s,
         }
 

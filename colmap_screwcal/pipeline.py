@@ -45,27 +45,18 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     from . import mapping
 
     total = stages.database_image_count(paths.database)
-    candidates = con.stage(
-        "mapping", lambda: stages.map_database(paths, decisions, opts),
-        lambda ms: [f"{m}: {r.num_reg_images()}/{total} images registered, {r.num_points3D()} points, mean "
-                    f"reprojection error {r.compute_mean_reprojection_error():.3f} px" for m, r in ms], long=True)
+    rec, mapper = con.stage("mapping", lambda: stages.map_database(paths, decisions, opts),
+                            lambda r: f"{r[1]}: {r[0].num_reg_images()}/{total} images registered, "
+                                      f"{r[0].num_points3D()} points, mean reprojection error "
+                                      f"{r[0].compute_mean_reprojection_error():.3f} px", long=True)
     report["mapping_refine"] = stages._mapping_refine(decisions)
-    finished = []  # (mapper, model, fusion info): every model gets the same fusion before any comparison
-    for mapper, rec in candidates:
-        info = None
-        if opts.refine == "auto":
-            rec, info = con.stage(
-                "fusion", lambda: stages.fuse_intrinsics(rec, cals, opts, mapper),
-                lambda res: [f"camera {cid}: {', '.join(i.get('used', []))} "
-                             f"{'(rejected: ' + ', '.join(i['rejected']) + ')' if i.get('rejected') else ''}"
-                             + (f" ({mapper} model)" if len(candidates) > 1 else "") for cid, i in res[1].items()])
-        finished.append((mapper, rec, info))
-    mapper, rec, selection = stages.choose_reconstruction([(m, r) for m, r, _ in finished], paths.database)
-    info = next(i for m, _, i in finished if m == mapper)
-    if selection:
-        con.say(f"[mapping] kept the {mapper} model: {selection['reason']}")
-        report["mapper_selection"] = selection
     report["mapper_run"] = mapper
+    info = None
+    if opts.refine == "auto":
+        rec, info = con.stage("fusion", lambda: stages.fuse_intrinsics(rec, cals, opts, mapper),
+                              lambda res: [f"camera {cid}: {', '.join(i.get('used', []))} "
+                                           f"{'(rejected: ' + ', '.join(i['rejected']) + ')' if i.get('rejected') else ''}"
+                                           for cid, i in res[1].items()])
     add_mapping(report, rec, cals, info)
     for cid in cals:
         if cid in rec.cameras:

@@ -31,14 +31,14 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from . import colmap_io, database_write, distortion, features, intrinsics_fusion, mapping, model_selection
+from . import colmap_io, database_write, distortion, features, intrinsics_fusion, mapping
 from .camera_calibration import CameraCalibration, calibrate_camera, stored_focal_prior
 from .errors import ScrewcalError
 from .options import PipelineOptions
 
 __all__ = ["Paths", "resolve_paths", "build_database", "calibrate_database", "camera_parameters", "decide",
            "write_back", "resolve_mapper", "fallback_mapper", "database_image_count", "map_database",
-           "choose_reconstruction", "fuse_intrinsics", "export_ply"]
+           "fuse_intrinsics", "export_ply"]
 
 log = logging.getLogger(__name__)
 
@@ -147,6 +147,7 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> dict[int,
         # lose images from an untrusted focal (COLMAP's default on the synthetic street: 26 of 40; screwcal with
         # k free: seed 0 left images out, 0.0146° against 0.0069° as PINHOLE): the detection decides there.
         cc.distortion_absent = model is not None and (model.ruled_out or (cc.forward_motion and not model.present))
+        cc.distortion_test = model
         if model is not None and model.present:
             cc.distortion = model
             cc.warnings.append(f"lens distortion found and undone before the calibration: {model.line()}")
@@ -297,11 +298,10 @@ def resolve_mapper(decisions: dict[int, Decision], opts: PipelineOptions) -> str
 
 
 def fallback_mapper(decisions: dict[int, Decision], opts: PipelineOptions) -> str | None:
-    """The mapper run after the first one, its model compared with the first's (:func:`map_database`): with
-    "auto", the global mapper where an untrusted camera moves in near-pure translation (which of the two is
-    better there differs by scene: incremental registration from an unknown focal is fragile — kitti-seq1
-    registered 3 of 51 images in one of three seeds —, the global mapper's centres were 0.86× the incremental
-    one's on kitti-seq1 and its rotations 7× worse on the synthetic street, docs/forward_mapper.md); else None."""
+    """The mapper run when the first one registers only part of the images (or none): with "auto", the global
+    mapper where an untrusted camera moves in near-pure translation (incremental registration from an unknown
+    focal is fragile there: kitti-seq1 registered 3 of 51 images in one of three seeds, docs/forward_mapper.md);
+    else None."""
     if opts.mapper != "auto":
         return None
     return "global" if any(d.forward_motion and not d.write for d in decisions.values()) else None
@@ -342,18 +342,16 @@ def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts
 
 
 def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOptions,
-                 mapper: str | None = None) -> list[tuple[str, "pycolmap.Reconstruction"]]:
+                 mapper: str | None = None) -> tuple["pycolmap.Reconstruction", str]:
     """pycolmap's mapper (``mapper``, default :func:`resolve_mapper`) with the refinement the decisions ask for,
-    on a private copy of the database; where there is a :func:`fallback_mapper` (forward motion), that one
-    too, on a copy of its own. :func:`choose_reconstruction` picks between the models (after the same
-    post-mapping fusion of each: the pipeline's order).
+    on a private copy of the database; where the first mapper leaves images out, the :func:`fallback_mapper`
+    too, and the model that registers more images is kept (the first one on a tie).
 
     pycolmap migrates a database it opens to its own schema (a COLMAP 3.x file would become unreadable to
-    COLMAP 3.x): the mappers read SQLite backup-API copies in the output folder, removed afterwards.
+    COLMAP 3.x): the mapper reads an SQLite backup-API copy in the output folder, removed afterwards.
 
     Returns:
-        [(mapper name, model)]: the first mapper's model first; a mapper that failed is left out (ScrewcalError
-        when every mapper failed). The first model is also written to ``output/sparse/0``.
+        (the largest model, also written to ``output/sparse/0``; the name of the mapper that made it).
     """
     import sqlite3
 
@@ -363,64 +361,40 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
     mapper = mapper or resolve_mapper(decisions, opts)
     fallback = fallback_mapper(decisions, opts)
     refine = _mapping_refine(decisions)
-    out: list[tuple[str, "pycolmap.Reconstruction"]] = []
     try:
         copy = work / "database.db"
         _mapping_copy(paths, copy, decisions, opts, mapper)
         try:
-            out.append((mapper, mapping.run_mapping(copy, paths.images, paths.output, mapper=mapper, refine=refine,
-                                                    num_threads=opts.num_threads, seed=opts.seed)))
+            rec = mapping.run_mapping(copy, paths.images, paths.output, mapper=mapper, refine=refine,
+                                      num_threads=opts.num_threads, seed=opts.seed)
         except ScrewcalError:
             if fallback is None:
                 raise
+            rec = None
         if fallback is None:
-            return out
-        log.info("%s mapper registered %s of %d images: the %s mapper too (forward motion)", mapper,
-                 out[0][1].num_reg_images() if out else 0, database_image_count(copy), fallback)
+            return rec, mapper
+        total = database_image_count(copy)
+        if rec is not None and rec.num_reg_images() >= total:
+            return rec, mapper
+        log.info("%s mapper registered %s of %d images: trying the %s mapper", mapper,
+                 0 if rec is None else rec.num_reg_images(), total, fallback)
         copy2 = work / "fallback.db"
         _mapping_copy(paths, copy2, decisions, opts, fallback)
         try:
-            out.append((fallback, mapping.run_mapping(copy2, paths.images, work / "fallback", mapper=fallback,
-                                                      refine=refine, num_threads=opts.num_threads, seed=opts.seed)))
-        except ScrewcalError as exc:
-            if not out:
+            alt = mapping.run_mapping(copy2, paths.images, work / "fallback", mapper=fallback, refine=refine,
+                                      num_threads=opts.num_threads, seed=opts.seed)
+        except ScrewcalError:
+            if rec is None:
                 raise
-            log.info("the %s mapper failed: %s", fallback, exc)
-        return out
+            return rec, mapper
+        if rec is not None and alt.num_reg_images() <= rec.num_reg_images():
+            return rec, mapper
+        mapping.write_sparse(alt, paths.output)
+        return alt, fallback
     except sqlite3.Error as exc:
         raise ScrewcalError(f"cannot copy {paths.database} for mapping: {exc}") from None
     finally:
         shutil.rmtree(work, ignore_errors=True)
-
-
-def choose_reconstruction(candidates: list[tuple[str, "pycolmap.Reconstruction"]], database: str | Path
-                          ) -> tuple[str, "pycolmap.Reconstruction", dict]:
-    """The model to keep among models of one database (:func:`map_database`'s, each after the same fusion):
-    the one registering the most images; on a tie, the one whose relative poses and cameras explain the
-    database's verified matches better (:func:`model_selection.choose_by_epipolar_cost`, the lower robust
-    epipolar cost over the pairs all of them registered; the first given where the costs are equal).
-
-    Returns:
-        (its mapper's name, the model, the selection for report.json: {} for a single model, else each
-        mapper's registered images (and epipolar cost on a tie), ``kept`` and ``reason``).
-    """
-    if not candidates:
-        raise ScrewcalError("no reconstruction to choose from")
-    if len(candidates) == 1:
-        return candidates[0][0], candidates[0][1], {}
-    runs = dict(candidates)
-    selection: dict = {name: {"registered_images": r.num_reg_images()} for name, r in runs.items()}
-    most = max(r.num_reg_images() for r in runs.values())
-    top = [name for name, r in runs.items() if r.num_reg_images() == most]
-    if len(top) == 1:
-        kept, reason = top[0], "it registered more images"
-    else:
-        kept, costs = model_selection.choose_by_epipolar_cost({n: runs[n] for n in top}, database)
-        for n, c in costs.items():
-            selection[n]["epipolar_cost"] = c.summary()
-        reason = "the same images registered: the lower epipolar cost over all verified matches"
-    selection.update(kept=kept, reason=reason)
-    return kept, runs[kept], selection
 
 
 def _view_graph_start(copy: Path, decisions: dict[int, Decision], opts: PipelineOptions, *,

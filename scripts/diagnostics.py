@@ -12,6 +12,8 @@ Subcommands (each prints its raw numbers; nothing in the cache is modified, data
   pp-jackknife       the calibration's stated σ of the principal point beside its delete-a-group jackknife σ
                      (CameraCalibration.principal_point_cov_jackknife) and its error against the truth
       python scripts/diagnostics.py pp-jackknife forward-barrel kitti-seq1 forward
+  distortion-test    the F's distortion test per scene: λ̂ ± σ_λ, detected, ruled out, the model it leads to
+      python scripts/diagnostics.py distortion-test orbit orbit-barrel dtu-scan37-barrel fountain-P11
   drop-k2            screwcal's final model re-adjusted as RADIAL and as SIMPLE_RADIAL (k2 dropped): errors and
                      bundle adjustment's z-score of k2
       python scripts/diagnostics.py drop-k2 herzjesu-P8-barrel --seeds 0 1 2
@@ -37,6 +39,7 @@ import pycolmap
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from colmap_screwcal import distortion, intrinsics_fusion, stages  # noqa: E402
+from colmap_screwcal.research import model_selection  # noqa: E402
 from colmap_screwcal.camera_calibration import CameraCalibrationOptions  # noqa: E402
 from colmap_screwcal.options import PipelineOptions  # noqa: E402
 from colmap_screwcal.research.bench_methods import evaluate, gt_from_json  # noqa: E402
@@ -87,57 +90,15 @@ def pose_errors(rec, scene: dict, gt) -> dict:
     return {k: r[k] for k in ("center_err", "rot_err_deg", "f_err_pct", "pp_err_px")}
 
 
-def verified_matches(database: Path, min_matches: int = 15) -> dict:
-    """{(name1, name2): (x1, x2)} the inlier keypoints (pixels) of every verified pair with min_matches+."""
-    out = {}
-    with private_database(database) as path, pycolmap.Database.open(str(path)) as db:
-        names = {im.image_id: im.name for im in db.read_all_images()}
-        kps = {i: np.asarray(db.read_keypoints(i))[:, :2] for i in names}
-        for pid, g in zip(*db.read_two_view_geometries()):
-            a, b = pycolmap.pair_id_to_image_pair(pid)
-            m = np.asarray(g.inlier_matches).reshape(-1, 2)
-            if len(m) >= min_matches:
-                out[(names[a], names[b])] = (kps[a][m[:, 0]], kps[b][m[:, 1]])
-    return out
-
-
-def _focal(cam) -> float:
-    """The geometric mean of a camera's focal length(s), px."""
-    return float(np.exp(np.mean(np.log(np.asarray(cam.params)[list(cam.focal_length_idxs())]))))
-
-
-def sampson_cost(rec, pairs: dict, tau: float = 1.0) -> tuple[float, int, int, int]:
-    """(Σ τ² log(1 + d²/τ²), observations, pairs, registered images): d the Sampson distance (pixels, through
-    the model's cameras and relative poses) of every verified match between two registered images."""
-    posed = {im.name: im for im in rec.images.values() if im.has_pose}
-    total, n_obs, n_pairs = 0.0, 0, 0
-    for (na, nb), (x1, x2) in pairs.items():
-        if na not in posed or nb not in posed:
-            continue
-        ia, ib = posed[na], posed[nb]
-        ca, cb = rec.cameras[ia.camera_id], rec.cameras[ib.camera_id]
-        T = ib.cam_from_world() * ia.cam_from_world().inverse()
-        t = T.translation
-        E = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]]) @ T.rotation.matrix()
-        u1 = np.c_[ca.cam_from_img(x1), np.ones(len(x1))]
-        u2 = np.c_[cb.cam_from_img(x2), np.ones(len(x2))]
-        Eu1, Etu2 = u1 @ E.T, u2 @ E
-        g = np.sum(u2 * Eu1, axis=1)
-        den = np.sum(Eu1[:, :2] ** 2, axis=1) / _focal(cb) ** 2 + np.sum(Etu2[:, :2] ** 2, axis=1) / _focal(ca) ** 2
-        d2 = g * g / den  # px²: the normalised Sampson distance scaled by the focal lengths
-        total += float(np.sum(tau ** 2 * np.log1p(d2 / tau ** 2)))
-        n_obs, n_pairs = n_obs + len(d2), n_pairs + 1
-    return total, n_obs, n_pairs, len(posed)
-
-
 def epipolar_cost(cache: Path, scene: str, methods, seeds, tau: float = 1.0) -> list[dict]:
     """The epipolar (Sampson) cost of each run's model over all verified matches, beside its pose errors.
 
-    Claim (README, "measured and not adopted"): choosing between the incremental and the global model by this
-    cost does not work: the costs differ by fractions of a per cent and the lowest need not have the lowest
-    rotation error. Prints each run, then per group (all runs, each seed) the relative spread of the costs and
-    the lowest-cost model's rotation error against the group's lowest (only models over the same pairs)."""
-    pairs = verified_matches(database_of(cache, scene))
+    The cost is colmap_screwcal.research.model_selection.epipolar_cost. Claim (README, shortfalls): it does not
+    pick the better of the incremental and the global mapper's models (the street's global models after the
+    fusion: the lowest cost, 1.4× the rotation error). Prints each run, then per group (all runs, each seed) the
+    relative spread of the costs and the lowest-cost model's rotation error against the group's lowest (only
+    models over the same pairs)."""
+    pairs = model_selection.read_verified_matches(database_of(cache, scene))
     print(f"{scene}: {len(pairs)} verified pairs with 15+ inlier matches, τ = {tau} px")
     rows = []
     for method in methods:
@@ -151,7 +112,9 @@ def epipolar_cost(cache: Path, scene: str, methods, seeds, tau: float = 1.0) -> 
                 print(f"{scene} {method:20s} seed {seed}: no model / result")
                 continue
             res = json.loads(res_path.read_text())
-            c, n, npairs, nreg = sampson_cost(pycolmap.Reconstruction(str(sp)), pairs, tau)
+            rec = pycolmap.Reconstruction(str(sp))
+            ec = model_selection.epipolar_cost(rec, pairs, tau_px=tau)
+            c, n, npairs, nreg = ec.cost, ec.num_matches, ec.num_pairs, rec.num_reg_images()
             rows.append({"method": method, "seed": seed, "cost": c, "pairs": npairs, "rot": res.get("rot_err_deg")})
             print(f"{scene} {method:20s} seed {seed} reg {nreg:3d} pairs {npairs:4d} cost {c:10.1f} per-obs "
                   f"{c / max(n, 1):.5f}  centre {res.get('center_err'):.5f} rot {res.get('rot_err_deg'):.5f}")
@@ -237,6 +200,39 @@ def pp_jackknife(cache: Path, scene: str, truth: np.ndarray) -> dict:
     return cals
 
 
+# ------------------------------------------------------------------------------------------ distortion-test
+
+def distortion_test(cache: Path, scenes) -> list[dict]:
+    """The F's distortion test of each scene's camera: λ̂ ± σ_λ, detected, ruled out (equivalence test).
+
+    Claim (README policy step 2 and DivisionModel.ruled_out): a camera loses its distortion term only where every
+    λ within 3σ_λ moves the image corner by less than 0.5 %; the undistorted scenes are ruled out, the orbit with
+    a lens (orbit-barrel) and the barrel DTU copy are neither detected nor ruled out."""
+    opt = distortion.DistortionOptions()
+    rows = []
+    for scene in scenes:
+        for cid, cc in calibrate(database_of(cache, scene)).items():
+            m = cc.distortion_test
+            if m is None:
+                print(f"{scene} camera {cid}: no distortion test (the camera stores its distortion)")
+                continue
+            w, h = m.image_size
+            r2 = (0.5 * np.hypot(w, h) / max(w, h)) ** 2
+            half = opt.detection_sigmas * m.lam_std
+
+            def corner(lam: float) -> float:
+                return 100 * abs(lam * r2 / (1 + lam * r2))
+
+            bound = max(corner(m.lam_estimate - half), corner(m.lam_estimate + half))
+            print(f"{scene:26s} camera {cid}: λ̂ {m.lam_estimate:+.4f} σ {m.lam_std:.4f} z "
+                  f"{abs(m.lam_estimate) / m.lam_std:5.1f} corner {corner(m.lam_estimate):.2f} % (3σ bound "
+                  f"{bound:.2f} %) present {m.present} ruled out {m.ruled_out}; trusted {cc.trusted}, forward "
+                  f"motion {cc.forward_motion}, PINHOLE {cc.distortion_absent}", flush=True)
+            rows.append({"scene": scene, "camera": cid, "lam": m.lam_estimate, "std": m.lam_std,
+                         "present": m.present, "ruled_out": m.ruled_out})
+    return rows
+
+
 # ------------------------------------------------------------------------------------------------ drop-k2
 
 def drop_k2(cache: Path, scene_name: str, seeds) -> list[dict]:
@@ -299,6 +295,8 @@ def main(argv=None) -> int:
     p.add_argument("--rounds", type=int, default=4)
     p = sub.add_parser("pp-jackknife", help=pp_jackknife.__doc__.splitlines()[0])
     p.add_argument("scenes", nargs="+")
+    p = sub.add_parser("distortion-test", help=distortion_test.__doc__.splitlines()[0])
+    p.add_argument("scenes", nargs="+")
     p = sub.add_parser("drop-k2", help=drop_k2.__doc__.splitlines()[0])
     p.add_argument("scene")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
@@ -312,6 +310,8 @@ def main(argv=None) -> int:
     elif args.command == "pp-jackknife":
         for scene in args.scenes:
             pp_jackknife(args.cache, scene, true_K(scene, args.scene_roots)[:2, 2])
+    elif args.command == "distortion-test":
+        distortion_test(args.cache, args.scenes)
     elif args.command == "drop-k2":
         drop_k2(args.cache, args.scene, args.seeds)
     return 0

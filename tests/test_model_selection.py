@@ -8,7 +8,7 @@ import pycolmap
 import pytest
 
 from colmap_screwcal.errors import ScrewcalError
-from colmap_screwcal.model_selection import (EpipolarCost, choose_by_epipolar_cost, epipolar_cost,
+from colmap_screwcal.research.model_selection import (EpipolarCost, choose_by_epipolar_cost, epipolar_cost,
                                              read_verified_matches)
 
 

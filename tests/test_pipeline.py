@@ -214,26 +214,9 @@ def test_mapper_auto_is_incremental_with_a_global_fallback_only_for_an_untrusted
     assert resolve_mapper({3: drive}, PipelineOptions(database="db.db", mapper="global")) == "global"
 
 
-def test_map_database_runs_one_mapper_outside_forward_motion(synthetic_database, tmp_path):
-    from colmap_screwcal.stages import Decision, Paths, choose_reconstruction, map_database
-
-    s = synthetic_database
-    out, images = tmp_path / "out", tmp_path / "images"
-    out.mkdir()
-    images.mkdir()
-    paths = Paths(Path(s.database_path), images, out, False)
-    orbit = {1: Decision(1, False, None, None, "all", "not trusted", start="stored")}
-    models = map_database(paths, orbit, PipelineOptions(database=s.database_path, seed=0).check())
-    assert [m for m, _ in models] == ["incremental"] and models[0][1].num_reg_images() == 6
-    assert (out / "sparse" / "0" / "cameras.bin").is_file() and not (out / "_mapping_db").exists()
-    mapper, rec, selection = choose_reconstruction(models, paths.database)
-    assert mapper == "incremental" and rec is models[0][1] and selection == {}
-
-
-def test_forward_motion_maps_with_both_mappers_and_keeps_the_better_model(synthetic_database, tmp_path):
-    """Forward motion: the global mapper runs too; both register every image, so the lower epipolar cost over
-    the verified matches decides."""
-    from colmap_screwcal.stages import Decision, Paths, choose_reconstruction, database_image_count, map_database
+def test_map_database_keeps_a_complete_first_model_and_names_its_mapper(synthetic_database, tmp_path):
+    """A forward-motion camera gets the fallback only when the incremental mapper leaves images out."""
+    from colmap_screwcal.stages import Decision, Paths, database_image_count, map_database
 
     s = synthetic_database
     out, images = tmp_path / "out", tmp_path / "images"
@@ -241,30 +224,19 @@ def test_forward_motion_maps_with_both_mappers_and_keeps_the_better_model(synthe
     images.mkdir()
     paths = Paths(Path(s.database_path), images, out, False)
     drive = {1: Decision(1, False, None, None, "default", "not trusted", start="stored", forward_motion=True)}
-    models = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
-    assert [m for m, _ in models] == ["incremental", "global"]
-    assert all(r.num_reg_images() == database_image_count(paths.database) == 6 for _, r in models)
-    mapper, rec, selection = choose_reconstruction(models, paths.database)
-    assert selection["kept"] == mapper and set(selection) == {"incremental", "global", "kept", "reason"}
-    costs = {m: selection[m]["epipolar_cost"]["cost_px2"] for m in ("incremental", "global")}
-    assert costs[mapper] == min(costs.values()) and "epipolar cost" in selection["reason"]
-    assert selection["incremental"]["epipolar_cost"]["num_pairs"] == 15 and rec is dict(models)[mapper]
-    # fewer images registered loses whatever its cost
-    fewer = pycolmap.Reconstruction(dict(models)["global"])
-    fewer.deregister_frame(fewer.images[sorted(fewer.images)[0]].frame_id)
-    mapper, rec, selection = choose_reconstruction([("global", fewer), ("incremental", dict(models)["incremental"])],
-                                                   paths.database)
-    assert mapper == "incremental" and selection["reason"] == "it registered more images"
-    assert "epipolar_cost" not in selection["global"]
+    rec, mapper = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
+    assert mapper == "incremental"
+    assert rec.num_reg_images() == database_image_count(paths.database) == 6
+    assert (out / "sparse" / "0" / "cameras.bin").is_file() and not (out / "_mapping_db").exists()
 
 
-def test_map_database_forward_motion_with_an_image_left_out(synthetic_database, tmp_path, caplog):
-    """An image without any verified pair cannot register: both mappers register 5 of 6, the epipolar cost
-    decides between them; the user's database is not touched."""
+def test_map_database_tries_the_fallback_when_images_are_left_out(synthetic_database, tmp_path, caplog):
+    """An image without any verified pair cannot register: the global mapper is tried, registers no more, and
+    the incremental model (first on a tie) is kept; the user's database is not touched."""
     import logging
     import sqlite3
 
-    from colmap_screwcal.stages import Decision, Paths, choose_reconstruction, map_database
+    from colmap_screwcal.stages import Decision, Paths, database_image_count, map_database
 
     s = synthetic_database
     con = sqlite3.connect(s.database_path)
@@ -279,20 +251,11 @@ def test_map_database_forward_motion_with_an_image_left_out(synthetic_database, 
     paths = Paths(Path(s.database_path), images, out, False)
     drive = {1: Decision(1, False, None, None, "default", "not trusted", start="stored", forward_motion=True)}
     with caplog.at_level(logging.INFO, logger="colmap_screwcal.stages"):
-        models = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
-    assert "registered 5 of 6 images: the global mapper too" in caplog.text
-    assert [r.num_reg_images() for _, r in models] == [5, 5]
-    mapper, rec, selection = choose_reconstruction(models, paths.database)
-    assert selection["kept"] == mapper and selection[mapper]["epipolar_cost"]["num_pairs"] == 10
+        rec, mapper = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
+    assert "registered 5 of 6 images: trying the global mapper" in caplog.text
+    assert mapper == "incremental" and rec.num_reg_images() == 5
     assert database_fingerprint(s.database_path) == before
     assert not (out / "_mapping_db").exists()
-
-
-def test_choose_reconstruction_needs_a_model(synthetic_database):
-    from colmap_screwcal.stages import choose_reconstruction
-
-    with pytest.raises(ScrewcalError, match="no reconstruction"):
-        choose_reconstruction([], synthetic_database.database_path)
 
 
 def test_untrusted_start_without_distortion_is_pinhole_from_the_stored_camera(synthetic_database):

@@ -1,22 +1,21 @@
-"""Choose between reconstructions of one database by the evidence of all its verified matches.
+"""The robust epipolar cost of a reconstruction over its database's verified matches: a model-comparison
+measure, kept for research and diagnostics (scripts/diagnostics.py epipolar-cost), NOT used by the pipeline.
 
-Where two mappers (the incremental and the global one) register the same images, which model to keep is a
-model comparison: both explain the same data, the database's verified inlier matches, with the same
-parameters (one pose per image, the cameras), so the one whose relative poses and cameras explain the matches
-better is the more likely one.  The measure (:func:`epipolar_cost`) is the robust epipolar cost over every
-verified pair whose two images both models registered::
+Where two mappers (the incremental and the global one) register the same images, one could keep the model
+whose relative poses and cameras explain the database's verified inlier matches better (:func:`epipolar_cost`,
+:func:`choose_by_epipolar_cost`)::
 
     C = Σ_pairs Σ_matches τ² log(1 + d² / τ²),     d² = f² (x̂₂ᵀ E x̂₁)² / (|(E x̂₁)₁,₂|² + |(Eᵀ x̂₂)₁,₂|²),
 
 with x̂ = cam_from_img(x) (the model's camera, distortion undone), E = [t]ₓ R of the model's relative pose
-and f the camera's mean focal length (Sampson's first-order distance, in pixels), τ = 1 px (Cauchy loss: a
-few mismatches survive verification).  Unlike the reprojection error it does not depend on the triangulated
-points, which each mapper filters differently, so the two costs are over exactly the same observations.
+and f the camera's mean focal length (Sampson's first-order distance, in pixels), τ = 1 px (Cauchy loss).
+It does not depend on the triangulated points, which each mapper filters differently.
 
-Measured (scripts/diagnostics.py epipolar-cost, docs/diagnostics.md; 3 seeds each): the lower cost picked the
-model with the lower centre error in every seed of kitti-seq1 (the global mapper's, 0.0108–0.0119 against
-0.0118–0.0135), of the synthetic street (the incremental mapper's; the global one's rotation error 7× larger)
-and of its distorted copy (the incremental one's, 0.0117–0.0147° against 0.036°).
+Measured, and why the pipeline does not use it (docs/diagnostics.md; docs/policy_bench.md): on kitti-seq1 the
+lower cost went with the lower centre error in every seed (the global mapper's), but on the synthetic street
+the global mapper's model after the pipeline's fusion had the LOWEST cost of all twelve runs (0.12 % below the
+incremental models) and 1.4× their rotation error, 1.25× their centre error; the pipeline run with this
+tie-break (on the mappers' models before the fusion) gave the street 1.14× / 1.39× COLMAP's best mode (the incremental-first policy: 0.91× / 0.99×).
 """
 
 from __future__ import annotations
@@ -28,8 +27,8 @@ from typing import Mapping
 import numpy as np
 import pycolmap
 
-from .colmap_io import _open_private_copy
-from .errors import ScrewcalError
+from ..colmap_io import _open_private_copy
+from ..errors import ScrewcalError
 
 __all__ = ["EpipolarCost", "read_verified_matches", "epipolar_cost", "choose_by_epipolar_cost"]
 
