@@ -527,7 +527,8 @@ def discover_scenes(args, log=print) -> list:
             continue
         names.add(name)
         scenes.append(sc)
-        if f.name in STRECHA and f.parent.resolve() == args.data.resolve():
+        shared_strecha = f.name in STRECHA and f.parent.resolve() == args.data.resolve()
+        if shared_strecha or any(fnmatch.fnmatch(f.name, pat) for pat in args.crops_of):
             for crop in args.crops:
                 if crop == "full":
                     continue  # the shared scene itself
@@ -593,6 +594,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scene-dirs", nargs="+", type=Path, help="scene folders or folders of scene folders")
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shared data folder (default scenes)")
     ap.add_argument("--crops", nargs="*", default=["topleft"], help="crops of the Strecha scenes (default topleft)")
+    ap.add_argument("--crops-of", nargs="+", default=[], metavar="PATTERN",
+                    help="also crop these scene folders (fnmatch on the folder name, e.g. 'fountain-P11-barrel'; "
+                         "default: only the shared Strecha scenes)")
     ap.add_argument("--scenes", nargs="+", help="only scenes matching these names (fnmatch patterns)")
     ap.add_argument("--methods", nargs="+", help=f"default: {' '.join(BASE_METHODS)} (+ variants)")
     ap.add_argument("--screwcal-args", default="", help="extra screwcal-colmap arguments of method 'screwcal'")

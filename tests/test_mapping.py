@@ -226,6 +226,11 @@ def test_crop_K_bookkeeping():
         crop_K(K_STRECHA, "quarter", size)
     with pytest.raises(ScrewcalError):
         crop_K(K_STRECHA, "topleft", (1000, 800))
+    # "corner": the same 2/3 x 3/4 top-left window at any size
+    assert crop_window("corner", size) == crop_window("topleft", size)
+    K, s = crop_K(K_STRECHA, "corner", (1536, 1024))
+    assert s == (1024, 768)
+    np.testing.assert_allclose(K, K_STRECHA)  # a top-left crop keeps K in pixels
 
 
 def test_crop_strecha_on_a_fake_scene(tmp_path):

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import ScrewcalError
 
-CROP_KINDS = ("full", "topleft", "zoom", "half")
+CROP_KINDS = ("full", "topleft", "corner", "zoom", "half")
 _IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".JPG", ".JPEG", ".PNG")
 
 GroundTruth = Dict[str, Tuple[np.ndarray, np.ndarray, Tuple[int, int]]]
@@ -120,6 +120,8 @@ def crop_window(kind: str, image_size: Sequence[int]) -> Tuple[int, int, int, in
         if W < w or H < h:
             raise ScrewcalError(f"image {W}x{H} is smaller than the {w}x{h} top-left crop")
         return 0, 0, w, h, 1.0
+    if kind == "corner":  # the top-left 2/3 w x 3/4 h at any size (3072x2048: the same window as "topleft")
+        return 0, 0, int(round(2 * W / 3)), int(round(3 * H / 4)), 1.0
     if kind == "zoom":
         w, h = 1024, 768
         if W < w or H < h:
