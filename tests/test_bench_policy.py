@@ -360,3 +360,17 @@ def test_merge_bench_replace_keeps_the_baselines_and_swaps_the_rerun_method():
     assert got == {("colmap_default", 0): 0.01, ("screwcal", 0): 0.2}
     with pytest.raises(ValueError, match="another database"):
         mb.append(base, [{"rows": [_row("x", "screwcal", 0, database_sha1="b")]}], replace=True)
+
+
+def test_corner_crop_of_a_distorted_scene_keeps_K_and_the_distortion(tmp_path):
+    cv2 = pytest.importorskip("cv2")
+    root = _write_scene(tmp_path / "photos-barrel", "800 0 320\n0 810 240\n0 0 1\n", distortion_txt="RADIAL -0.08 0\n")
+    rng = np.random.default_rng(0)
+    for p in (root / "images").iterdir():
+        cv2.imwrite(str(p), rng.integers(0, 255, (480, 640, 3), dtype=np.uint8))
+    sc = bm.strecha_crop_scene(root, "corner", tmp_path / "cache")
+    assert sc.name == "photos-barrel-corner" and sc.size == (427, 360) and sc.kind == "crop"
+    assert sc.distortion == [-0.08, 0.0]  # coefficients on focal-normalised coordinates: a crop keeps them
+    np.testing.assert_allclose(sc.K_gt, [[800, 0, 320], [0, 810, 240], [0, 0, 1]])  # a top-left crop keeps K
+    im = cv2.imread(str(sc.image_dir / "a.jpg"))
+    assert (im.shape[1], im.shape[0]) == (427, 360)
