@@ -55,6 +55,7 @@ __all__ = [
     "undistort_points",
     "distort_points",
     "division_to_colmap",
+    "corner_shift_fraction",
     "read_inlier_correspondences",
     "correct_pairs",
     "CORRECTED_SOURCE",
@@ -201,6 +202,14 @@ class DivisionModel:
                 "cost_at_estimate": self.cost_at_estimate, "corner_shift_px": self.corner_shift_px,
                 "ruled_out": self.ruled_out, "reason": self.reason, "num_failed": self.num_failed,
                 "time_s": self.time_s}
+
+
+def corner_shift_fraction(lam: float, image_size) -> float:
+    """How far the division model with ``lam`` moves the image corner, as a fraction of its distance to the
+    centre: |λ r²/(1 + λ r²)| at the corner (inf where 1 + λ r² ≤ 0: the model folds before the corner)."""
+    w, h = image_size
+    r2 = (0.5 * np.hypot(w, h) / max(w, h)) ** 2  # the corner, in the units of r
+    return float(abs(lam * r2 / (1 + lam * r2))) if 1 + lam * r2 > 0 else float("inf")
 
 
 def _size(image_size) -> tuple[int, int]:
@@ -521,14 +530,10 @@ def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarr
     lam_std = float(np.nanmax([std_curv, std_jack]))
     present = bool(np.isfinite(lam_std) and abs(lam_hat) > opt.detection_sigmas * lam_std)
     edge = abs(abs(lam_hat) - b) < 2 * hstep
-    r2 = (0.5 * np.hypot(*size) / max(size)) ** 2  # the corner, in the units of r
-
-    def corner_fraction_of(lam: float) -> float:
-        return abs(lam * r2 / (1 + lam * r2)) if 1 + lam * r2 > 0 else float("inf")
-
-    corner_fraction = corner_fraction_of(lam_hat)
+    corner_fraction = corner_shift_fraction(lam_hat, size)
     half = opt.detection_sigmas * lam_std
-    ruled_out = bool(np.isfinite(half) and max(corner_fraction_of(lam_hat - half), corner_fraction_of(lam_hat + half))
+    ruled_out = bool(np.isfinite(half) and max(corner_shift_fraction(lam_hat - half, size),
+                                               corner_shift_fraction(lam_hat + half, size))
                      < opt.min_corner_shift_fraction)
     if present and edge:
         present = False

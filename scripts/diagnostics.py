@@ -216,12 +216,10 @@ def distortion_test(cache: Path, scenes) -> list[dict]:
             if m is None:
                 print(f"{scene} camera {cid}: no distortion test (the camera stores its distortion)")
                 continue
-            w, h = m.image_size
-            r2 = (0.5 * np.hypot(w, h) / max(w, h)) ** 2
             half = opt.detection_sigmas * m.lam_std
 
-            def corner(lam: float) -> float:
-                return 100 * abs(lam * r2 / (1 + lam * r2))
+            def corner(lam: float) -> float:  # per cent
+                return 100 * distortion.corner_shift_fraction(lam, m.image_size)
 
             bound = max(corner(m.lam_estimate - half), corner(m.lam_estimate + half))
             print(f"{scene:26s} camera {cid}: λ̂ {m.lam_estimate:+.4f} σ {m.lam_std:.4f} z "

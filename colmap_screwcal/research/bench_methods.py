@@ -195,15 +195,14 @@ def strecha_crop_scene(scene_dir: Path, crop: str, cache: Path, name: Optional[s
 
     The source's radial distortion carries over unchanged: its coefficients act on focal-normalised
     coordinates about the principal point, which a crop (and a box downscale) maps along with K."""
-    from .evaluation import crop_ground_truth, crop_strecha, read_strecha_ground_truth
+    from .evaluation import crop_ground_truth, crop_strecha
 
     scene_dir = Path(scene_dir)
     name = name or f"{scene_dir.name}-{crop}"
     image_dir, Kc, size = crop_strecha(scene_dir, Path(cache) / "crops" / name / "images", crop)
-    _, gt = read_strecha_ground_truth(scene_dir)
     source = read_scene(scene_dir, scene_dir.name)
-    return Scene(name, image_dir, np.asarray(Kc, float), tuple(size), crop_ground_truth(gt, crop), source.distortion,
-                 f"{scene_dir} crop {crop}", "crop", list(source.notes))
+    return Scene(name, image_dir, np.asarray(Kc, float), tuple(size), crop_ground_truth(source.gt, crop),
+                 source.distortion, f"{scene_dir} crop {crop}", "crop", list(source.notes))
 
 
 def scene_age_s(scene_dir: Path) -> float:

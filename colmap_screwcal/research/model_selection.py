@@ -2,8 +2,8 @@
 measure, kept for research and diagnostics (scripts/diagnostics.py epipolar-cost), NOT used by the pipeline.
 
 Where two mappers (the incremental and the global one) register the same images, one could keep the model
-whose relative poses and cameras explain the database's verified inlier matches better (:func:`epipolar_cost`,
-:func:`choose_by_epipolar_cost`)::
+whose relative poses and cameras explain the database's verified inlier matches better (:func:`epipolar_cost`
+over the pairs both registered)::
 
     C = Σ_pairs Σ_matches τ² log(1 + d² / τ²),     d² = f² (x̂₂ᵀ E x̂₁)² / (|(E x̂₁)₁,₂|² + |(Eᵀ x̂₂)₁,₂|²),
 
@@ -15,7 +15,8 @@ Measured, and why the pipeline does not use it (docs/diagnostics.md; docs/policy
 lower cost went with the lower centre error in every seed (the global mapper's), but on the synthetic street
 the global mapper's model after the pipeline's fusion had the LOWEST cost of all twelve runs (0.12 % below the
 incremental models) and 1.4× their rotation error, 1.25× their centre error; the pipeline run with this
-tie-break (on the mappers' models before the fusion) gave the street 1.14× / 1.39× COLMAP's best mode (the incremental-first policy: 0.91× / 0.99×).
+tie-break (on the mappers' models before the fusion) gave the street 1.14× / 1.39× COLMAP's best mode (the
+incremental-first policy: 0.91× / 0.99×).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import pycolmap
 from ..colmap_io import _open_private_copy
 from ..errors import ScrewcalError
 
-__all__ = ["EpipolarCost", "read_verified_matches", "epipolar_cost", "choose_by_epipolar_cost"]
+__all__ = ["EpipolarCost", "read_verified_matches", "epipolar_cost"]
 
 #: Pairs with fewer verified inlier matches are left out of the cost (COLMAP's own min_num_inliers is 15).
 MIN_MATCHES = 15
@@ -141,22 +142,3 @@ def epipolar_cost(rec: "pycolmap.Reconstruction",
         n += int(len(d2))
         npairs += 1
     return EpipolarCost(total, n, npairs, float(tau_px))
-
-
-def choose_by_epipolar_cost(models: Mapping[str, "pycolmap.Reconstruction"], database: str | Path,
-                            tau_px: float = TAU_PX) -> tuple[str, dict[str, EpipolarCost]]:
-    """The model (by name) with the lowest epipolar cost over the pairs of images that ALL models registered.
-
-    Args:
-        models: name -> reconstruction of ``database`` (at least one).
-        database: the COLMAP database the models were made from (read on a private copy).
-    Returns:
-        (the chosen name — the first given on a tie —, name -> its :class:`EpipolarCost`).
-    """
-    if not models:
-        raise ScrewcalError("choose_by_epipolar_cost: no models")
-    common = set.intersection(*(set(_posed_images(r)) for r in models.values()))
-    matches = read_verified_matches(database)
-    costs = {name: epipolar_cost(rec, matches, images=common, tau_px=tau_px) for name, rec in models.items()}
-    best = min(costs, key=lambda k: (costs[k].cost, list(models).index(k)))
-    return best, costs

@@ -18,7 +18,8 @@ Families (one function each, parameters as keyword arguments):
 - :func:`facade` (``facade``, ``facade-crop``, ``facade-barrel``, ``facade-barrel-crop``): one large wall with
   shallow relief seen from a line of cameras (plane-dominated scene); its top-left crop (principal point far
   off-centre); a copy with barrel distortion; the top-left crop of that copy (distortion centre off-centre).
-- :func:`forward` (``forward``): forward motion along a street (KITTI-like wide images, one gentle turn).
+- :func:`forward` (``forward``, ``forward-barrel``): forward motion along a street (KITTI-like wide images, one
+  gentle turn); a copy through a lens with barrel distortion.
 - :func:`courtyard` (``courtyard``, ``courtyard-crop``): four walls seen from inside with general motion.
 - :func:`distorted_photos` (``NAME-barrel``, ``NAME-pincushion``, ``NAME-barrel-strong``): real photographs
   (Strecha, DTU) re-rendered with radial distortion.
