@@ -4,7 +4,7 @@
 Each scene folder holds images/, gt/K.txt, gt/cameras/*.camera, gt/distortion.txt and gt/README.txt, and is read by
 colmap_screwcal.research.evaluation.read_strecha_ground_truth. Families: orbit (also orbit-barrel), orbit-long,
 facade (also facade-crop, facade-barrel, facade-barrel-crop), forward (also forward-barrel), courtyard (also courtyard-crop), and distorted copies of the real photographs
-fountain-P11, herzjesu-P8, dtu-scan37 (NAME-barrel, NAME-pincushion, NAME-barrel-strong; skipped when
+fountain-P11, herzjesu-P8, dtu-scan37, kitti-seq1 (NAME-barrel, NAME-pincushion, NAME-barrel-strong; skipped when
 ../shared/data is absent). The output root must lie outside the repository (the photographs must not be committed).
 
 Examples:

@@ -179,3 +179,17 @@ def test_distorted_photo_copies(tmp_path):
         k1, k2 = (float(v) for v in (Path(d["dir"]) / "gt" / "distortion.txt").read_text().split()[1:])
         assert (k1, k2) == scenes.DISTORTION_VARIANTS[d["name"][len("herzjesu-P8-"):]]
         assert "downscaled 8x" in (Path(d["dir"]) / "gt" / "README.txt").read_text()
+
+
+def test_distorted_street_copy_keeps_native_size_and_k(tmp_path):
+    """The KITTI drive through a lens: a size that is no integer multiple of the target keeps its pixels and K."""
+    src = SHARED_DATA / "kitti-seq1"
+    if not (src / "gt" / "K.txt").is_file():
+        pytest.skip(f"no real photographs at {src}")
+    infos = scenes.make_scene("kitti-seq1", tmp_path, reduced=True, variants={"barrel": (-0.08, 0.0)})
+    assert [d["name"] for d in infos] == ["kitti-seq1-barrel"]
+    K0, _ = read_strecha_ground_truth(src)
+    K, gt = read_strecha_ground_truth(infos[0]["dir"])
+    np.testing.assert_allclose(K, K0)
+    assert {size for _, _, size in gt.values()} == {(1226, 370)}
+    assert (Path(infos[0]["dir"]) / "gt" / "distortion.txt").read_text().split()[1:] == ["-0.08", "0"]

@@ -947,6 +947,7 @@ _PHOTO_SOURCES = {
     "fountain-P11": "Strecha's fountain-P11 (11 photographs of a fountain and a building wall, EPFL 2008)",
     "herzjesu-P8": "Strecha's herzjesu-P8 (8 photographs of the Herz-Jesu church facade, EPFL 2008)",
     "dtu-scan37": "DTU MVS scan37 (25 views of one object from a sphere section, Aanaes et al. 2016)",
+    "kitti-seq1": "KITTI odometry (51 rectified frames of a street drive, forward motion, Geiger et al. 2012)",
 }
 
 
@@ -1063,6 +1064,7 @@ FAMILIES: Dict[str, Callable[..., List[dict]]] = {
     "fountain-P11": lambda out_root=DEFAULT_OUT, **kw: distorted_photos(out_root, source="fountain-P11", **kw),
     "herzjesu-P8": lambda out_root=DEFAULT_OUT, **kw: distorted_photos(out_root, source="herzjesu-P8", **kw),
     "dtu-scan37": lambda out_root=DEFAULT_OUT, **kw: distorted_photos(out_root, source="dtu-scan37", **kw),
+    "kitti-seq1": lambda out_root=DEFAULT_OUT, **kw: distorted_photos(out_root, source="kitti-seq1", **kw),
 }
 """Family name -> generator; the photo families write NAME-barrel, NAME-pincushion, NAME-barrel-strong."""
 
