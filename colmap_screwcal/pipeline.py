@@ -34,6 +34,8 @@ def _warn_calibrations(con: Console, cals: dict, decisions: dict) -> None:
         con.say(f"[calibrate] camera {cid}: std fx={S[0, 0]:.2f} fy={S[1, 1]:.2f} cx={S[0, 2]:.2f} "
                 f"cy={S[1, 2]:.2f}; stored before: {cc.camera.model_name}; degeneracies: "
                 f"{'; '.join(cc.degeneracies) or 'none'}", level=2)
+    for cid, why in getattr(cals, "left_out", {}).items():
+        con.warn(f"camera {cid}: not calibrated ({why}); {decisions[cid].action}", always=True)
 
 
 def _K_line(K) -> str:
@@ -57,7 +59,7 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
                               lambda res: [f"camera {cid}: {', '.join(i.get('used', []))} "
                                            f"{'(rejected: ' + ', '.join(i['rejected']) + ')' if i.get('rejected') else ''}"
                                            for cid, i in res[1].items()])
-    add_mapping(report, rec, cals, info)
+    add_mapping(report, rec, cals, info, left_out=getattr(cals, "left_out", {}))
     for cid in cals:
         if cid in rec.cameras:
             con.say(f"[mapping] camera {cid}: final {_K_line(mapping.camera_K(rec.cameras[cid]))} "
@@ -108,10 +110,17 @@ def _run(options: PipelineOptions, console: Console | None) -> dict:
     cals = con.stage("calibrate", lambda: stages.calibrate_database(paths.database, opts),
                      lambda res: [c.line() for c in res.values()])
     decisions = stages.decide(cals, opts)
-    for cid, cc in cals.items():
-        report["cameras"][str(cid)] = {"calibration": cc.summary(), "decision": decisions[cid].summary()}
+    for cid in sorted(decisions):
+        cc = cals.get(cid)
+        report["cameras"][str(cid)] = {"calibration": cc.summary() if cc is not None else None,
+                                       "decision": decisions[cid].summary()}
+        if cc is None:
+            report["cameras"][str(cid)]["not_calibrated"] = cals.left_out[cid]
     _warn_calibrations(con, cals, decisions)
     untrusted = [cid for cid, cc in cals.items() if not cc.trusted]
+    if opts.strict and cals.left_out:
+        cid = min(cals.left_out)
+        raise ScrewcalError(f"camera {cid}: not calibrated ({cals.left_out[cid]}); --strict: database untouched")
     if opts.strict and untrusted:
         cc = cals[untrusted[0]]
         raise ScrewcalError(f"camera {cc.camera_id}: calibration not trusted ({'; '.join(cc.trust_reasons)}); "

@@ -33,15 +33,19 @@ def new_report(opts, paths, timings: dict) -> dict[str, Any]:
             "timings": timings}
 
 
-def add_mapping(report: dict, rec: "pycolmap.Reconstruction", calibrations: dict, fusion_info: dict | None) -> None:
-    """Per camera: K before and after mapping, registered images, the fusion; and the model's summary."""
+def add_mapping(report: dict, rec: "pycolmap.Reconstruction", calibrations: dict, fusion_info: dict | None,
+                left_out: dict | None = None) -> None:
+    """Per camera (calibrated, or ``left_out`` to COLMAP): K before and after mapping, registered images, the
+    fusion; and the model's summary."""
     from . import mapping
 
     summ = mapping.reconstruction_summary(rec)
-    for cid, cc in calibrations.items():
+    for cid in list(calibrations) + [c for c in (left_out or {}) if c not in calibrations]:
+        cc = calibrations.get(cid)
         entry = report["cameras"][str(cid)]
-        entry["K_before_mapping"] = cc.K.tolist()
-        entry["num_images"] = len(cc.camera.image_ids)
+        if cc is not None:
+            entry["K_before_mapping"] = cc.K.tolist()
+            entry["num_images"] = len(cc.camera.image_ids)
         entry["registered_images"] = sum(1 for im in rec.images.values()
                                          if int(im.camera_id) == cid and im.has_pose)
         if cid in rec.cameras:

@@ -36,7 +36,8 @@ from .camera_calibration import CameraCalibration, calibrate_camera, stored_foca
 from .errors import ScrewcalError
 from .options import PipelineOptions
 
-__all__ = ["Paths", "resolve_paths", "build_database", "calibrate_database", "camera_parameters", "decide",
+__all__ = ["Paths", "Calibrations", "resolve_paths", "build_database", "calibrate_database", "camera_parameters",
+           "decide", "leave_to_colmap",
            "write_back", "resolve_mapper", "fallback_mapper", "database_image_count", "map_database",
            "fuse_intrinsics", "export_ply"]
 
@@ -107,10 +108,22 @@ def build_database(paths: Paths, opts: PipelineOptions) -> str:
                 f"{db.num_verified_image_pairs()} verified pairs -> {paths.database}")
 
 
-def calibrate_database(database: str | Path, opts: PipelineOptions) -> dict[int, CameraCalibration]:
+class Calibrations(dict):
+    """camera_id → :class:`CameraCalibration`, and ``left_out``: camera_id → why a camera was not calibrated
+    (too few pairs among its own images: its camera stays COLMAP's, :func:`leave_to_colmap`)."""
+
+    def __init__(self, *args, left_out: dict[int, str] | None = None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.left_out: dict[int, str] = dict(left_out or {})
+
+
+def calibrate_database(database: str | Path, opts: PipelineOptions) -> Calibrations:
     """Calibrate every camera of a database (or only ``opts.camera_id``); writes nothing.
 
-    Every camera is checked (enough usable pairs) before any is calibrated, so errors come early.
+    Every camera is checked (enough usable pairs) before any is calibrated, so errors come early. A camera with
+    too few pairs among its own images (a portrait photograph among landscape ones, a camera per image) is
+    left out (``left_out``) when another camera can be calibrated; the requested ``opts.camera_id``, or every
+    camera, lacking them is an error.
     """
     path = Path(database)
     read = colmap_io.read_database(path, min_inliers=opts.min_inliers, reestimate=True,
@@ -125,20 +138,27 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> dict[int,
     else:
         todo = sorted(cameras)
     need = opts.calibration.min_pairs
-    for cid in todo:
-        n = len(pairs.get(cid, []))
-        if n < need:
-            skipped = ", ".join(f"{k}: {v}" for k, v in read.skipped.items()) or "none"
-            raise ScrewcalError(f"camera {cid}: only {n} usable image pair(s) with its images, calibration needs "
-                                f"at least {need} (skipped pairs: {skipped})")
-    out = {}
+    short = {cid: len(pairs.get(cid, [])) for cid in todo if len(pairs.get(cid, [])) < need}
+    left_out = {cid: f"only {n} usable image pair(s) among its {len(cameras[cid].image_ids)} image(s), "
+                     f"calibration needs at least {need}" for cid, n in short.items()}
+    if len(short) == len(todo):
+        cid = todo[0]
+        skipped = ", ".join(f"{k}: {v}" for k, v in read.skipped.items()) or "none"
+        hint = ("; every camera has a single image: screwcal calibrates a camera from pairs of its own images "
+                "(extract features with one camera for one lens, COLMAP's --ImageReader.single_camera 1)"
+                if len(todo) > 1 and all(len(cameras[c].image_ids) <= 1 for c in todo) else "")
+        raise ScrewcalError(f"camera {cid}: only {short[cid]} usable image pair(s) with its images, calibration "
+                            f"needs at least {need} (skipped pairs: {skipped}){hint}")
+    todo = [cid for cid in todo if cid not in short]
+    out = Calibrations(left_out=left_out)
     for cid in todo:
         cam_pairs, model = pairs[cid], None
         if opts.estimate_distortion:  # a camera stored without distortion: is there some? (issue 10)
             cam_pairs, model = distortion.correct_pairs(pairs[cid], cameras, path, opts.distortion)
             if len(cam_pairs) < need:
-                raise ScrewcalError(f"camera {cid}: only {len(cam_pairs)} usable image pair(s) after undoing the "
-                                    f"lens distortion, calibration needs at least {need}")
+                out.left_out[cid] = (f"only {len(cam_pairs)} usable image pair(s) after undoing the lens "
+                                     f"distortion, calibration needs at least {need}")
+                continue
         cc = calibrate_camera(cam_pairs, cameras[cid], skipped=read.skipped,
                               focal_prior=stored_focal_prior(path, cid), options=opts.calibration)
         # PINHOLE where the test rules distortion out. In forward motion the test has no power either way (the
@@ -152,6 +172,9 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> dict[int,
             cc.distortion = model
             cc.warnings.append(f"lens distortion found and undone before the calibration: {model.line()}")
         out[cid] = cc
+    if not out:
+        cid = min(out.left_out)
+        raise ScrewcalError(f"camera {cid}: {out.left_out[cid]}")
     return out
 
 
@@ -270,7 +293,21 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
                                 start=opts.untrusted_start,
                                 pinhole_start=pinhole, forward_motion=cc.forward_motion,
                                 distortion_start=cc.distortion if radial else None)
+    for cid, why in getattr(calibrations, "left_out", {}).items():
+        out[cid] = leave_to_colmap(cid, why, opts)
     return out
+
+
+def leave_to_colmap(camera_id: int, why: str, opts: PipelineOptions) -> Decision:
+    """The decision for a camera that was not calibrated (``why``): the database keeps COLMAP's camera and the
+    mapping refines it as COLMAP's default does (under ``refine="auto"``; else the requested refinement)."""
+    auto = opts.refine == "auto"
+    start = ("COLMAP's view-graph focal" if auto and opts.untrusted_start == "view_graph" else "COLMAP's camera")
+    refine = "default" if auto else opts.refine
+    action = (f"the database keeps COLMAP's camera; the mapping starts from {start} with "
+              + ("COLMAP's default refinement" if auto else f"refine={opts.refine}"))
+    return Decision(camera_id, False, None, None, refine, f"not calibrated ({why}): {action}", action=action,
+                    start=opts.untrusted_start if auto else "colmap")
 
 
 def write_back(database: Path, decisions: dict[int, Decision]) -> Path | None:

@@ -102,6 +102,64 @@ def test_multi_camera_database(synthetic_database_multi, tmp_path):
     assert set(only) == {2}
 
 
+def _keep_one_pair_of_camera(db: Path, camera_id: int) -> None:
+    """Delete all but one verified pair among the images of one camera (cross-camera pairs stay)."""
+    import sqlite3
+
+    con = sqlite3.connect(str(db))
+    try:
+        ids = [r[0] for r in con.execute("SELECT image_id FROM images WHERE camera_id = ?", (camera_id,))]
+        mine = [(min(a, b), max(a, b)) for a in ids for b in ids if a < b]
+        pair_ids = [int(pycolmap.image_pair_to_pair_id(a, b)) for a, b in mine]
+        con.executemany("DELETE FROM two_view_geometries WHERE pair_id = ?", [(p,) for p in pair_ids[1:]])
+        con.commit()
+    finally:
+        con.close()
+
+
+def test_a_camera_with_too_few_pairs_is_left_to_colmap(synthetic_database_multi, tmp_path, capsys):
+    # a portrait photograph among landscape ones, or a camera per image: the camera has (almost) no pairs of its
+    # own; it keeps COLMAP's camera and the mapping goes on, the other camera calibrated as usual
+    s = synthetic_database_multi
+    _keep_one_pair_of_camera(s.database_path, 2)
+    stored2 = database_write.read_cameras(s.database_path)[2]
+    cals = stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path).check())
+    assert set(cals) == {1} and set(cals.left_out) == {2} and "only 1 usable image pair" in cals.left_out[2]
+    decisions = stages.decide(cals, PipelineOptions(database=s.database_path).check())
+    assert not decisions[2].write and decisions[2].mapping_refine == "default"
+    assert stages._mapping_refine(decisions) == "default"  # the mapper's switches are global: the cautious one
+    images = tmp_path / "images"
+    images.mkdir()
+    out = tmp_path / "out"
+    assert main(["--database", str(s.database_path), "--images", str(images), "--output", str(out), "-q",
+                 "--no-figure"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert any(e.startswith("warning: camera 2: not calibrated (only 1 usable image pair") for e in err), err
+    report = json.loads((out / "report.json").read_text())
+    assert report["cameras"]["2"]["calibration"] is None and report["cameras"]["2"]["not_calibrated"]
+    assert report["cameras"]["2"]["decision"]["written"] is False
+    assert report["cameras"]["1"]["decision"]["written"] is True
+    assert report["registered_images"] == len(s.camera_of_image)
+    assert "K_after_mapping" in report["cameras"]["2"]
+    assert database_write.read_cameras(s.database_path)[2] == stored2  # COLMAP's camera 2 untouched
+    # --strict: not calibrated acts as not trusted (exit 2), nothing written
+    before = database_fingerprint(s.database_path)
+    assert main(["--database", str(s.database_path), "--output", str(tmp_path / "o2"), "-q", "--strict",
+                 "--no-figure"]) == 2
+    assert database_fingerprint(s.database_path) == before
+    # the camera asked for by --camera-id lacking pairs is an error, whatever the other cameras
+    with pytest.raises(ScrewcalError, match="camera 2: only 1 usable image pair"):
+        stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path, camera_id=2).check())
+
+
+def test_no_camera_with_enough_pairs_is_an_error(synthetic_database_multi):
+    s = synthetic_database_multi
+    _keep_one_pair_of_camera(s.database_path, 1)
+    _keep_one_pair_of_camera(s.database_path, 2)
+    with pytest.raises(ScrewcalError, match="camera 1: only 1 usable image pair"):
+        stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path).check())
+
+
 def test_bad_arguments(synthetic_database):
     db = synthetic_database.database_path
     with pytest.raises(ScrewcalError, match="camera 9"):
@@ -359,3 +417,11 @@ def test_view_graph_start_for_the_incremental_mapper_keeps_colmaps_verified_pair
     cam_focal_only, cam_full = database_write.read_cameras(focal_only)[cid], database_write.read_cameras(full)[cid]
     assert cam_focal_only[:2] == cam_full[:2] and cam_focal_only[1] != before_cam[1]
     assert not (tmp_path / "view_graph.db").exists()
+
+
+def test_a_camera_per_image_is_an_error_that_says_why(synthetic_database_factory):
+    K = np.array([[900.0, 0.0, 331.0], [0.0, 870.0, 236.0], [0.0, 0.0, 1.0]])
+    s = synthetic_database_factory(num_cameras=5, num_images_per_camera=1, seed=4,
+                                   true_K={c: K for c in range(1, 6)})
+    with pytest.raises(ScrewcalError, match="every camera has a single image.*single_camera 1"):
+        stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path).check())
