@@ -193,3 +193,36 @@ def test_distorted_street_copy_keeps_native_size_and_k(tmp_path):
     np.testing.assert_allclose(K, K0)
     assert {size for _, _, size in gt.values()} == {(1226, 370)}
     assert (Path(infos[0]["dir"]) / "gt" / "distortion.txt").read_text().split()[1:] == ["-0.08", "0"]
+
+
+def test_rotate_camera_90_is_exact():
+    rng = np.random.default_rng(0)
+    K = np.array([[1380.0, 0.0, 760.3], [0.0, 1384.0, 503.7], [0.0, 0.0, 1.0]])
+    W, H = 1536, 1024
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    R_wc = Q * np.sign(np.linalg.det(Q))  # a proper rotation
+    C = np.array([0.1, 0.2, -3.0])
+    Kr, Rr, size = scenes.rotate_camera_90(K, R_wc, (W, H))
+    assert size == (H, W)
+    X = rng.uniform(-1, 1, (20, 3))
+    uv = (K @ (R_wc.T @ (X - C).T)).T
+    uv = uv[:, :2] / uv[:, 2:]
+    uvr = (Kr @ (Rr.T @ (X - C).T)).T
+    uvr = uvr[:, :2] / uvr[:, 2:]
+    # cv2.ROTATE_90_CLOCKWISE: (u, v) -> (H - 1 - v, u)
+    np.testing.assert_allclose(uvr, np.stack([H - 1 - uv[:, 1], uv[:, 0]], axis=1), atol=1e-9)
+    img = np.arange(12, dtype=np.uint8).reshape(3, 4)  # H=3, W=4: the pixel convention of cv2.rotate itself
+    rot = cv2.rotate(img, cv2.ROTATE_90_CLOCKWISE)
+    assert rot[1, 3 - 1 - 0] == img[0, 1]  # (u, v) = (1, 0) -> (H - 1 - v, u) = (2, 1)
+
+
+def test_portrait_copy_turns_one_photograph(tmp_path):
+    src = SHARED_DATA / "herzjesu-P8"
+    if not (src / "gt" / "K.txt").is_file():
+        pytest.skip(f"no real photographs at {src}")
+    (info,) = scenes.make_scene("portrait", tmp_path, reduced=True)
+    K, gt = read_strecha_ground_truth(info["dir"])
+    sizes = sorted(size for _, _, size in gt.values())
+    assert sizes == [(2048, 3072), (3072, 2048), (3072, 2048)]
+    turned = next(n for n, (_, _, size) in gt.items() if size == (2048, 3072))
+    assert cv2.imread(str(Path(info["dir"]) / "images" / turned)).shape[:2] == (3072, 2048)
