@@ -505,16 +505,25 @@ def method_viewgraph_global(db, image_dir, run_dir, seed, *, num_threads=2, **_)
                  "times": {"prepare_s": t1 - t0, "mapping_s": t2 - t1, "pipeline_s": t2 - t0}}
 
 
-def method_oracle(db, image_dir, run_dir, seed, *, num_threads=2, K_gt=None, distortion=None, **_):
+def method_oracle(db, image_dir, run_dir, seed, *, num_threads=2, K_gt=None, size=None, distortion=None, **_):
     """Ground-truth camera held fixed: PINHOLE with K_gt, or OPENCV (fx, fy, cx, cy, k1, k2, p1 = p2 = 0) with
-    the ground-truth radial distortion when the scene states one (same polynomial as COLMAP's RADIAL)."""
+    the ground-truth radial distortion when the scene states one (same polynomial as COLMAP's RADIAL). A camera
+    of turned images (``size`` swapped: scenes.portrait_photo) gets the turned K."""
     K = np.asarray(K_gt, float)
     t0 = time.perf_counter()
+
+    def K_of(c):
+        if size is not None and size[0] != size[1] and (int(c.width), int(c.height)) == (size[1], size[0]):
+            from .scenes import rotate_camera_90
+
+            return rotate_camera_90(K, np.eye(3), size)[0]
+        return K
+
     if distortion:
         k = list(distortion) + [0.0, 0.0]
-        _set_cameras(db, "OPENCV", lambda c: [K[0, 0], K[1, 1], K[0, 2], K[1, 2], k[0], k[1], 0.0, 0.0])
+        _set_cameras(db, "OPENCV", lambda c: [*(K_of(c)[[0, 1, 0, 1], [0, 1, 2, 2]]), k[0], k[1], 0.0, 0.0])
     else:
-        _set_cameras(db, "PINHOLE", lambda c: [K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+        _set_cameras(db, "PINHOLE", lambda c: list(K_of(c)[[0, 1, 0, 1], [0, 1, 2, 2]]))
     cam0 = _read_cameras(db)[0]
     t1 = time.perf_counter()
     rec = _map(db, image_dir, run_dir, incremental_options(seed, num_threads, focal=False, pp=False, extra=False,
@@ -732,7 +741,7 @@ def run_method(spec: dict) -> dict:
     try:
         rec, info = func(db, Path(scene["image_dir"]), run_dir, int(spec["seed"]),
                          num_threads=int(spec.get("num_threads", 2)), K_gt=scene["K_gt"],
-                         distortion=scene.get("distortion"),
+                         size=tuple(scene["size"]), distortion=scene.get("distortion"),
                          extra_args=spec.get("extra_args", ""), timeout_s=spec.get("timeout_s"))
     except MethodFailed as e:
         row.update(e.info)
