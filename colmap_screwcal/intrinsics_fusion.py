@@ -316,8 +316,9 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         keep_unchanged: where the fusion changes nothing, return ``rec`` itself rather than the information
             bundle adjustment's result (for a mapper whose final bundle adjustment is not pycolmap's default).
         principal_point_checks: {camera_id: (pp (2,), its covariance (2, 2))}, another estimate of the principal
-            point to test bundle adjustment's against (:func:`principal_point_test`; the result goes to the
-            camera's info as "principal_point_test"; it does not change the fusion).
+            point to test bundle adjustment's, and the principal point ``rec`` holds, against
+            (:func:`principal_point_test`; the result goes to the camera's info as "principal_point_test"; it does
+            not change the fusion).
 
     Returns:
         (final reconstruction, {camera_id: dict with the bundle-adjustment K, the tests, the sources used and
@@ -354,7 +355,8 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
                      "std_fused": dict(zip(_X_NAMES, np.sqrt(np.diag(res.cov)).tolist()))}
         if principal_point_checks and cid in principal_point_checks:
             pp, pp_cov = principal_point_checks[cid]
-            info[cid]["principal_point_test"] = principal_point_test(ref, pp, pp_cov, opt.alpha)
+            held = [float(rec.cameras[cid].params[i]) for i in rec.cameras[cid].principal_point_idxs()]
+            info[cid]["principal_point_test"] = principal_point_test(ref, pp, pp_cov, opt.alpha, held=held)
         if float(change.max()) > opt.min_change_sigma:
             new_params[cid] = with_pinhole(cam, res.x)
     if not new_params:
@@ -386,20 +388,37 @@ def consistency_test(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.
     return {"chi2": stat, "threshold": thr, "dof": int(d.size), "consistent": bool(stat <= thr)}
 
 
-def principal_point_test(reference: GaussianObservation, pp: np.ndarray, pp_cov: np.ndarray, alpha: float) -> dict:
-    """χ² test (2 dof) that bundle adjustment's principal point agrees with another, independent estimate.
+def principal_point_test(reference: GaussianObservation, pp: np.ndarray, pp_cov: np.ndarray, alpha: float,
+                         held: np.ndarray | None = None) -> dict:
+    """Whether another, independent estimate of the principal point supports moving it to bundle adjustment's.
+
+    Two χ² tests (2 dof) at level ``alpha``: bundle adjustment's principal point agrees with the other estimate
+    (``consistent``), and, given the principal point the mapping ``held``, the other estimate rejects the held
+    one (``held_rejected``: (pp − held)ᵀ pp_cov⁻¹ (pp − held) above the threshold). A principal point moves
+    only on evidence against the held one: an estimate too vague to reject it cannot confirm a move either
+    (``supports_move`` = consistent and held_rejected; without ``held``, consistent).
 
     Args:
         reference: bundle adjustment's observation (:func:`information_bundle_adjustment`); its principal-point
             rows and their full 2×2 covariance are used.
-        pp: (2,) the other estimate (cx, cy), pixels. pp_cov: (2, 2) its covariance. alpha: the test's level.
+        pp: (2,) the other estimate (cx, cy), pixels. pp_cov: (2, 2) its covariance. alpha: the tests' level.
+        held: (2,) the principal point the mapping held, or None.
 
     Returns:
-        :func:`consistency_test`'s dict, plus "bundle_adjustment" (its cx, cy) and "other" (pp).
+        :func:`consistency_test`'s dict, plus "bundle_adjustment" (its cx, cy), "other" (pp), "supports_move"
+        and, with ``held``, "held" and "held_test" (:func:`consistency_test` of pp against the exact held value,
+        its "consistent" False where the held one is rejected).
     """
     H = np.asarray(reference.H, float)
     rows = [int(np.flatnonzero(np.all(H == e, axis=1))[0]) for e in np.eye(4)[2:]]
     z = np.asarray(reference.z, float)[rows]
     cov = np.asarray(reference.cov, float)[np.ix_(rows, rows)]
-    test = consistency_test(z, cov, np.asarray(pp, float), np.asarray(pp_cov, float), alpha)
-    return {**test, "bundle_adjustment": z.tolist(), "other": np.asarray(pp, float).tolist()}
+    pp, pp_cov = np.asarray(pp, float), np.asarray(pp_cov, float)
+    test = consistency_test(z, cov, pp, pp_cov, alpha)
+    out = {**test, "bundle_adjustment": z.tolist(), "other": pp.tolist(), "supports_move": test["consistent"]}
+    if held is not None:
+        held = np.asarray(held, float)
+        against = consistency_test(pp, pp_cov, held, np.zeros((2, 2)), alpha)
+        out.update(held=held.tolist(), held_test=against,
+                   supports_move=bool(test["consistent"] and not against["consistent"]))
+    return out

@@ -526,17 +526,27 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     # within 3 px and the freed one is kept (0.5-0.6 px from the truth, against COLMAP's 6.7 px), in two seeds of
     # three (χ² 8.5 against 9.2; 9.4 in the third). The F's stated principal-point σ is optimistic in forward
     # motion (errors of 2.4σ on the street, 6σ on forward-barrel, 4.5σ on kitti-seq1): the test is conservative.
+    # And the move needs evidence: the F's must also reject the principal point the mapping held. Measured on
+    # kitti-seq1-barrel (a real drive through a lens): the F's pp, σ (960, 49) px, "agreed" with bundle
+    # adjustment's (χ² 0.02), which was 18 px off where the held one was 2 px off in cy: 2.0× the best mode's
+    # centre error, from an agreement a test that vague cannot refuse.
     checks = {cid: (cc.K[:2, 2], cc.principal_point_test_covariance())
               for cid, cc in calibrations.items() if cc.forward_motion}
     final, info = intrinsics_fusion.fuse_reconstruction(rec, screwcal, options=opts.calibration.fusion,
                                                         num_threads=opts.num_threads,
                                                         keep_unchanged=mapper == "global" and not forward,
                                                         principal_point_checks=checks)
-    contradicted = [cid for cid in checks if not info.get(cid, {}).get("principal_point_test", {}).get(
-        "consistent", True)]
-    for cid in contradicted:
-        info[cid]["status"] = ("bundle adjustment's principal point contradicts the fundamental matrices' (forward "
-                               "motion): the mapping's reconstruction stands, principal point as stored")
+    contradicted = []
+    for cid in checks:
+        test = info.get(cid, {}).get("principal_point_test")
+        if test is None or test["supports_move"]:
+            continue
+        contradicted.append(cid)
+        info[cid]["status"] = (
+            "bundle adjustment's principal point contradicts the fundamental matrices' (forward motion): the "
+            "mapping's reconstruction stands, principal point as stored" if not test["consistent"] else
+            "the fundamental matrices do not reject the principal point the mapping held (forward motion): no "
+            "evidence for bundle adjustment's move, the mapping's reconstruction stands, principal point as stored")
     if contradicted:
         return pycolmap.Reconstruction(rec), info
     return final, info

@@ -389,6 +389,42 @@ def test_forward_motion_principal_point_contradicted_keeps_the_mapping(synthetic
     assert "principal_point_test" not in info[cid]
 
 
+def test_forward_motion_principal_point_moves_only_on_evidence_against_the_held_one(synthetic_database):
+    """The mapping held the principal point 8 px off; bundle adjustment frees it. F's at the truth with σ 1 px
+    reject the held one and agree with bundle adjustment's: it moves. F's as vague as σ 100 px cannot reject the
+    held one: the mapping's reconstruction stands, principal point as held."""
+    import dataclasses
+
+    from colmap_screwcal.camera_calibration import calibrate_camera
+
+    s = synthetic_database
+    read = colmap_io.read_database(s.database_path)
+    cid = s.camera_ids[0]
+    cc = calibrate_camera(read.pairs[cid], read.cameras[cid])
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    cam = rec.cameras[cid]
+    params = np.array(cam.params, float)
+    params[list(cam.principal_point_idxs())] += [8.0, 0.0]
+    cam.params = params
+    rec.cameras[cid] = cam
+    held = np.array(rec.cameras[cid].params, float)[list(cam.principal_point_idxs())]
+    cov = np.zeros((5, 5))
+    cov[3:5, 3:5] = np.eye(2)
+    sharp = dataclasses.replace(cc, forward_motion=True, K=s.K[cid].copy(), covariance=cov)
+    final, info = stages.fuse_intrinsics(rec, {cid: sharp}, PipelineOptions(), mapper="global")
+    test = info[cid]["principal_point_test"]
+    assert test["consistent"] and not test["held_test"]["consistent"] and test["supports_move"]
+    np.testing.assert_allclose(test["held"], held)
+    moved = np.array(final.cameras[cid].params, float)[list(cam.principal_point_idxs())]
+    assert np.hypot(*(moved - s.K[cid][:2, 2])) < 1.0  # back at the truth
+    vague = dataclasses.replace(sharp, covariance=cov * 1e4)
+    final, info = stages.fuse_intrinsics(rec, {cid: vague}, PipelineOptions(), mapper="global")
+    test = info[cid]["principal_point_test"]
+    assert test["consistent"] and test["held_test"]["consistent"] and not test["supports_move"]
+    assert "do not reject" in info[cid]["status"]
+    np.testing.assert_allclose(final.cameras[cid].params, rec.cameras[cid].params)
+
+
 def test_view_graph_start_for_the_incremental_mapper_keeps_colmaps_verified_pairs(synthetic_database, tmp_path):
     """focal_only: the view-graph focal reaches the mapping copy, its re-estimated pairs do not (with a wrong
     focal they turn DEGENERATE and the incremental mapper loses them); the full start upgrades the pairs."""
