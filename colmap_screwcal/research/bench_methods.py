@@ -21,6 +21,7 @@ import subprocess
 import sys
 import time
 import traceback
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
@@ -181,13 +182,15 @@ def read_scene(scene_dir: Path, name: Optional[str] = None) -> Scene:
         raise BenchError(f"{scene_dir}: no image has a .camera file")
     if missing:
         notes.append(f"{len(missing)} images without ground truth")
-    sizes = {gt[n][2] for n in images if n in gt}
-    if len(sizes) != 1:
-        raise BenchError(f"{scene_dir}: images do not share one size: {sorted(sizes)}")
+    counts = Counter(gt[n][2] for n in images if n in gt)
+    size = counts.most_common(1)[0][0]
+    if set(counts) - {size, size[::-1]}:
+        raise BenchError(f"{scene_dir}: images do not share one size: {sorted(counts)}")
+    if len(counts) > 1:  # scenes.portrait_photo: photographs turned by 90° (the oracle turns K with them)
+        notes.append(f"{counts[size[::-1]]} image(s) turned to {size[1]}x{size[0]}")
     if dist is not None and not any(abs(v) > 0 for v in dist):
         dist = None
-    return Scene(name or scene_dir.name, scene_dir / "images", K, sizes.pop(), gt, dist, str(scene_dir),
-                 "folder", notes)
+    return Scene(name or scene_dir.name, scene_dir / "images", K, size, gt, dist, str(scene_dir), "folder", notes)
 
 
 def strecha_crop_scene(scene_dir: Path, crop: str, cache: Path, name: Optional[str] = None) -> Scene:
