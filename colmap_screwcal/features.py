@@ -48,7 +48,7 @@ def build_database(
     image_dir: str | os.PathLike,
     database_path: str | os.PathLike,
     *,
-    camera_mode: str = "single",
+    camera_mode: str = "per_image_size",
     max_num_features: int = 8192,
     max_image_size: int = 3200,
     num_threads: int = 2,

@@ -60,7 +60,8 @@ class PipelineOptions:
     figure: write ``calibration.png`` (True). max_pairs: pairs per camera used (:data:`DEFAULT_MAX_PAIRS`).
     planar_pairs: use plane-dominated pairs (COLMAP's PLANAR / PLANAR_OR_PANORAMIC) whose raw matches give an
         F with enough off-plane support (:func:`colmap_io.off_plane_support`; True).
-    camera_mode: cameras when creating a database (:data:`features.CAMERA_MODES`, "single").
+    camera_mode: cameras when creating a database (:data:`features.CAMERA_MODES`, "per_image_size": one camera
+        per image size; "single" makes pycolmap skip every image of another size, e.g. a photograph turned to portrait).
     min_inliers: fewest inlier matches of a usable pair (30). max_num_features / max_image_size: SIFT settings
     when creating a database (8192, 3200). num_threads: threads of pycolmap (2). seed: random seed of the
     calibration and the mapper (0). verbosity: 0 quiet, 1 normal, 2 verbose. calibration: the camera-level
@@ -85,7 +86,7 @@ class PipelineOptions:
     figure: bool = True
     max_pairs: int = DEFAULT_MAX_PAIRS
     planar_pairs: bool = True
-    camera_mode: str = "single"
+    camera_mode: str = "per_image_size"
     min_inliers: int = 30
     max_num_features: int = 8192
     max_image_size: int = 3200
