@@ -82,6 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "raw matches give an F with enough off-plane support)")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 2, database untouched, when a calibration is not trusted")
+    p.add_argument("--trusted-refine", choices=("all", "none"), default="all",
+                   help="with --refine auto, what bundle adjustment refines while mapping a trusted calibration "
+                        "(the fusion frees the intrinsics afterwards; default: %(default)s)")
     p.add_argument("--untrusted-refine", choices=("all", "default"), default="all",
                    help="with --refine auto, what bundle adjustment refines for an untrusted calibration, from "
                         "COLMAP's own camera (default: %(default)s)")
@@ -114,6 +117,7 @@ def _options(args: argparse.Namespace, verbosity: int):
         database=args.database, images=args.images, output=args.output, mapper=args.mapper, refine=args.refine,
         camera_id=args.camera_id, camera_model=args.camera_model, dry_run=args.dry_run,
         mapping=not args.no_mapping, strict=args.strict, untrusted_refine=args.untrusted_refine,
+        trusted_refine=args.trusted_refine,
         untrusted_start=args.untrusted_start,
         figure=not args.no_figure, max_pairs=args.max_pairs, planar_pairs=not args.no_planar_pairs,
         estimate_distortion=not args.no_distortion and args.camera_model != "PINHOLE",

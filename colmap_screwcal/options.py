@@ -50,6 +50,8 @@ class PipelineOptions:
     camera_model: one of :data:`CAMERA_MODELS` ("auto"). dry_run: calibrate and print, write nothing.
     mapping: map after the calibration (True; False: calibration and write-back only, for COLMAP CLI users).
     strict: exit with an error, database untouched, when a calibration is not trusted (False).
+    trusted_refine: with refine="auto", what bundle adjustment refines while mapping a camera whose calibration
+        is trusted (the fusion frees all intrinsics afterwards): "all" (default) or "none" (held at screwcal's K).
     untrusted_refine: with refine="auto", what bundle adjustment refines while mapping a camera whose
         calibration is not trusted, starting from COLMAP's own camera: "all" (focal length(s), principal point,
         distortion; default, chosen by docs/policy_bench.md: better than COLMAP's default refinement on every
@@ -81,6 +83,7 @@ class PipelineOptions:
     dry_run: bool = False
     mapping: bool = True
     strict: bool = False
+    trusted_refine: str = "all"
     untrusted_refine: str = "all"
     untrusted_start: str = "view_graph"
     figure: bool = True
@@ -102,6 +105,7 @@ class PipelineOptions:
         for name, value, allowed in (("mapper", self.mapper, MAPPERS), ("refine", self.refine, REFINES),
                                      ("camera mode", self.camera_mode, features.CAMERA_MODES),
                                      ("camera model", self.camera_model, CAMERA_MODELS),
+                                     ("trusted refine", self.trusted_refine, ("all", "none")),
                                      ("untrusted refine", self.untrusted_refine, ("all", "default")),
                                      ("untrusted start", self.untrusted_start, ("view_graph", "colmap"))):
             if value not in allowed:
