@@ -324,9 +324,14 @@ def write_back(database: Path, decisions: dict[int, Decision]) -> Path | None:
 
 
 def _mapping_refine(decisions: dict[int, Decision]) -> str:
-    """One refinement for the mapper (its switches are global): the most cautious of the cameras'."""
+    """One refinement for the mapper (its switches are global): the most cautious of the cameras' that refine
+    at all; "none" only where every camera asks to be held (a trusted K held must not hold an untrusted or
+    left-out camera at COLMAP's guess: measured with ``trusted_refine="none"`` on herzjesu-P8-portrait, the
+    turned photograph's camera held 33 % off, 1.95× the best mode's centre error)."""
     order = ("none", "focal", "default", "all")
-    return min((d.mapping_refine for d in decisions.values()), key=order.index)
+    asked = [d.mapping_refine for d in decisions.values()]
+    refining = [r for r in asked if r != "none"]
+    return min(refining, key=order.index) if refining else "none"
 
 
 def resolve_mapper(decisions: dict[int, Decision], opts: PipelineOptions) -> str:

@@ -128,6 +128,9 @@ def test_a_camera_with_too_few_pairs_is_left_to_colmap(synthetic_database_multi,
     decisions = stages.decide(cals, PipelineOptions(database=s.database_path).check())
     assert not decisions[2].write and decisions[2].mapping_refine == "default"
     assert stages._mapping_refine(decisions) == "default"  # the mapper's switches are global: the cautious one
+    held = stages.decide(cals, PipelineOptions(database=s.database_path, trusted_refine="none").check())
+    assert held[1].mapping_refine == "none" and stages._mapping_refine(held) == "default"  # camera 2 not held
+    assert stages._mapping_refine({1: held[1]}) == "none"
     images = tmp_path / "images"
     images.mkdir()
     out = tmp_path / "out"
