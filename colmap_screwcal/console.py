@@ -6,6 +6,7 @@ reported on stderr even when quiet (``-q``).
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
@@ -87,6 +88,15 @@ class Console:
         return thread
 
 
+def _lowest_priority() -> None:
+    """Give the calling thread the lowest CPU priority (Linux: a thread's own nice value; elsewhere nothing)."""
+    if hasattr(os, "setpriority") and sys.platform.startswith("linux"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+        except OSError:  # not permitted (some containers): the thread keeps the process's priority
+            pass
+
+
 class BackgroundStage:
     """A stage running in a thread (see :meth:`Console.background`); its exception is raised by :meth:`join`."""
 
@@ -98,6 +108,7 @@ class BackgroundStage:
 
         def work():
             t0 = time.perf_counter()
+            _lowest_priority()  # it fills the cores the stage it overlaps leaves idle, instead of slowing it
             try:
                 self._value = fn()
             except BaseException as exc:  # re-raised in the caller's thread by join()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 
@@ -52,3 +53,14 @@ def test_background_stage_finish_waits_and_drops_the_error():
     job = con.background("figure", slow_fail)
     job.finish()  # returns only once the work has ended, raising nothing
     assert done.is_set() and "figure" not in con.timings
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice values are Linux's")
+def test_background_stage_runs_at_the_lowest_priority():
+    import os
+    import threading
+
+    con = Console(0)
+    job = con.background("figure", lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+    assert job.join() == 19
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) < 19  # the caller's thread unchanged
