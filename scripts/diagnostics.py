@@ -10,8 +10,9 @@ Subcommands (each prints its raw numbers; nothing in the cache is modified, data
                      round after round: does the principal point move towards the truth?
       python scripts/diagnostics.py recentre-division forward-barrel --rounds 4
   pp-jackknife       the calibration's stated σ of the principal point beside its delete-a-group jackknife σ
-                     (CameraCalibration.principal_point_cov_jackknife) and its error against the truth
-      python scripts/diagnostics.py pp-jackknife forward-barrel kitti-seq1 forward
+                     (CameraCalibration.principal_point_cov_jackknife), its error against the truth, and the χ²
+                     with which it rejects (or not) the principal point the mapping held
+      python scripts/diagnostics.py pp-jackknife forward-barrel kitti-seq1 forward kitti-seq1-barrel --seeds 0 1 2
   distortion-test    the F's distortion test per scene: λ̂ ± σ_λ, detected, ruled out, the model it leads to
       python scripts/diagnostics.py distortion-test orbit orbit-barrel dtu-scan37-barrel fountain-P11
   drop-k2            screwcal's final model re-adjusted as RADIAL and as SIMPLE_RADIAL (k2 dropped): errors and
@@ -79,10 +80,10 @@ def sparse_dir(run: Path) -> Path | None:
     return found[0].parent if found else None
 
 
-def calibrate(database: Path) -> dict:
-    """stages.calibrate_database with the pipeline's defaults, on a private copy."""
+def calibrate(database: Path, seed: int = 0) -> dict:
+    """stages.calibrate_database with the pipeline's defaults (and ``seed``, the CLI's --seed), on a private copy."""
     with private_database(database) as db:
-        return stages.calibrate_database(db, PipelineOptions(database=db).check())
+        return stages.calibrate_database(db, PipelineOptions(database=db, seed=seed).check())
 
 
 def pose_errors(rec, scene: dict, gt) -> dict:
@@ -182,21 +183,31 @@ def recentre_division(cache: Path, scene: str, truth: np.ndarray, rounds: int = 
     return pps
 
 
-def pp_jackknife(cache: Path, scene: str, truth: np.ndarray) -> dict:
+def pp_jackknife(cache: Path, scene: str, truth: np.ndarray, seeds=(0,)) -> dict:
     """The calibration's stated σ of the principal point beside its jackknife σ and its actual error.
 
-    Claim (README and CameraCalibrationOptions.jackknife_groups): in forward motion the Jacobian's σ is
-    optimistic (a sequence's pairs share images) and the delete-a-group jackknife's σ is nearer the error.
-    Prints the product's own fields (K_std, principal_point_cov_jackknife, principal_point_test_covariance)."""
-    cals = calibrate(database_of(cache, scene))
-    for cid, cc in cals.items():
-        pp, J = cc.K[:2, 2], cc.principal_point_cov_jackknife
-        jack = "n/a (not forward motion)" if J is None else "({:.2f}, {:.2f})".format(*np.sqrt(np.diag(J)))
-        test = np.sqrt(np.diag(cc.principal_point_test_covariance()))
-        print(f"{scene} camera {cid}: pp ({pp[0]:.1f}, {pp[1]:.1f}) err ({pp[0] - truth[0]:+.1f}, "
-              f"{pp[1] - truth[1]:+.1f}) px; σ (cx, cy) stated ({cc.K_std[0, 2]:.2f}, {cc.K_std[1, 2]:.2f}) "
-              f"jackknife (G={CameraCalibrationOptions().jackknife_groups}) {jack} test ({test[0]:.2f}, "
-              f"{test[1]:.2f}); forward motion {cc.forward_motion}, {cc.pairs_used} pairs used", flush=True)
+    Claims (README and CameraCalibrationOptions.jackknife_groups): in forward motion the Jacobian's σ is
+    optimistic (a sequence's pairs share images) and the delete-a-group jackknife's σ is nearer the error; and
+    the fusion moves the principal point only where the F's reject the one the mapping held, the stored camera's
+    (the "held" χ², 2 dof, against its 1 % threshold: intrinsics_fusion.principal_point_test). Prints the
+    product's own fields (K_std, principal_point_cov_jackknife, principal_point_test_covariance), per seed (the
+    calibration's voting seed, the CLI's --seed)."""
+    for seed in seeds:
+        cals = calibrate(database_of(cache, scene), seed)
+        for cid, cc in cals.items():
+            pp, J = cc.K[:2, 2], cc.principal_point_cov_jackknife
+            jack = "n/a (not forward motion)" if J is None else "({:.2f}, {:.2f})".format(*np.sqrt(np.diag(J)))
+            S = cc.principal_point_test_covariance()
+            test = np.sqrt(np.diag(S))
+            held = np.asarray(cc.camera.K, float)[:2, 2]
+            h = intrinsics_fusion.consistency_test(pp, S, held, np.zeros((2, 2)), intrinsics_fusion.FusionOptions().alpha)
+            print(f"{scene} seed {seed} camera {cid}: pp ({pp[0]:.1f}, {pp[1]:.1f}) err ({pp[0] - truth[0]:+.1f}, "
+                  f"{pp[1] - truth[1]:+.1f}) px; σ (cx, cy) stated ({cc.K_std[0, 2]:.2f}, {cc.K_std[1, 2]:.2f}) "
+                  f"jackknife (G={CameraCalibrationOptions().jackknife_groups}) {jack} test ({test[0]:.2f}, "
+                  f"{test[1]:.2f}); held ({held[0]:.1f}, {held[1]:.1f}) err ({held[0] - truth[0]:+.1f}, "
+                  f"{held[1] - truth[1]:+.1f}) χ² {h['chi2']:.2f} / {h['threshold']:.2f} "
+                  f"{'rejected' if not h['consistent'] else 'not rejected'}; forward motion {cc.forward_motion}, "
+                  f"{cc.pairs_used} pairs used", flush=True)
     return cals
 
 
@@ -293,6 +304,7 @@ def main(argv=None) -> int:
     p.add_argument("--rounds", type=int, default=4)
     p = sub.add_parser("pp-jackknife", help=pp_jackknife.__doc__.splitlines()[0])
     p.add_argument("scenes", nargs="+")
+    p.add_argument("--seeds", nargs="+", type=int, default=[0])
     p = sub.add_parser("distortion-test", help=distortion_test.__doc__.splitlines()[0])
     p.add_argument("scenes", nargs="+")
     p = sub.add_parser("drop-k2", help=drop_k2.__doc__.splitlines()[0])
@@ -307,7 +319,7 @@ def main(argv=None) -> int:
         recentre_division(args.cache, args.scene, true_K(args.scene, args.scene_roots)[:2, 2], args.rounds)
     elif args.command == "pp-jackknife":
         for scene in args.scenes:
-            pp_jackknife(args.cache, scene, true_K(scene, args.scene_roots)[:2, 2])
+            pp_jackknife(args.cache, scene, true_K(scene, args.scene_roots)[:2, 2], args.seeds)
     elif args.command == "distortion-test":
         distortion_test(args.cache, args.scenes)
     elif args.command == "drop-k2":
