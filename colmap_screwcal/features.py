@@ -10,7 +10,7 @@ import pycolmap
 
 from colmap_screwcal.errors import ScrewcalError
 
-__all__ = ["CAMERA_MODES", "IMAGE_EXTENSIONS", "build_database", "list_images"]
+__all__ = ["CAMERA_MODES", "IMAGE_EXTENSIONS", "build_database", "image_size_groups", "list_images"]
 
 log = logging.getLogger(__name__)
 
@@ -29,7 +29,7 @@ def list_images(image_dir: str | os.PathLike) -> list[str]:
     return sorted(names)
 
 
-def _image_sizes(root: Path, names: list[str]) -> dict[tuple[int, int], list[str]]:
+def image_size_groups(root: Path, names: list[str]) -> dict[tuple[int, int], list[str]]:
     """Group image names by (width, height), reading only the file headers."""
     from PIL import Image  # pillow comes with matplotlib
 
@@ -107,7 +107,7 @@ def build_database(
         "per_image_size": pycolmap.CameraMode.SINGLE,
     }
     if camera_mode == "per_image_size":
-        batches = list(_image_sizes(root, names).values())
+        batches = list(image_size_groups(root, names).values())
     else:
         batches = [names]
 

@@ -394,9 +394,9 @@ def principal_point_test(reference: GaussianObservation, pp: np.ndarray, pp_cov:
 
     Two χ² tests (2 dof) at level ``alpha``: bundle adjustment's principal point agrees with the other estimate
     (``consistent``), and, given the principal point the mapping ``held``, the other estimate rejects the held
-    one (``held_rejected``: (pp − held)ᵀ pp_cov⁻¹ (pp − held) above the threshold). A principal point moves
-    only on evidence against the held one: an estimate too vague to reject it cannot confirm a move either
-    (``supports_move`` = consistent and held_rejected; without ``held``, consistent).
+    one ((pp − held)ᵀ pp_cov⁻¹ (pp − held) above the threshold: ``held_test["consistent"]`` False). A principal
+    point moves only on evidence against the held one: an estimate too vague to reject it cannot confirm a move
+    either (``supports_move`` = consistent and the held one rejected; without ``held``, consistent).
 
     Args:
         reference: bundle adjustment's observation (:func:`information_bundle_adjustment`); its principal-point

@@ -40,7 +40,7 @@ def add_mapping(report: dict, rec: "pycolmap.Reconstruction", calibrations: dict
     from . import mapping
 
     summ = mapping.reconstruction_summary(rec)
-    for cid in list(calibrations) + [c for c in (left_out or {}) if c not in calibrations]:
+    for cid in [*calibrations, *(left_out or {})]:  # disjoint: a left-out camera has no calibration
         cc = calibrations.get(cid)
         entry = report["cameras"][str(cid)]
         if cc is not None:

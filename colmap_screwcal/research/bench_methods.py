@@ -323,11 +323,11 @@ def build_database(image_dir: Path, database_path: Path, *, max_image_size: int 
         ro = pycolmap.ImageReaderOptions()
         ro.camera_model = "SIMPLE_RADIAL"
         t0 = time.perf_counter()
-        from colmap_screwcal.features import _image_sizes, list_images
+        from colmap_screwcal import features
 
         # one camera per image size, as screwcal-colmap builds a database (a turned photograph: its own camera;
         # CameraMode.SINGLE would skip it); one group, the images in one call, where all share one size
-        groups = list(_image_sizes(Path(image_dir), list_images(Path(image_dir))).values())
+        groups = list(features.image_size_groups(Path(image_dir), features.list_images(image_dir)).values())
         for names in groups:
             pycolmap.extract_features(tmp, image_dir, image_names=names if len(groups) > 1 else [],
                                       camera_mode=pycolmap.CameraMode.SINGLE, reader_options=ro,
