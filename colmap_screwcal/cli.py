@@ -50,7 +50,7 @@ def _verbosity(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from . import features, mapping
-    from .options import CAMERA_MODELS, DEFAULT_MAX_PAIRS, MAPPERS, REFINES
+    from .options import CAMERA_MODELS, DEFAULT_MAX_PAIRS, MAPPERS, REFINES, TRUSTED_REFINES
 
     p = argparse.ArgumentParser(prog="screwcal-colmap", description=_DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -82,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "raw matches give an F with enough off-plane support)")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 2, database untouched, when a calibration is not trusted")
-    p.add_argument("--trusted-refine", choices=("all", "none"), default="all",
+    p.add_argument("--trusted-refine", choices=TRUSTED_REFINES, default="all",
                    help="with --refine auto, what bundle adjustment refines while mapping a trusted calibration "
                         "(the fusion frees the intrinsics afterwards; default: %(default)s)")
     p.add_argument("--untrusted-refine", choices=("all", "default"), default="all",

@@ -29,6 +29,9 @@ REFINES = ("auto",) + tuple(mapping.MAPPING_REFINES)
 #: third, which the global mapper (51 of 51 in 3 of 3) replaces.
 MAPPERS = ("auto",) + tuple(mapping.MAPPERS)
 
+#: What bundle adjustment refines while mapping a trusted camera under refine="auto" (PipelineOptions.trusted_refine).
+TRUSTED_REFINES = ("all", "default", "none")
+
 #: Camera models written back. "auto": keep the database's distortion family (SIMPLE_RADIAL / RADIAL where
 #: fx = fy, OPENCV where the aspect is not 1; PINHOLE where the stored model has no distortion).
 CAMERA_MODELS = ("auto", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV")
@@ -51,7 +54,9 @@ class PipelineOptions:
     mapping: map after the calibration (True; False: calibration and write-back only, for COLMAP CLI users).
     strict: exit with an error, database untouched, when a calibration is not trusted (False).
     trusted_refine: with refine="auto", what bundle adjustment refines while mapping a camera whose calibration
-        is trusted (the fusion frees all intrinsics afterwards): "all" (default) or "none" (held at screwcal's K).
+        is trusted (the fusion frees all intrinsics afterwards): "all" (default), "default" (COLMAP's default
+        refinement: focal length(s) and distortion, the principal point held at screwcal's) or "none" (held at
+        screwcal's K).
     untrusted_refine: with refine="auto", what bundle adjustment refines while mapping a camera whose
         calibration is not trusted, starting from COLMAP's own camera: "all" (focal length(s), principal point,
         distortion; default, chosen by docs/policy_bench.md: better than COLMAP's default refinement on every
@@ -105,7 +110,7 @@ class PipelineOptions:
         for name, value, allowed in (("mapper", self.mapper, MAPPERS), ("refine", self.refine, REFINES),
                                      ("camera mode", self.camera_mode, features.CAMERA_MODES),
                                      ("camera model", self.camera_model, CAMERA_MODELS),
-                                     ("trusted refine", self.trusted_refine, ("all", "none")),
+                                     ("trusted refine", self.trusted_refine, TRUSTED_REFINES),
                                      ("untrusted refine", self.untrusted_refine, ("all", "default")),
                                      ("untrusted start", self.untrusted_start, ("view_graph", "colmap"))):
             if value not in allowed:

@@ -271,7 +271,8 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
         elif cc.trusted:
             model, params = camera_parameters(cc, opts.camera_model)
             out[cid] = Decision(cid, True, model, params, opts.trusted_refine,
-                                "trusted: the mapping starts from it" + (", held" if opts.trusted_refine == "none" else ""))
+                                "trusted: the mapping starts from it"
+                                + {"none": ", held", "default": ", principal point held"}.get(opts.trusted_refine, ""))
         else:
             start = "COLMAP's view-graph focal" if opts.untrusted_start == "view_graph" else "COLMAP's camera"
             refine = "default" if cc.forward_motion else opts.untrusted_refine

@@ -374,3 +374,14 @@ def test_corner_crop_of_a_distorted_scene_keeps_K_and_the_distortion(tmp_path):
     np.testing.assert_allclose(sc.K_gt, [[800, 0, 320], [0, 810, 240], [0, 0, 1]])  # a top-left crop keeps K
     im = cv2.imread(str(sc.image_dir / "a.jpg"))
     assert (im.shape[1], im.shape[0]) == (427, 360)
+
+
+def test_camera_of_size_same_turned_downscaled_or_none():
+    K = np.array([[800.0, 0.0, 320.0], [0.0, 810.0, 240.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_array_equal(bm.camera_of_size(K, (640, 480), (640, 480)), K)
+    turned = bm.camera_of_size(K, (640, 480), (480, 640))
+    np.testing.assert_allclose(turned, [[810.0, 0.0, 480 - 1 - 240.0], [0.0, 800.0, 320.0], [0, 0, 1]])
+    np.testing.assert_allclose(bm.camera_of_size(K, (640, 480), (320, 240)),
+                               [[400.0, 0.0, 159.75], [0.0, 405.0, 119.75], [0, 0, 1]])
+    assert bm.camera_of_size(K, (640, 480), (600, 480)) is None
+    assert bm.camera_of_size(K, (640, 480), (320, 160)) is None

@@ -131,6 +131,10 @@ def test_a_camera_with_too_few_pairs_is_left_to_colmap(synthetic_database_multi,
     held = stages.decide(cals, PipelineOptions(database=s.database_path, trusted_refine="none").check())
     assert held[1].mapping_refine == "none" and stages._mapping_refine(held) == "default"  # camera 2 not held
     assert stages._mapping_refine({1: held[1]}) == "none"
+    pp_held = stages.decide(cals, PipelineOptions(database=s.database_path, trusted_refine="default").check())
+    assert pp_held[1].mapping_refine == "default" and "principal point held" in pp_held[1].reason
+    with pytest.raises(ScrewcalError, match="unknown trusted refine 'focal'"):
+        PipelineOptions(database=s.database_path, trusted_refine="focal").check()
     images = tmp_path / "images"
     images.mkdir()
     out = tmp_path / "out"

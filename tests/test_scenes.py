@@ -226,3 +226,29 @@ def test_portrait_copy_turns_one_photograph(tmp_path):
     assert sizes == [(2048, 3072), (3072, 2048), (3072, 2048)]
     turned = next(n for n, (_, _, size) in gt.items() if size == (2048, 3072))
     assert cv2.imread(str(Path(info["dir"]) / "images" / turned)).shape[:2] == (3072, 2048)
+
+
+def test_downscale_K_maps_projections_with_the_pixels():
+    # a point projecting to pixel centre x in the full image lands at (x + 0.5) / f - 0.5 after a box downscale
+    K = np.array([[1000.0, 2.0, 640.3], [0.0, 1010.0, 480.7], [0.0, 0.0, 1.0]])
+    X = np.array([0.3, -0.2, 2.0])
+    x_full = (K @ X)[:2] / X[2]
+    Ks = scenes.downscale_K(K, 4)
+    np.testing.assert_allclose((Ks @ X)[:2] / X[2], (x_full + 0.5) / 4 - 0.5, atol=1e-12)
+    np.testing.assert_array_equal(scenes.downscale_K(K, 1), K)
+    with pytest.raises(scenes.ScrewcalError):
+        scenes.downscale_K(K, 1.5)
+
+
+def test_mixed_copy_downscales_every_second_photograph(tmp_path):
+    src = SHARED_DATA / "fountain-P11"
+    if not (src / "gt" / "K.txt").is_file():
+        pytest.skip(f"no real photographs at {src}")
+    (info,) = scenes.make_scene("mixed", tmp_path, reduced=True, source="fountain-P11")
+    K, gt = read_strecha_ground_truth(info["dir"])
+    sizes = [gt[n][2] for n in sorted(gt)]
+    assert sizes == [(3072, 2048), (1536, 1024), (3072, 2048), (1536, 1024)]
+    n = sorted(gt)[1]
+    Kn, R, C, size = read_strecha_camera(Path(info["dir"]) / "gt" / "cameras" / f"{n}.camera")
+    np.testing.assert_allclose(Kn, scenes.downscale_K(K, 2), atol=1e-3)  # 6 significant digits in the file
+    assert cv2.imread(str(Path(info["dir"]) / "images" / n)).shape[:2] == (1024, 1536)

@@ -183,11 +183,14 @@ def read_scene(scene_dir: Path, name: Optional[str] = None) -> Scene:
     if missing:
         notes.append(f"{len(missing)} images without ground truth")
     counts = Counter(gt[n][2] for n in images if n in gt)
-    size = counts.most_common(1)[0][0]
-    if set(counts) - {size, size[::-1]}:
-        raise BenchError(f"{scene_dir}: images do not share one size: {sorted(counts)}")
-    if len(counts) > 1:  # scenes.portrait_photo: photographs turned by 90° (the oracle turns K with them)
-        notes.append(f"{counts[size[::-1]]} image(s) turned to {size[1]}x{size[0]}")
+    size = max(counts, key=lambda wh: (wh[0] * wh[1], counts[wh]))  # K.txt is the largest camera's
+    odd = [wh for wh in counts if wh != size and camera_of_size(K, size, wh) is None]
+    if odd:
+        raise BenchError(f"{scene_dir}: images do not share one size (or a turned or integer-downscaled one): "
+                         f"{sorted(counts)}")
+    for wh in counts:  # scenes.portrait_photo / mixed_sizes_photo: the oracle turns or scales K with them
+        if wh != size:
+            notes.append(f"{counts[wh]} image(s) at {wh[0]}x{wh[1]}")
     if dist is not None and not any(abs(v) > 0 for v in dist):
         dist = None
     return Scene(name or scene_dir.name, scene_dir / "images", K, size, gt, dist, str(scene_dir), "folder", notes)
@@ -515,6 +518,22 @@ def method_viewgraph_global(db, image_dir, run_dir, seed, *, num_threads=2, **_)
                  "times": {"prepare_s": t1 - t0, "mapping_s": t2 - t1, "pipeline_s": t2 - t0}}
 
 
+def camera_of_size(K: np.ndarray, size: Tuple[int, int], other: Tuple[int, int]) -> Optional[np.ndarray]:
+    """The ground-truth K of a scene's images of size ``other`` (W, H) when the scene's K is for ``size``: the
+    same (equal sizes), turned 90° clockwise (transposed size: scenes.portrait_photo) or box-downscaled by an
+    integer factor (scenes.mixed_sizes_photo); None for any other size."""
+    from .scenes import downscale_K, rotate_camera_90
+
+    (W, H), (w, h) = (int(v) for v in size), (int(v) for v in other)
+    if (w, h) == (W, H):
+        return np.asarray(K, float)
+    if (w, h) == (H, W):
+        return rotate_camera_90(K, np.eye(3), (W, H))[0]
+    if w and W % w == 0 and h * (W // w) == H and W // w > 1:
+        return downscale_K(K, W // w)
+    return None
+
+
 def method_oracle(db, image_dir, run_dir, seed, *, num_threads=2, K_gt=None, size=None, distortion=None, **_):
     """Ground-truth camera held fixed: PINHOLE with K_gt, or OPENCV (fx, fy, cx, cy, k1, k2, p1 = p2 = 0) with
     the ground-truth radial distortion when the scene states one (same polynomial as COLMAP's RADIAL). A camera
@@ -523,11 +542,10 @@ def method_oracle(db, image_dir, run_dir, seed, *, num_threads=2, K_gt=None, siz
     t0 = time.perf_counter()
 
     def K_of(c):
-        if size is not None and size[0] != size[1] and (int(c.width), int(c.height)) == (size[1], size[0]):
-            from .scenes import rotate_camera_90
-
-            return rotate_camera_90(K, np.eye(3), size)[0]
-        return K
+        if size is None:
+            return K
+        Kc = camera_of_size(K, size, (int(c.width), int(c.height)))
+        return K if Kc is None else Kc
 
     if distortion:
         k = list(distortion) + [0.0, 0.0]
