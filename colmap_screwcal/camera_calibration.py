@@ -31,6 +31,8 @@ from . import intrinsics_fusion as fusion
 from .colmap_io import BACKUP_SUFFIX, CameraInfo, PairGeometry
 from .database_write import read_cameras
 from .errors import ScrewcalError
+from .fundamental import rotation_from_symmetry
+from .image_coords import colmap_guess_K
 from .manifold_intersection import Calibration, calibrate
 from .priors import FocalLength, UnitAspect, ZeroSkew
 
@@ -52,7 +54,10 @@ class CameraCalibrationOptions:
     exif_focal_sigma: relative σ of a focal prior stored in the database (0.05: EXIF focal lengths and
         sensor sizes are typically good to a few %).
     min_rotation_deg: the motion counts as pure translation when the median rotation angle of the used pairs
-        is below this (1°; the screw constraint on K vanishes as θ → 0).
+        is below this (1°; the screw constraint on K vanishes as θ → 0), under the calibrated K or under
+        COLMAP's own guess (f = 1.2·max(w, h), centred principal point): a focal the F's do not determine
+        can inflate every angle (kitti-seq1's corner crop: f 161 px for 707, median θ above 1°; at COLMAP's
+        guess 0.36°, where every benchmark scene that is not a drive measures 5.6° or more).
     max_axis_spread_deg: the rotation axes count as parallel (orbit / turntable) when every pair's axis is
         within this angle of their mean direction (5°).
     planar_fraction: the scene counts as plane-dominated when at least this fraction of the verified pairs
@@ -231,23 +236,33 @@ def _select_model(full: Calibration, sigmas: float) -> dict[str, bool]:
 _PURE_TRANSLATION = "near-pure translation"
 
 
-def _rotation_from_symmetry(F: np.ndarray, K: np.ndarray) -> float:
-    """A model-free size of a pair's rotation: E = Kᵀ F K = [t]ₓR is skew-symmetric for R = I, and for a small
-    rotation θ its symmetric part is θ/2 … θ times its skew part (whatever K, a pure translation gives 0)."""
-    E = K.T @ F @ K
-    return float(np.linalg.norm(E + E.T) / max(np.linalg.norm(E - E.T), 1e-300))
+def median_rotation_deg(Fs: Sequence[np.ndarray], size) -> float:
+    """The median over the F's of :func:`fundamental.rotation_from_symmetry` under COLMAP's guess
+    (:func:`image_coords.colmap_guess_K`), in degrees; inf without a finite one. The motion test's statistic:
+    it needs no calibration, so an undetermined focal cannot inflate it."""
+    guess = colmap_guess_K(size)
+    th = np.array([rotation_from_symmetry(F, guess) for F in Fs], float)
+    th = th[np.isfinite(th)]
+    return float(np.degrees(np.median(th))) if th.size else float("inf")
 
 
 def _motion_degeneracies(cal: Calibration, K: np.ndarray, opt: CameraCalibrationOptions,
-                         Fs: np.ndarray) -> list[str]:
+                         Fs: np.ndarray, size, all_pairs_rotation_deg: float | None = None) -> list[str]:
     used = np.asarray(cal.pairs_used, int)
     theta = np.asarray(cal.theta, float)[used]
     # the screw fit has no rotation angle for a pure translation (θ undefined): the symmetry of E measures it
-    theta = np.array([th if np.isfinite(th) else _rotation_from_symmetry(Fs[i], K) for th, i in zip(theta, used)])
+    theta = np.array([th if np.isfinite(th) else rotation_from_symmetry(Fs[i], K) for th, i in zip(theta, used)])
     theta = theta[np.isfinite(theta)]
+    med = np.degrees(np.median(theta)) if theta.size else np.inf
+    # the same under COLMAP's guess, over every verified pair of the camera where the database gave them (the
+    # pair selection prefers rotation), else over these: an undetermined focal can inflate the screw angles
+    med_guess = all_pairs_rotation_deg
+    if med_guess is None or not np.isfinite(med_guess):
+        med_guess = median_rotation_deg(Fs, size)
     out = []
-    if theta.size and np.degrees(np.median(theta)) < opt.min_rotation_deg:
-        out.append(f"{_PURE_TRANSLATION}: median rotation between views {np.degrees(np.median(theta)):.2f}° "
+    if min(med, med_guess) < opt.min_rotation_deg:
+        where = "" if med <= med_guess else f" under COLMAP's focal guess ({med:.2f}° under the calibrated K)"
+        out.append(f"{_PURE_TRANSLATION}: median rotation between views {min(med, med_guess):.2f}°{where} "
                    "(forward motion is critical for self-calibration)")
     h = np.asarray(cal.axis_vanishing_point, float)[used]
     h = h[np.all(np.isfinite(h), axis=1)]
@@ -355,7 +370,7 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
     degeneracies = []
     if getattr(cal, "degenerate", False):
         degeneracies.append(str(getattr(cal, "degeneracy", None) or "a direction of K is not determined"))
-    motion = _motion_degeneracies(cal, K, opt, Fs)
+    motion = _motion_degeneracies(cal, K, opt, Fs, size, camera.median_rotation_deg)
     degeneracies += motion + _axes_meet(Fs, K, size, opt)
     named = list(degeneracies)
     forward = any(d.startswith(_PURE_TRANSLATION) for d in motion)

@@ -35,7 +35,7 @@ import pycolmap
 
 from colmap_screwcal.errors import ScrewcalError
 from colmap_screwcal.fundamental import fundamental_refined, sampson_residuals
-from colmap_screwcal.pair_selection import DEFAULT_MAX_PAIRS, select_pairs
+from colmap_screwcal.pair_selection import DEFAULT_MAX_PAIRS, pair_information, rotation_measures, select_pairs
 from colmap_screwcal.screw_transform import _fundamental_validity
 
 __all__ = [
@@ -127,6 +127,9 @@ class CameraInfo:
     were estimated (e.g. ``"RADIAL"``, ``"OPENCV_FISHEYE"``), None when the keypoints were used as stored
     (pinhole models, or distortion parameters all zero).  ``corner_distortion``: the stored distortion's
     radial displacement at the image corner, a fraction of the corner radius (:func:`max_corner_distortion`).
+    ``median_rotation_deg``: the median rotation between its views over all its candidate pairs that are not
+    plane-dominated, from their stored F's under COLMAP's guess (:func:`pair_selection.rotation_measures`), before any selection: the
+    motion test's statistic (camera_calibration); None where the database stores no usable F.
     """
 
     camera_id: int
@@ -138,6 +141,7 @@ class CameraInfo:
     image_ids: list[int] = field(default_factory=list)
     undistorted_with: str | None = None
     corner_distortion: float = 0.0
+    median_rotation_deg: float | None = None  # over all its verified pairs' stored F's (pair_information)
 
     @property
     def image_size(self) -> tuple[int, int]:
@@ -522,6 +526,17 @@ def _stored_F(c: _Candidate, cam: CameraInfo) -> tuple[np.ndarray | None, str]:
     return None, "reestimated"
 
 
+def _stored_F_for_selection(c: _Candidate, cam: CameraInfo) -> np.ndarray | None:
+    """The candidate's stored F (or the F of its stored E), whatever its configuration; None if there is none."""
+    g = c.geometry
+    if g.F is not None and _valid_rank2(g.F):
+        return np.asarray(g.F, dtype=float)
+    if c.config in _USE_E and g.E is not None and np.all(np.isfinite(g.E)):
+        Kinv = np.linalg.inv(cam.K)
+        return Kinv.T @ np.asarray(g.E, dtype=float) @ Kinv
+    return None
+
+
 def _has_parallax(c: _Candidate, F: np.ndarray, job, min_inliers: int, max_error: float) -> bool:
     """Whether a plane-dominated pair's F rests on at least ``min_inliers`` matches off its plane (transfer
     error above ``max_error`` px, COLMAP's homography threshold)."""
@@ -551,8 +566,8 @@ def read_database(
     for its configuration. Their selection weight is that off-plane bound (raw matches − homography inliers).
 
     Per camera at most ``max_pairs_per_camera`` candidates are kept (0 or None: all), chosen by
-    :func:`colmap_screwcal.pair_selection.select_pairs` from the inlier counts and the view graph BEFORE
-    any F is estimated; only these are re-estimated, and keypoints are read only for their images.
+    :func:`colmap_screwcal.pair_selection.select_pairs` from the view graph and each pair's information on K
+    (inliers × rotation² from the stored F: :func:`pair_selection.pair_information`) BEFORE any F is estimated; only these are re-estimated, and keypoints are read only for their images.
     With ``reestimate=True`` (default), or when the stored matrix is missing or not a finite rank-2 matrix,
     or when the camera stores distortion (:func:`undistortion_model`: its keypoints are undistorted first,
     so F is that of its pinhole K), F is re-estimated from the inlier matches
@@ -672,6 +687,14 @@ def read_database(
         failed: dict[int, set[int]] = {cid: set() for cid in cameras}
         n_reest: Counter[int] = Counter()
         cap = int(max_pairs_per_camera or 0)
+        rotations: dict[int, np.ndarray] = {}  # per camera: each candidate's rotation from its stored F
+        for cid, cands in candidates.items():
+            info = cameras[cid]
+            rotations[cid] = rotation_measures([_stored_F_for_selection(c, info) for c in cands], info.image_size)
+            verified = np.array([not c.planar for c in cands], bool)  # a plane's F says nothing of the motion
+            finite = rotations[cid][verified & np.isfinite(rotations[cid])]
+            info.median_rotation_deg = float(np.degrees(np.median(finite))) if finite.size else None
+        information: dict[int, np.ndarray] = {}  # per camera, when its candidates exceed the cap
         h_max_error = float(pycolmap.TwoViewGeometryOptions().ransac.max_error)  # COLMAP's homography threshold
         try:
             while True:
@@ -680,9 +703,12 @@ def read_database(
                     done = result_F[cid]
                     pool = [j for j in range(len(cands)) if j not in failed[cid]]
                     pos = {j: k for k, j in enumerate(pool)}
+                    if cid not in information and cap and len(cands) > cap:
+                        information[cid] = pair_information(rotations[cid], [c.num_inliers for c in cands])
                     sel = select_pairs([(cands[j].image_id1, cands[j].image_id2) for j in pool],
                                        [cands[j].num_inliers for j in pool], cap,
-                                       preselected=[pos[j] for j in done])
+                                       preselected=[pos[j] for j in done],
+                                       information=(information[cid][pool] if cid in information else None))
                     new = [pool[k] for k in sel if pool[k] not in done]
                     for j in new:
                         c = cands[j]

@@ -9,6 +9,7 @@ from pathlib import Path
 import pycolmap
 
 from colmap_screwcal.errors import ScrewcalError
+from colmap_screwcal.image_coords import COLMAP_FOCAL_FACTOR
 
 __all__ = ["CAMERA_MODES", "IMAGE_EXTENSIONS", "build_database", "image_size_groups", "list_images"]
 
@@ -89,7 +90,7 @@ def build_database(
 
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "SIMPLE_RADIAL"
-    reader.default_focal_length_factor = 1.2
+    reader.default_focal_length_factor = COLMAP_FOCAL_FACTOR
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.use_gpu = False
     extraction.num_threads = int(num_threads)

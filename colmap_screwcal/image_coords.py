@@ -7,7 +7,11 @@ import numpy as np
 
 from .errors import ScrewcalError
 
-__all__ = ["check_image_size", "normalising_transform"]
+__all__ = ["COLMAP_FOCAL_FACTOR", "check_image_size", "colmap_guess_K", "normalising_transform"]
+
+#: COLMAP's focal guess for a camera without a prior, a factor of max(w, h) (ImageReaderOptions.
+#: default_focal_length_factor).
+COLMAP_FOCAL_FACTOR = 1.2
 
 
 def check_image_size(image_size) -> tuple[float, float]:
@@ -26,3 +30,11 @@ def normalising_transform(image_size) -> np.ndarray:
     w, h = check_image_size(image_size)
     s = max(w, h)
     return np.array([[s, 0.0, w / 2], [0.0, s, h / 2], [0.0, 0.0, 1.0]])
+
+
+def colmap_guess_K(image_size) -> np.ndarray:
+    """COLMAP's own starting K for an image of ``image_size`` (w, h): f = 1.2·max(w, h), centred principal point
+    (w/2, h/2), no skew."""
+    w, h = check_image_size(image_size)
+    f = COLMAP_FOCAL_FACTOR * max(w, h)
+    return np.array([[f, 0.0, w / 2], [0.0, f, h / 2], [0.0, 0.0, 1.0]])

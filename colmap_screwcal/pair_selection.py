@@ -3,12 +3,13 @@
 Why: re-estimating one pair's F costs a few milliseconds and a camera with n images has up to n(n-1)/2
 verified pairs (300 images: 44 850 pairs, minutes before mapping starts), while the calibration needs far
 fewer: its voting uses at most 24 pairs and its refinement gains little past a few hundred (measured in
-docs/scale_bench.md).  The selection runs on what the database stores for free (image ids and inlier
-counts), BEFORE any F is re-estimated, so that only the selected pairs are re-estimated.
+docs/scale_bench.md).  The selection runs on what the database stores for free (image ids, inlier counts and
+the stored F's), BEFORE any F is re-estimated, so that only the selected pairs are re-estimated.
 
 The algorithm (:func:`select_pairs`), greedy and deterministic:
 
-1. Candidates are ranked by inlier count, descending (ties: the order given).
+1. Candidates are ranked by their information on K (:func:`pair_information`: inliers × rotation²;
+   without it, by inlier count), descending (ties: the order given).
 2. Each step adds the not-yet-selected candidate with the lexicographically largest key
 
    ``(coverage, connection, quality quartile, -load, inliers)``
@@ -17,12 +18,13 @@ The algorithm (:func:`select_pairs`), greedy and deterministic:
      pairs (2, 1 or 0) — every image first gets k pairs, and a pair of two uncovered images covers two;
    * connection: 1 when it joins two different connected components of the selected view graph (component
      labels) — the selection grows towards one connected view graph, a spanning forest of strong pairs;
-   * quality quartile: which quarter of the candidates' inlier counts it falls in (0–3, by value) — a
+   * quality quartile: which quarter of the candidates' information it falls in (0–3, by value) — a
      strong pair beats a weak one whatever the load, so the spreading below happens among the strong pairs;
    * load: the number of selected pairs its two images already take part in — once every image is
      covered and the graph connected, the remaining budget goes to the least-used images, so the pairs
      spread evenly over the view graph instead of piling onto a few strongly matched images;
-   * inliers: among equals, the pair with the most inlier matches (the best-determined F).
+   * information: among equals, the pair with the most information (by inlier count alone: the
+     best-determined F).
 
 3. It stops at ``max_pairs`` pairs or when the candidates run out.
 
@@ -42,8 +44,10 @@ from typing import Sequence
 import numpy as np
 
 from .errors import ScrewcalError
+from .fundamental import rotation_from_symmetry
+from .image_coords import colmap_guess_K
 
-__all__ = ["DEFAULT_MAX_PAIRS", "DEFAULT_MIN_PAIRS_PER_IMAGE", "select_pairs"]
+__all__ = ["DEFAULT_MAX_PAIRS", "DEFAULT_MIN_PAIRS_PER_IMAGE", "pair_information", "rotation_measures", "select_pairs"]
 
 #: Default cap of pairs per camera, chosen by measurement (docs/scale_bench.md, 300 images, 3 seeds: the
 #: median K error 2.97× that of all 44 600 pairs with 200, for ~2 s less than 400, ≈ 6 % of COLMAP's incremental
@@ -54,6 +58,42 @@ DEFAULT_MAX_PAIRS = 400
 DEFAULT_MIN_PAIRS_PER_IMAGE = 3
 
 
+def rotation_measures(fundamentals: Sequence[np.ndarray | None], image_size: tuple[int, int]) -> np.ndarray:
+    """Each pair's rotation (radians, to first order) from its F alone, under COLMAP's guess of K
+    (:func:`fundamental.rotation_from_symmetry`, :func:`image_coords.colmap_guess_K`); NaN where there is no F.
+
+    Args:
+        fundamentals: m F's (3, 3) in pixels, or None; image_size: (w, h).
+    Returns:
+        (m,) rotation measures.
+    """
+    guess = colmap_guess_K(image_size)
+    return np.array([np.nan if F is None else rotation_from_symmetry(F, guess) for F in fundamentals], float)
+
+
+def pair_information(rotations: Sequence[float] | np.ndarray, num_inliers: Sequence[int] | np.ndarray) -> np.ndarray:
+    """What each pair of one camera can tell about K, from what a database stores (nothing estimated).
+
+    To first order the information of a pair's F on K grows with the square of its rotation and with its
+    number of matches: a pure translation's F says nothing of K (a critical motion), and in a street drive the
+    best-matched pairs are the near-pure translations (inlier count and rotation angle correlate at −0.75 on
+    the synthetic street). Hence inliers × rotation². A pair without a rotation (NaN: no stored F, e.g. a
+    plane-dominated pair re-estimated from its raw matches) gets the median of the others.
+
+    Args:
+        rotations: m rotation measures (:func:`rotation_measures`); num_inliers: m counts.
+    Returns:
+        (m,) non-negative information measures, for :func:`select_pairs`' ``information``.
+    """
+    q = np.asarray(num_inliers, dtype=float).reshape(-1)
+    rc = np.array(rotations, dtype=float).reshape(-1)
+    if rc.shape != q.shape:
+        raise ScrewcalError(f"num_inliers must have one entry per pair ({len(rc)}), got {len(q)}")
+    finite = np.isfinite(rc)
+    rc[~finite] = np.median(rc[finite]) if finite.any() else 1.0
+    return np.maximum(q, 0.0) * rc ** 2
+
+
 def select_pairs(
     image_pairs: Sequence[tuple[int, int]] | np.ndarray,
     num_inliers: Sequence[int] | np.ndarray,
@@ -61,12 +101,15 @@ def select_pairs(
     *,
     min_pairs_per_image: int = DEFAULT_MIN_PAIRS_PER_IMAGE,
     preselected: Sequence[int] | np.ndarray = (),
+    information: Sequence[float] | np.ndarray | None = None,
 ) -> np.ndarray:
     """Indices (ascending) of the candidate pairs to use; see the module docstring for the algorithm.
 
     image_pairs: (m, 2) image ids of the candidates; num_inliers: m inlier counts; max_pairs: the cap
     (0 or None: all); min_pairs_per_image: the coverage k; preselected: indices of candidates already
-    chosen (they count towards the cap, coverage and connectivity, and are part of the result).
+    chosen (they count towards the cap, coverage and connectivity, and are part of the result);
+    information: m non-negative measures of what each pair can tell about K, which the quality quartile and
+    the last tie-break rank by instead of the inlier counts (None: the inlier counts).
     Pure: the same input gives the same output.
     """
     P = np.asarray(image_pairs, dtype=np.int64).reshape(-1, 2) if len(image_pairs) else np.zeros((0, 2), np.int64)
@@ -80,6 +123,12 @@ def select_pairs(
         raise ScrewcalError(f"max_pairs must be a non-negative integer or None, got {max_pairs!r}")
     if min_pairs_per_image < 0:
         raise ScrewcalError(f"min_pairs_per_image must be non-negative, got {min_pairs_per_image!r}")
+    if information is not None:
+        q = np.asarray(information, dtype=float).reshape(-1)
+        if q.shape != (m,):
+            raise ScrewcalError(f"information must have one entry per pair ({m}), got {q.shape[0]}")
+        if not np.all(np.isfinite(q)) or np.any(q < 0):
+            raise ScrewcalError("information must be finite and non-negative")
     pre = np.unique(np.asarray(preselected, dtype=np.int64).reshape(-1))
     if len(pre) and (pre[0] < 0 or pre[-1] >= m):
         raise ScrewcalError(f"preselected indices must lie in [0, {m})")

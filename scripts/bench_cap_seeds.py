@@ -5,8 +5,9 @@ all pairs, median over seeds"), on scripts/bench_scale.py's synthetic one-camera
 Per seed: a database of --images images (bench_scale.make_scale_database, its seed), every pair's F re-estimated
 once (colmap_io.read_database with no cap, cached as a pickle under --cache), then calibrate() on all pairs and on
 the pairs pair_selection.select_pairs keeps for each cap. A pair's re-estimated F does not depend on which other
-pairs are selected and the selection reads the database's own inlier counts, so the capped rows are the ones
-read_database(max_pairs_per_camera=cap) gives (up to a pair whose F fails, which the pipeline replaces).
+pairs are selected, so the capped rows are the ones read_database(max_pairs_per_camera=cap) gives, up to a pair
+whose F fails (the pipeline replaces it) and up to the selection's information (pair_selection.pair_information),
+computed here from the re-estimated F's where the pipeline reads the database's stored ones.
 K error: RMS of (fx, fy, cx, cy) errors / f (bench_scale.k_error). Prints per-seed errors, the median ratio
 cap / all and a bootstrap 90 % interval of that median.
 
@@ -75,7 +76,8 @@ def bootstrap_median_interval(x: np.ndarray, level: float = 0.9, n: int = 2000, 
 
 
 def main(argv=None) -> int:
-    from colmap_screwcal.pair_selection import select_pairs
+    from bench_scale import IMAGE_SIZE
+    from colmap_screwcal.pair_selection import pair_information, rotation_measures, select_pairs
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--images", type=int, default=300)
@@ -92,7 +94,8 @@ def main(argv=None) -> int:
         m = len(d["F"])
         row = {"seed": seed, "pairs": m, "all": k_rms(d, np.arange(m), seed)}
         for cap in args.caps:
-            row[f"cap{cap}"] = k_rms(d, select_pairs(d["ids"], d["inl"], cap), seed)
+            info = pair_information(rotation_measures(list(d["F"]), IMAGE_SIZE), d["inl"])
+            row[f"cap{cap}"] = k_rms(d, select_pairs(d["ids"], d["inl"], cap, information=info), seed)
         rows.append(row)
         print(json.dumps(row), flush=True)
     summary = {}

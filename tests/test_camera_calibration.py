@@ -160,3 +160,49 @@ def test_optical_axes_through_one_point_are_named_and_the_focal_std_is_unbounded
     cc = calibrate_camera(_pairs(np.array(R), np.array(t)), _camera())
     assert any("optical axes meet" in d for d in cc.degeneracies), cc.degeneracies
     assert not cc.trusted and np.isinf(cc.focal_rel_std) and np.isinf(cc.K_std[0, 0])
+
+
+def _yaw(a):
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+def test_rotation_from_symmetry_zero_for_translation_bounded_for_rotation():
+    from colmap_screwcal.fundamental import rotation_from_symmetry
+
+    rng = np.random.default_rng(7)
+    wrong = np.array([[150.0, 0.0, 300.0], [0.0, 150.0, 250.0], [0.0, 0.0, 1.0]])
+    for _ in range(5):
+        t = rng.normal(size=3)
+        F = true_fundamental(K_TRUE, np.eye(3), np.zeros(3), np.eye(3), t)
+        assert rotation_from_symmetry(F, K_TRUE) < 1e-12 and rotation_from_symmetry(F, wrong) < 1e-12  # any K
+        theta = np.radians(rng.uniform(0.5, 3.0))
+        F = true_fundamental(K_TRUE, np.eye(3), np.zeros(3), _yaw(theta), t)
+        assert theta / 2 * 0.99 <= rotation_from_symmetry(F, K_TRUE) <= theta * 1.01  # θ/2 … θ under the true K
+    assert np.isnan(rotation_from_symmetry(np.zeros((3, 3)), K_TRUE))
+
+
+def test_forward_motion_is_named_whatever_the_calibrated_focal():
+    # the motion test's statistic needs no calibration: a drive measures below 1° under COLMAP's guess, however
+    # wrong the F's focal (kitti-seq1's corner crop: 161 px for 707, screw angles above 1° under it)
+    from colmap_screwcal.camera_calibration import median_rotation_deg
+
+    rng = np.random.default_rng(5)
+    n = 8
+    R = np.array([_yaw(a) for a in np.radians(rng.uniform(-0.2, 0.2, n))])
+    C = np.c_[rng.uniform(-0.05, 0.05, n), rng.uniform(-0.05, 0.05, n), np.arange(n) * 1.0]
+    t = -np.einsum("nij,nj->ni", R, C)
+    Fs = [p.F for p in _pairs(R, t)]
+    assert median_rotation_deg(Fs, SIZE) < 0.4
+    # an orbit measures far above it
+    Ro, to = zip(*[_look_at(np.array([4 * np.cos(a), 4 * np.sin(a), 0.5]), np.zeros(3))
+                   for a in np.linspace(0, 2 * np.pi, 9)[:-1]])
+    assert median_rotation_deg([p.F for p in _pairs(np.array(Ro), np.array(to))], SIZE) > 10.0
+    assert median_rotation_deg([], SIZE) == np.inf
+    # the camera's statistic over all its pairs (colmap_io) decides where given, whatever the used pairs say
+    import dataclasses
+
+    camera = dataclasses.replace(_camera(), median_rotation_deg=0.3)
+    scene = random_scene(np.random.default_rng(3), 50, 7, image_size=SIZE, K=K_TRUE)
+    cc = calibrate_camera(_pairs(scene.R, scene.t), camera)
+    assert cc.forward_motion and not cc.trusted
+    assert any("under COLMAP's focal guess" in d for d in cc.degeneracies), cc.degeneracies

@@ -251,3 +251,26 @@ def test_zero_distortion_and_refused_models():
     eq = pycolmap.Camera.create_from_model_name(4, "EQUIRECTANGULAR", 800.0, 640, 320)
     with pytest.raises(ScrewcalError, match="non-perspective model EQUIRECTANGULAR"):
         colmap_io.check_camera_model(eq)
+
+
+def test_pair_information_prefers_rotation_and_fills_missing_with_the_median():
+    from colmap_screwcal.pair_selection import pair_information, rotation_measures
+
+    K = np.array([[768.0, 0.0, 320.0], [0.0, 768.0, 240.0], [0.0, 0.0, 1.0]])
+    yaw = lambda a: np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    t = np.array([0.1, 0.0, 1.0])
+    Fs = [np.linalg.inv(K).T @ np.cross(np.eye(3), t) @ yaw(np.radians(a)) @ np.linalg.inv(K) for a in (0.0, 2.0, 8.0)]
+    rot = rotation_measures(Fs + [None], (640, 480))
+    assert rot[0] < 1e-12 < rot[1] < rot[2] and np.isnan(rot[3])
+    info = pair_information(rot, [900, 300, 100, 400])
+    assert info[0] < 1e-20  # a pure translation tells nothing of K, however well matched
+    assert info[2] > info[1] > 0.0
+    np.testing.assert_allclose(info[3], 400 * np.median(rot[:3]) ** 2)
+    with pytest.raises(ScrewcalError):
+        pair_information(rot, [1, 2])
+    # in the selection it replaces the inlier counts: of two otherwise equal pairs the rotating one is taken
+    P = [(1, 2), (1, 2)]
+    assert select_pairs(P, [900, 100], 1, min_pairs_per_image=0).tolist() == [0]
+    assert select_pairs(P, [900, 100], 1, min_pairs_per_image=0, information=[0.0, 1.0]).tolist() == [1]
+    with pytest.raises(ScrewcalError, match="information"):
+        select_pairs(P, [900, 100], 1, information=[-1.0, 1.0])
