@@ -51,7 +51,7 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
                             lambda r: f"{r[1]}: {r[0].num_reg_images()}/{total} images registered, "
                                       f"{r[0].num_points3D()} points, mean reprojection error "
                                       f"{r[0].compute_mean_reprojection_error():.3f} px", long=True)
-    report["mapping_refine"] = stages._mapping_refine(decisions)
+    report["mapping_refine"] = "default" if mapper.endswith("(COLMAP default)") else stages._mapping_refine(decisions)
     report["mapper_run"] = mapper
     info = None
     if opts.refine == "auto":

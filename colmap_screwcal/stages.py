@@ -38,7 +38,8 @@ from .options import PipelineOptions
 
 __all__ = ["Paths", "Calibrations", "resolve_paths", "build_database", "calibrate_database", "camera_parameters",
            "decide", "leave_to_colmap",
-           "write_back", "resolve_mapper", "fallback_mapper", "database_image_count", "map_database",
+           "write_back", "resolve_mapper", "fallback_mapper", "MappingPlan", "mapping_plans", "database_image_count",
+           "map_database",
            "fuse_intrinsics", "export_ply"]
 
 log = logging.getLogger(__name__)
@@ -367,8 +368,9 @@ def database_image_count(path: Path) -> int:
 
 
 def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts: PipelineOptions,
-                  mapper: str) -> None:
-    """The private database the mapper reads: an SQLite backup-API copy with the start the decisions ask for."""
+                  mapper: str, *, stored: bool = False) -> None:
+    """The private database the mapper reads: an SQLite backup-API copy with the start the decisions ask for
+    (``stored``: the cameras as the database holds them)."""
     import sqlite3
 
     src = sqlite3.connect(f"file:{paths.database}?mode=ro", uri=True)
@@ -378,6 +380,8 @@ def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts
     finally:
         dst.close()
         src.close()
+    if stored:
+        return
     untrusted = [cid for cid, d in decisions.items() if not d.write]
     if untrusted and opts.refine == "auto" and opts.untrusted_start == "view_graph":
         _view_graph_start(copy, decisions, opts, focal_only=mapper != "global")
@@ -385,56 +389,83 @@ def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts
         _start_models(copy, decisions)
 
 
+@dataclass(frozen=True)
+class MappingPlan:
+    """One mapping to try: the mapper, the refinement, and whether the cameras start as the decisions ask
+    (``policy``: screwcal's K, the view-graph focal, the distortion found) or as the database holds them after
+    the write-back (``stored``: COLMAP's camera for an untrusted one, COLMAP's default mode)."""
+
+    mapper: str
+    refine: str
+    start: str = "policy"
+
+    def describe(self) -> str:
+        return (f"{self.mapper} mapper" if self.start == "policy"
+                else f"{self.mapper} mapper with COLMAP's default refinement from the stored cameras")
+
+
+def mapping_plans(decisions: dict[int, Decision], opts: PipelineOptions, mapper: str | None = None
+                  ) -> list[MappingPlan]:
+    """The mappings :func:`map_database` tries, in order, each only while images are left out: the policy's
+    (:func:`resolve_mapper`, :func:`_mapping_refine`); with mapper "auto" the :func:`fallback_mapper` (forward
+    motion: the global mapper); and, with refine and mapper "auto", COLMAP's own default mode (incremental,
+    principal point held, the cameras as stored) where the policy's refinement is another: the model that
+    registers more images is kept, so that no image COLMAP's default would register is lost to the policy
+    (measured before the forward-motion test looked at all pairs: kitti-seq1's corner crop, refine-all from
+    the view-graph focal, registered 3 of 51 images where COLMAP's default registered 51)."""
+    refine = _mapping_refine(decisions)
+    plans = [MappingPlan(mapper or resolve_mapper(decisions, opts), refine)]
+    fallback = fallback_mapper(decisions, opts) if mapper is None else None
+    if fallback is not None:
+        plans.append(MappingPlan(fallback, refine))
+    if mapper is None and opts.mapper == "auto" and opts.refine == "auto" and refine != "default":
+        plans.append(MappingPlan("incremental", "default", "stored"))
+    return plans
+
+
 def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOptions,
                  mapper: str | None = None) -> tuple["pycolmap.Reconstruction", str]:
-    """pycolmap's mapper (``mapper``, default :func:`resolve_mapper`) with the refinement the decisions ask for,
-    on a private copy of the database; where the first mapper leaves images out, the :func:`fallback_mapper`
-    too, and the model that registers more images is kept (the first one on a tie).
+    """pycolmap's mapper with the refinement the decisions ask for, on a private copy of the database; while
+    images are left out, the next of :func:`mapping_plans` too, and the model that registers the most images is
+    kept (the earlier one on a tie).
 
     pycolmap migrates a database it opens to its own schema (a COLMAP 3.x file would become unreadable to
     COLMAP 3.x): the mapper reads an SQLite backup-API copy in the output folder, removed afterwards.
 
     Returns:
-        (the largest model, also written to ``output/sparse/0``; the name of the mapper that made it).
+        (the largest model, also written to ``output/sparse/0``; the name of the mapper that made it, with
+        " (COLMAP default)" for COLMAP's default mode).
     """
     import sqlite3
 
     work = paths.output / "_mapping_db"
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
-    mapper = mapper or resolve_mapper(decisions, opts)
-    fallback = fallback_mapper(decisions, opts)
-    refine = _mapping_refine(decisions)
+    plans = mapping_plans(decisions, opts, mapper)
+    best, best_name, total = None, plans[0].mapper, None
     try:
-        copy = work / "database.db"
-        _mapping_copy(paths, copy, decisions, opts, mapper)
-        try:
-            rec = mapping.run_mapping(copy, paths.images, paths.output, mapper=mapper, refine=refine,
-                                      num_threads=opts.num_threads, seed=opts.seed)
-        except ScrewcalError:
-            if fallback is None:
-                raise
-            rec = None
-        if fallback is None:
-            return rec, mapper
-        total = database_image_count(copy)
-        if rec is not None and rec.num_reg_images() >= total:
-            return rec, mapper
-        log.info("%s mapper registered %s of %d images: trying the %s mapper", mapper,
-                 0 if rec is None else rec.num_reg_images(), total, fallback)
-        copy2 = work / "fallback.db"
-        _mapping_copy(paths, copy2, decisions, opts, fallback)
-        try:
-            alt = mapping.run_mapping(copy2, paths.images, work / "fallback", mapper=fallback, refine=refine,
-                                      num_threads=opts.num_threads, seed=opts.seed)
-        except ScrewcalError:
-            if rec is None:
-                raise
-            return rec, mapper
-        if rec is not None and alt.num_reg_images() <= rec.num_reg_images():
-            return rec, mapper
-        mapping.write_sparse(alt, paths.output)
-        return alt, fallback
+        for k, plan in enumerate(plans):
+            if k:
+                log.info("the %s registered %s of %d images: trying the %s", plans[k - 1].describe(),
+                         0 if best is None else best.num_reg_images(), total, plan.describe())
+            copy = work / f"database{k}.db"
+            _mapping_copy(paths, copy, decisions, opts, plan.mapper, stored=plan.start == "stored")
+            total = database_image_count(copy) if total is None else total
+            try:
+                rec = mapping.run_mapping(copy, paths.images, paths.output if k == 0 else work / f"run{k}",
+                                          mapper=plan.mapper, refine=plan.refine, num_threads=opts.num_threads,
+                                          seed=opts.seed)
+            except ScrewcalError:
+                if k == len(plans) - 1 and best is None:
+                    raise
+                rec = None
+            if rec is not None and (best is None or rec.num_reg_images() > best.num_reg_images()):
+                if k:
+                    mapping.write_sparse(rec, paths.output)
+                best, best_name = rec, plan.mapper + ("" if plan.start == "policy" else " (COLMAP default)")
+            if best is not None and best.num_reg_images() >= total:
+                break
+        return best, best_name
     except sqlite3.Error as exc:
         raise ScrewcalError(f"cannot copy {paths.database} for mapping: {exc}") from None
     finally:

@@ -3,6 +3,7 @@ untrusted path (a database whose cameras all look at one point), and fountain-P1
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -279,6 +280,25 @@ def test_mapper_auto_is_incremental_with_a_global_fallback_only_for_an_untrusted
     assert resolve_mapper({3: drive}, PipelineOptions(database="db.db", mapper="global")) == "global"
 
 
+def test_mapping_plans_end_with_colmap_default_where_the_policy_refines_otherwise():
+    from colmap_screwcal.stages import Decision, MappingPlan, mapping_plans
+
+    trusted = Decision(1, True, "PINHOLE", [1.0, 1.0, 0.0, 0.0], "all", "trusted")
+    orbit = Decision(2, False, None, None, "all", "not trusted", start="view_graph")
+    drive = Decision(3, False, None, None, "default", "not trusted", start="view_graph", forward_motion=True)
+    auto = PipelineOptions(database="db.db")
+    colmap_default = MappingPlan("incremental", "default", "stored")
+    assert mapping_plans({1: trusted, 2: orbit}, auto) == [MappingPlan("incremental", "all"), colmap_default]
+    # forward motion maps with COLMAP's default refinement already: the global mapper is its fallback
+    assert mapping_plans({3: drive}, auto) == [MappingPlan("incremental", "default"), MappingPlan("global", "default")]
+    # a mapper or a refinement the user chose is run as chosen, alone
+    assert mapping_plans({1: trusted}, PipelineOptions(database="db.db", mapper="incremental")) == [
+        MappingPlan("incremental", "all")]
+    assert mapping_plans({1: trusted}, auto, mapper="global") == [MappingPlan("global", "all")]
+    assert mapping_plans({1: dataclasses.replace(trusted, mapping_refine="focal")},
+                         PipelineOptions(database="db.db", refine="focal")) == [MappingPlan("incremental", "focal")]
+
+
 def test_map_database_keeps_a_complete_first_model_and_names_its_mapper(synthetic_database, tmp_path):
     """A forward-motion camera gets the fallback only when the incremental mapper leaves images out."""
     from colmap_screwcal.stages import Decision, Paths, database_image_count, map_database
@@ -321,6 +341,15 @@ def test_map_database_tries_the_fallback_when_images_are_left_out(synthetic_data
     assert mapper == "incremental" and rec.num_reg_images() == 5
     assert database_fingerprint(s.database_path) == before
     assert not (out / "_mapping_db").exists()
+    # a camera refined otherwise than COLMAP's default gets COLMAP's default mode as the last try
+    caplog.clear()
+    orbit = {1: Decision(1, False, None, None, "all", "not trusted", start="view_graph")}
+    with caplog.at_level(logging.INFO, logger="colmap_screwcal.stages"):
+        rec, mapper = map_database(paths, orbit, PipelineOptions(database=s.database_path, seed=0).check())
+    assert ("registered 5 of 6 images: trying the incremental mapper with COLMAP's default refinement from the "
+            "stored cameras") in caplog.text
+    assert mapper == "incremental" and rec.num_reg_images() == 5  # no more registered: the first model kept
+    assert database_fingerprint(s.database_path) == before
 
 
 def test_untrusted_start_without_distortion_is_pinhole_from_the_stored_camera(synthetic_database):
@@ -368,7 +397,6 @@ def test_untrusted_start_with_distortion_found_is_radial_at_the_stored_focal(syn
 def test_forward_motion_principal_point_contradicted_keeps_the_mapping(synthetic_database):
     """Forward motion: bundle adjustment's freed principal point is tested against the F's (χ², 2 dof); where
     the F's state it 60 px away with σ 1 px, the mapping's reconstruction (principal point as mapped) stands."""
-    import dataclasses
 
     from colmap_screwcal.camera_calibration import calibrate_camera
 
@@ -400,7 +428,6 @@ def test_forward_motion_principal_point_moves_only_on_evidence_against_the_held_
     """The mapping held the principal point 8 px off; bundle adjustment frees it. F's at the truth with σ 1 px
     reject the held one and agree with bundle adjustment's: it moves. F's as vague as σ 100 px cannot reject the
     held one: the mapping's reconstruction stands, principal point as held."""
-    import dataclasses
 
     from colmap_screwcal.camera_calibration import calibrate_camera
 
