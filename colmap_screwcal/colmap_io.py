@@ -553,6 +553,7 @@ def read_database(
     max_pairs_per_camera: int | None = DEFAULT_MAX_PAIRS,
     num_workers: int | None = None,
     planar: bool = True,
+    min_rotation_deg: float = 1.0,
 ) -> DatabaseReadResult:
     """Cameras and same-camera pair geometries of a COLMAP database (a :class:`DatabaseReadResult`).
 
@@ -567,7 +568,11 @@ def read_database(
 
     Per camera at most ``max_pairs_per_camera`` candidates are kept (0 or None: all), chosen by
     :func:`colmap_screwcal.pair_selection.select_pairs` from the view graph and each pair's information on K
-    (inliers × rotation² from the stored F: :func:`pair_selection.pair_information`) BEFORE any F is estimated; only these are re-estimated, and keypoints are read only for their images.
+    (inliers × rotation² from the stored F: :func:`pair_selection.pair_information`; by inlier count alone
+    for a camera whose ``median_rotation_deg`` is below ``min_rotation_deg``, a near-pure translation, where no
+    pair carries information on the focal and the best-matched F's serve what the F's do tell, the epipoles
+    and the distortion: measured, the rotation ranking there flipped kitti-seq1's distortion test and cost
+    1.5× in centre error) BEFORE any F is estimated; only these are re-estimated, and keypoints are read only for their images.
     With ``reestimate=True`` (default), or when the stored matrix is missing or not a finite rank-2 matrix,
     or when the camera stores distortion (:func:`undistortion_model`: its keypoints are undistorted first,
     so F is that of its pinhole K), F is re-estimated from the inlier matches
@@ -703,7 +708,9 @@ def read_database(
                     done = result_F[cid]
                     pool = [j for j in range(len(cands)) if j not in failed[cid]]
                     pos = {j: k for k, j in enumerate(pool)}
-                    if cid not in information and cap and len(cands) > cap:
+                    translating = (cameras[cid].median_rotation_deg is not None
+                                   and cameras[cid].median_rotation_deg < min_rotation_deg)
+                    if cid not in information and cap and len(cands) > cap and not translating:
                         information[cid] = pair_information(rotations[cid], [c.num_inliers for c in cands])
                     sel = select_pairs([(cands[j].image_id1, cands[j].image_id2) for j in pool],
                                        [cands[j].num_inliers for j in pool], cap,

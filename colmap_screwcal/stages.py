@@ -129,7 +129,8 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> Calibrati
     path = Path(database)
     read = colmap_io.read_database(path, min_inliers=opts.min_inliers, reestimate=True,
                                    max_pairs_per_camera=int(opts.max_pairs) or None,
-                                   num_workers=max(int(opts.num_threads), 1), planar=bool(opts.planar_pairs))
+                                   num_workers=max(int(opts.num_threads), 1), planar=bool(opts.planar_pairs),
+                                   min_rotation_deg=opts.calibration.min_rotation_deg)
     cameras, pairs = read.cameras, read.pairs
     if opts.camera_id is not None:
         if int(opts.camera_id) not in cameras:

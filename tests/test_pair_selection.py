@@ -274,3 +274,24 @@ def test_pair_information_prefers_rotation_and_fills_missing_with_the_median():
     assert select_pairs(P, [900, 100], 1, min_pairs_per_image=0, information=[0.0, 1.0]).tolist() == [1]
     with pytest.raises(ScrewcalError, match="information"):
         select_pairs(P, [900, 100], 1, information=[-1.0, 1.0])
+
+
+def test_read_database_ranks_by_information_except_in_near_pure_translation(synthetic_database):
+    # the camera's median rotation over all its pairs is read before any selection; a camera below
+    # min_rotation_deg (a street drive) keeps the inlier ranking, any other the information ranking
+    from colmap_screwcal.pair_selection import pair_information, rotation_measures
+
+    s = synthetic_database
+    full = colmap_io.read_database(s.database_path, reestimate=False, num_workers=1)
+    rot = full.cameras[1].median_rotation_deg
+    assert rot is not None and rot > 1.0  # large rotations (a first-order measure: not an angle there)
+    ids = [(p.image_id1, p.image_id2) for p in full.pairs[1]]
+    inl = [p.num_inliers for p in full.pairs[1]]
+    info = pair_information(rotation_measures([p.F for p in full.pairs[1]], full.cameras[1].image_size), inl)
+    by_info = {ids[k] for k in select_pairs(ids, inl, 7, information=info)}
+    by_inliers = {ids[k] for k in select_pairs(ids, inl, 7)}
+    assert by_info != by_inliers  # the two rankings differ on this database, so the test below can fail
+    got = lambda **kw: {(p.image_id1, p.image_id2) for p in colmap_io.read_database(
+        s.database_path, reestimate=False, max_pairs_per_camera=7, num_workers=1, **kw).pairs[1]}
+    assert got() == by_info
+    assert got(min_rotation_deg=rot + 1.0) == by_inliers
