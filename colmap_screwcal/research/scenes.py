@@ -1064,6 +1064,28 @@ def rotate_camera_90(K: np.ndarray, R_world_from_cam: np.ndarray, size: Tuple[in
     return Kr, np.asarray(R_world_from_cam, float) @ Rz.T, (H, W)
 
 
+def _new_photo_copy(src: Path, out: Path, readme: str) -> Path:
+    """An empty scene folder ``out`` (replaced if it exists) for a copy of the photo folder ``src``: images/,
+    gt/cameras/, gt/K.txt and gt/distortion.txt copied ("NONE" where there is none), gt/README.txt = readme."""
+    if out.exists():
+        shutil.rmtree(out)
+    (out / "images").mkdir(parents=True)
+    (out / "gt" / "cameras").mkdir(parents=True)
+    for name in ("K.txt", "distortion.txt"):
+        if (src / "gt" / name).is_file():
+            shutil.copyfile(src / "gt" / name, out / "gt" / name)
+    if not (out / "gt" / "distortion.txt").is_file():
+        (out / "gt" / "distortion.txt").write_text("NONE\n")
+    (out / "gt" / "README.txt").write_text(readme)
+    return out
+
+
+def _copy_photo(src: Path, out: Path, name: str) -> None:
+    """Photograph ``name`` and its .camera file copied byte for byte from ``src`` to ``out``."""
+    shutil.copyfile(src / "images" / name, out / "images" / name)
+    shutil.copyfile(src / "gt" / "cameras" / f"{name}.camera", out / "gt" / "cameras" / f"{name}.camera")
+
+
 def portrait_photo(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "herzjesu-P8",
                    source_root: str | os.PathLike | None = None, image_index: int | None = None,
                    max_images: int | None = None, verbose: bool = False) -> List[dict]:
@@ -1083,17 +1105,7 @@ def portrait_photo(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "
     K, gt = read_strecha_ground_truth(src)
     names = sorted(gt)[: None if max_images is None else int(max_images)]
     turned = names[len(names) // 2 if image_index is None else int(image_index)]
-    out = Path(out_root) / f"{source}-portrait"
-    if out.exists():
-        shutil.rmtree(out)
-    (out / "images").mkdir(parents=True)
-    (out / "gt" / "cameras").mkdir(parents=True)
-    for name in ("K.txt", "distortion.txt"):
-        if (src / "gt" / name).is_file():
-            shutil.copyfile(src / "gt" / name, out / "gt" / name)
-    if not (out / "gt" / "distortion.txt").is_file():
-        (out / "gt" / "distortion.txt").write_text("NONE\n")
-    (out / "gt" / "README.txt").write_text(
+    out = _new_photo_copy(src, Path(out_root) / f"{source}-portrait",
         f"{_PHOTO_SOURCES.get(source, source)}, {len(names)} images; {turned} turned 90 degrees clockwise "
         "(portrait), its .camera file with the turned K and rotation; K.txt is the upright camera's. Failure "
         "family 'a camera with no pairs of its own' (COLMAP makes a camera per image size). For benchmarks only; "
@@ -1101,8 +1113,7 @@ def portrait_photo(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "
     for n in names:
         camera_file = src / "gt" / "cameras" / f"{n}.camera"
         if n != turned:
-            shutil.copyfile(src / "images" / n, out / "images" / n)
-            shutil.copyfile(camera_file, out / "gt" / "cameras" / f"{n}.camera")
+            _copy_photo(src, out, n)
             continue
         img = cv2.imread(str(src / "images" / n), cv2.IMREAD_COLOR)
         if img is None:
@@ -1140,17 +1151,7 @@ def mixed_sizes_photo(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str 
     K, gt = read_strecha_ground_truth(src)
     names = sorted(gt)[: None if max_images is None else int(max_images)]
     small = set(names[1::int(every)])
-    out = Path(out_root) / f"{source}-mixed"
-    if out.exists():
-        shutil.rmtree(out)
-    (out / "images").mkdir(parents=True)
-    (out / "gt" / "cameras").mkdir(parents=True)
-    for name in ("K.txt", "distortion.txt"):
-        if (src / "gt" / name).is_file():
-            shutil.copyfile(src / "gt" / name, out / "gt" / name)
-    if not (out / "gt" / "distortion.txt").is_file():
-        (out / "gt" / "distortion.txt").write_text("NONE\n")
-    (out / "gt" / "README.txt").write_text(
+    out = _new_photo_copy(src, Path(out_root) / f"{source}-mixed",
         f"{_PHOTO_SOURCES.get(source, source)}, {len(names)} images; {len(small)} of them ({', '.join(sorted(small))}) "
         f"box-downscaled {factor}x (a second camera, its .camera files with K scaled as x' = (x + 0.5)/{factor} - 0.5); "
         "K.txt is the full-size camera's. Failure family 'two cameras in one database'. For benchmarks only; not to "
@@ -1158,8 +1159,7 @@ def mixed_sizes_photo(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str 
     for n in names:
         camera_file = src / "gt" / "cameras" / f"{n}.camera"
         if n not in small:
-            shutil.copyfile(src / "images" / n, out / "images" / n)
-            shutil.copyfile(camera_file, out / "gt" / "cameras" / f"{n}.camera")
+            _copy_photo(src, out, n)
             continue
         img = cv2.imread(str(src / "images" / n), cv2.IMREAD_COLOR)
         if img is None:
