@@ -575,20 +575,55 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
                                                         num_threads=opts.num_threads,
                                                         keep_unchanged=mapper == "global" and not forward,
                                                         principal_point_checks=checks)
-    contradicted = []
+    contradicted, to_fs = [], {}
     for cid in checks:
         test = info.get(cid, {}).get("principal_point_test")
         if test is None or test["supports_move"]:
             continue
         contradicted.append(cid)
+        if not test["consistent"] and _held_rejected_beyond_disagreement(test):
+            to_fs[cid] = np.asarray(test["other"], float)
+            info[cid]["status"] = (
+                "bundle adjustment's principal point contradicts the fundamental matrices', which reject the held "
+                "one even with their covariance scaled until the two agree (forward motion): the principal point "
+                "held at the fundamental matrices' estimate, focal length and distortion re-adjusted")
+            continue
         info[cid]["status"] = (
             "bundle adjustment's principal point contradicts the fundamental matrices' (forward motion): the "
             "mapping's reconstruction stands, principal point as stored" if not test["consistent"] else
             "the fundamental matrices do not reject the principal point the mapping held (forward motion): no "
             "evidence for bundle adjustment's move, the mapping's reconstruction stands, principal point as stored")
-    if contradicted:
-        return pycolmap.Reconstruction(rec), info
-    return final, info
+    if not contradicted:
+        return final, info
+    out = pycolmap.Reconstruction(rec)
+    if to_fs:
+        for cid, pp in to_fs.items():
+            cam = out.cameras[cid]
+            params = np.array(cam.params, float)
+            params[list(cam.principal_point_idxs())] = pp
+            cam.params = params
+            out.cameras[cid] = cam
+        intrinsics_fusion.bundle_adjust(out, refine_focal=True, refine_principal_point=False, refine_extra=True,
+                                        num_threads=opts.num_threads,
+                                        stop_within_sigma=opts.calibration.fusion.stop_within_sigma)
+        for cid in to_fs:
+            info[cid]["K_after_principal_point_rule"] = mapping.camera_K(out.cameras[cid]).tolist()
+    return out, info
+
+
+def _held_rejected_beyond_disagreement(test: dict) -> bool:
+    """Whether the F's reject the principal point the mapping held even with their covariance scaled by the
+    Birge ratio of their disagreement with bundle adjustment's (χ²/dof of that test, at least 1): the standard
+    inflation that makes two inconsistent estimates just consistent, all of it charged to the F's (the
+    conservative side: a larger σ rejects less). Measured: kitti-seq1, the F's reject the held centre at χ² 29
+    but disagree with bundle adjustment at χ² 54 (ratio 27): 29/27 does not reject, the held one stands (it is
+    11 px off, the F's 13 px); kitti-seq1's corner crop, held χ² 1659 against a disagreement of 9.8 (ratio 4.9):
+    rejected, and the F's principal point (15 px off) replaces the held image centre (198 px off)."""
+    held = test.get("held_test") or {}
+    if "chi2" not in held:
+        return False
+    birge = max(float(test["chi2"]) / max(int(test.get("dof", 2)), 1), 1.0)
+    return float(held["chi2"]) / birge > float(held["threshold"])
 
 
 def export_ply(rec: "pycolmap.Reconstruction", output: Path) -> Path:

@@ -12,7 +12,7 @@ import numpy as np
 import pycolmap
 import pytest
 
-from colmap_screwcal import colmap_io, database_write, features, pipeline, stages
+from colmap_screwcal import colmap_io, database_write, features, mapping, pipeline, stages
 from colmap_screwcal.cli import main
 from colmap_screwcal.colmap_io import database_fingerprint
 from colmap_screwcal.errors import ScrewcalError
@@ -457,6 +457,40 @@ def test_forward_motion_principal_point_moves_only_on_evidence_against_the_held_
     assert test["consistent"] and test["held_test"]["consistent"] and not test["supports_move"]
     assert "do not reject" in info[cid]["status"]
     np.testing.assert_allclose(final.cameras[cid].params, rec.cameras[cid].params)
+
+
+def test_forward_motion_principal_point_from_the_fs_where_they_reject_the_held_one_beyond_their_disagreement(
+        synthetic_database):
+    """The mapping held the principal point 60 px off (a crop's image centre); the F's say 4 px from the truth
+    with σ 1 px: bundle adjustment's freed one (near the truth) disagrees with them (χ² ~16), but scaled by that
+    disagreement the F's still reject the held one (χ² ~3000 / 8): the principal point is held at the F's and the
+    rest re-adjusted. Where the disagreement is as large as the rejection the mapping stands (test above)."""
+    from colmap_screwcal.camera_calibration import calibrate_camera
+
+    s = synthetic_database
+    read = colmap_io.read_database(s.database_path)
+    cid = s.camera_ids[0]
+    cc = calibrate_camera(read.pairs[cid], read.cameras[cid])
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    cam = rec.cameras[cid]
+    idx = list(cam.principal_point_idxs())
+    params = np.array(cam.params, float)
+    params[idx] += [60.0, 0.0]
+    cam.params = params
+    rec.cameras[cid] = cam
+    cov = np.zeros((5, 5))
+    cov[3:5, 3:5] = np.eye(2)
+    K_fs = s.K[cid].copy()
+    K_fs[0, 2] += 4.0
+    fs = dataclasses.replace(cc, forward_motion=True, K=K_fs, covariance=cov)
+    final, info = stages.fuse_intrinsics(rec, {cid: fs}, PipelineOptions(), mapper="global")
+    test = info[cid]["principal_point_test"]
+    assert not test["consistent"] and not test["held_test"]["consistent"]
+    assert test["held_test"]["chi2"] / (test["chi2"] / 2) > test["held_test"]["threshold"]
+    assert "held at the fundamental matrices' estimate" in info[cid]["status"]
+    np.testing.assert_allclose(np.array(final.cameras[cid].params, float)[idx], K_fs[:2, 2])
+    np.testing.assert_allclose(info[cid]["K_after_principal_point_rule"], mapping.camera_K(final.cameras[cid]))
+    np.testing.assert_allclose(np.array(rec.cameras[cid].params, float)[idx], params[idx])  # input untouched
 
 
 def test_view_graph_start_for_the_incremental_mapper_keeps_colmaps_verified_pairs(synthetic_database, tmp_path):
