@@ -255,12 +255,19 @@ class Decision:
     pinhole_start: bool = False  # untrusted: the stored camera has no distortion and the test rules it out
     distortion_start: object | None = None  # untrusted: the distortion.DivisionModel found, the mapping's start k
     forward_motion: bool = False  # untrusted, motion near-pure translation: mapper "auto" may fall back to global
+    pinhole_model: str = "PINHOLE"  # the model of a pinhole_start: SIMPLE_PINHOLE in forward motion from one focal
 
     def summary(self) -> dict:
         return {"written": self.write, "model_written": self.model, "params_written": self.params,
                 "mapping_start": self.start, "mapping_refine": self.mapping_refine, "reason": self.reason,
-                "mapping_start_model": ("PINHOLE" if self.pinhole_start else
+                "mapping_start_model": (self.pinhole_model if self.pinhole_start else
                                         "RADIAL" if self.distortion_start is not None else None)}
+
+
+def _one_focal(camera) -> bool:
+    """Whether a stored camera (colmap_io.CameraInfo) has a single focal length (SIMPLE_* models)."""
+    cam = pycolmap.Camera(model=camera.model_name, width=camera.width, height=camera.height, params=camera.params)
+    return len(list(cam.focal_length_idxs())) == 1
 
 
 def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) -> dict[int, Decision]:
@@ -289,13 +296,16 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
             # (measured on kitti-seq1, rectified images: λ = 0.19 "found" at 10 σ_λ)
             radial = (cc.distortion is not None and not cc.forward_motion
                       and cc.camera.model_name in _RADIAL_START_FROM)
-            start += " (PINHOLE: distortion ruled out)" if pinhole else ""
+            # forward motion maps with COLMAP's default refinement: one focal length where the stored camera has
+            # one (SIMPLE_PINHOLE, see _start_models)
+            pinhole_model = ("SIMPLE_PINHOLE" if cc.forward_motion and _one_focal(cc.camera) else "PINHOLE")
+            start += f" ({pinhole_model}: distortion ruled out)" if pinhole else ""
             start += " (RADIAL: the distortion found, k1 and k2 at that focal)" if radial else ""
             action = f"the database keeps COLMAP's camera; the mapping starts from {start} with {what}"
             out[cid] = Decision(cid, False, None, None, refine,
                                 "not trusted (" + "; ".join(cc.trust_reasons) + "): " + action, action=action,
                                 start=opts.untrusted_start,
-                                pinhole_start=pinhole, forward_motion=cc.forward_motion,
+                                pinhole_start=pinhole, pinhole_model=pinhole_model, forward_motion=cc.forward_motion,
                                 distortion_start=cc.distortion if radial else None)
     for cid, why in getattr(calibrations, "left_out", {}).items():
         out[cid] = leave_to_colmap(cid, why, opts)
@@ -516,7 +526,10 @@ def _start_models(copy: Path, decisions: dict[int, Decision]) -> None:
       SIMPLE_RADIAL adds is a parameter the data do not ask for (measured: it costs accuracy on undistorted
       images, and let forward motion drift); PINHOLE rather than SIMPLE_PINHOLE even where the calibration kept
       fx = fy: measured on the synthetic orbit, SIMPLE_PINHOLE's start ended at 0.197° rotation error against
-      PINHOLE's 0.035°.
+      PINHOLE's 0.035°. In forward motion, where the mapping refines as COLMAP's default does, SIMPLE_PINHOLE
+      where the stored camera has one focal length: COLMAP's default refinement without the distortion term,
+      not with a second focal length the F's cannot determine there (measured on kitti-seq1's corner crop:
+      PINHOLE drifted to fx 806, fy 969 px for 707).
     * ``distortion_start`` (the test found distortion): RADIAL. The focal length is not trusted, the
       distortion is (|λ| > 3σ_λ from every pair's matches, a test of its own); k1, k2 are the division model's at
       the start focal and principal point, and bundle adjustment refines them as it refines COLMAP's k (measured
@@ -532,7 +545,9 @@ def _start_models(copy: Path, decisions: dict[int, Decision]) -> None:
         cam = pycolmap.Camera(model=model, width=width, height=height, params=params)
         f = [float(cam.params[i]) for i in cam.focal_length_idxs()]
         cx, cy = (float(cam.params[i]) for i in cam.principal_point_idxs())
-        if d.pinhole_start:
+        if d.pinhole_start and d.pinhole_model == "SIMPLE_PINHOLE" and len(f) == 1:
+            todo[cid] = ("SIMPLE_PINHOLE", [f[0], cx, cy])
+        elif d.pinhole_start:
             todo[cid] = ("PINHOLE", [f[0], f[-1], cx, cy])
         else:
             f_mean = float(np.mean(f))

@@ -368,6 +368,15 @@ def test_untrusted_start_without_distortion_is_pinhole_from_the_stored_camera(sy
     # a camera that keeps its model (distortion found or stored) is not touched
     _start_models(db, {cid: Decision(cid, False, None, None, "all", "not trusted", pinhole_start=False)})
     assert database_write.read_cameras(db)[cid][0] == "PINHOLE"
+    # forward motion, from a stored camera of one focal length: SIMPLE_PINHOLE (COLMAP's default refinement
+    # without the distortion term, not a second focal length the F's cannot determine)
+    database_write.write_cameras(db, {cid: before[:2]}, backup=False)
+    assert len(f) == 1  # the fixture's COLMAP guess is SIMPLE_RADIAL
+    _start_models(db, {cid: Decision(cid, False, None, None, "default", "not trusted", pinhole_start=True,
+                                     pinhole_model="SIMPLE_PINHOLE", forward_motion=True)})
+    model, params = database_write.read_cameras(db)[cid][:2]
+    assert model == "SIMPLE_PINHOLE"
+    np.testing.assert_allclose(params, [f[0], *pp])
 
 
 def test_untrusted_start_with_distortion_found_is_radial_at_the_stored_focal(synthetic_database):
