@@ -527,10 +527,13 @@ def _stored_F(c: _Candidate, cam: CameraInfo) -> tuple[np.ndarray | None, str]:
 
 
 def _stored_F_for_selection(c: _Candidate, cam: CameraInfo) -> np.ndarray | None:
-    """The candidate's stored F (or the F of its stored E), whatever its configuration; None if there is none."""
+    """The candidate's stored F (or the F of its stored E), whatever its configuration; None if there is none.
+    Only finite and non-zero is checked (a rank test costs ~20 µs a pair, ~1 s for 300 images' 44 600 pairs, and
+    the rotation measure needs none)."""
     g = c.geometry
-    if g.F is not None and _valid_rank2(g.F):
-        return np.asarray(g.F, dtype=float)
+    F = None if g.F is None else np.asarray(g.F, dtype=float)
+    if F is not None and F.shape == (3, 3) and np.all(np.isfinite(F)) and np.any(F):
+        return F
     if c.config in _USE_E and g.E is not None and np.all(np.isfinite(g.E)):
         Kinv = np.linalg.inv(cam.K)
         return Kinv.T @ np.asarray(g.E, dtype=float) @ Kinv

@@ -60,7 +60,8 @@ DEFAULT_MIN_PAIRS_PER_IMAGE = 3
 
 def rotation_measures(fundamentals: Sequence[np.ndarray | None], image_size: tuple[int, int]) -> np.ndarray:
     """Each pair's rotation (radians, to first order) from its F alone, under COLMAP's guess of K
-    (:func:`fundamental.rotation_from_symmetry`, :func:`image_coords.colmap_guess_K`); NaN where there is no F.
+    (:func:`fundamental.rotation_from_symmetry`, vectorised; :func:`image_coords.colmap_guess_K`); NaN where there
+    is no F.
 
     Args:
         fundamentals: m F's (3, 3) in pixels, or None; image_size: (w, h).
@@ -68,7 +69,16 @@ def rotation_measures(fundamentals: Sequence[np.ndarray | None], image_size: tup
         (m,) rotation measures.
     """
     guess = colmap_guess_K(image_size)
-    return np.array([np.nan if F is None else rotation_from_symmetry(F, guess) for F in fundamentals], float)
+    out = np.full(len(fundamentals), np.nan)
+    have = [k for k, F in enumerate(fundamentals) if F is not None]
+    if have:  # rotation_from_symmetry over the stack at once (300 images: 44 600 pairs)
+        E = np.einsum("ji,njk,kl->nil", guess, np.stack([np.asarray(fundamentals[k], float) for k in have]), guess)
+        Et = np.swapaxes(E, 1, 2)
+        skew = np.linalg.norm((E - Et).reshape(len(have), -1), axis=1)
+        sym = np.linalg.norm((E + Et).reshape(len(have), -1), axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[have] = np.where(np.isfinite(skew) & (skew > 0), sym / skew, np.nan)
+    return out
 
 
 def pair_information(rotations: Sequence[float] | np.ndarray, num_inliers: Sequence[int] | np.ndarray) -> np.ndarray:

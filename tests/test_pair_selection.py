@@ -295,3 +295,16 @@ def test_read_database_ranks_by_information_except_in_near_pure_translation(synt
         s.database_path, reestimate=False, max_pairs_per_camera=7, num_workers=1, **kw).pairs[1]}
     assert got() == by_info
     assert got(min_rotation_deg=rot + 1.0) == by_inliers
+
+
+def test_rotation_measures_equal_rotation_from_symmetry_pair_by_pair():
+    from colmap_screwcal.fundamental import rotation_from_symmetry
+    from colmap_screwcal.image_coords import colmap_guess_K
+    from colmap_screwcal.pair_selection import rotation_measures
+
+    rng = np.random.default_rng(11)
+    Fs = [rng.normal(size=(3, 3)) for _ in range(5)] + [None, np.zeros((3, 3))]
+    got = rotation_measures(Fs, (640, 480))
+    want = [np.nan if F is None else rotation_from_symmetry(F, colmap_guess_K((640, 480))) for F in Fs]
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    assert np.isnan(got[5]) and np.isnan(got[6])
