@@ -31,8 +31,7 @@ from . import intrinsics_fusion as fusion
 from .colmap_io import BACKUP_SUFFIX, CameraInfo, PairGeometry
 from .database_write import read_cameras
 from .errors import ScrewcalError
-from .fundamental import rotation_from_symmetry
-from .image_coords import colmap_guess_K
+from .fundamental import median_rotation_deg, rotation_from_symmetry
 from .manifold_intersection import Calibration, calibrate
 from .priors import FocalLength, UnitAspect, ZeroSkew
 
@@ -234,16 +233,6 @@ def _select_model(full: Calibration, sigmas: float) -> dict[str, bool]:
 #: The name of the forward-motion degeneracy. Under a pure translation F = K⁻ᵀ[t]ₓK⁻¹ = [e']ₓ (up to scale) holds
 #: nothing of K but the epipole (CameraCalibration.forward_motion).
 _PURE_TRANSLATION = "near-pure translation"
-
-
-def median_rotation_deg(Fs: Sequence[np.ndarray], size) -> float:
-    """The median over the F's of :func:`fundamental.rotation_from_symmetry` under COLMAP's guess
-    (:func:`image_coords.colmap_guess_K`), in degrees; inf without a finite one. The motion test's statistic:
-    it needs no calibration, so an undetermined focal cannot inflate it."""
-    guess = colmap_guess_K(size)
-    th = np.array([rotation_from_symmetry(F, guess) for F in Fs], float)
-    th = th[np.isfinite(th)]
-    return float(np.degrees(np.median(th))) if th.size else float("inf")
 
 
 def _motion_degeneracies(cal: Calibration, K: np.ndarray, opt: CameraCalibrationOptions,

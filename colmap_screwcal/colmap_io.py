@@ -34,8 +34,8 @@ import numpy as np
 import pycolmap
 
 from colmap_screwcal.errors import ScrewcalError
-from colmap_screwcal.fundamental import fundamental_refined, sampson_residuals
-from colmap_screwcal.pair_selection import DEFAULT_MAX_PAIRS, pair_information, rotation_measures, select_pairs
+from colmap_screwcal.fundamental import fundamental_refined, median_rotation_deg, sampson_residuals
+from colmap_screwcal.pair_selection import DEFAULT_MAX_PAIRS, pair_information, rotation_contents, select_pairs
 from colmap_screwcal.screw_transform import _fundamental_validity
 
 __all__ = [
@@ -128,7 +128,7 @@ class CameraInfo:
     (pinhole models, or distortion parameters all zero).  ``corner_distortion``: the stored distortion's
     radial displacement at the image corner, a fraction of the corner radius (:func:`max_corner_distortion`).
     ``median_rotation_deg``: the median rotation between its views over all its candidate pairs that are not
-    plane-dominated, from their stored F's under COLMAP's guess (:func:`pair_selection.rotation_measures`), before any selection: the
+    plane-dominated, from their stored F's under COLMAP's guess (:func:`fundamental.median_rotation_deg`), before any selection: the
     motion test's statistic (camera_calibration); None where the database stores no usable F.
     """
 
@@ -571,7 +571,7 @@ def read_database(
 
     Per camera at most ``max_pairs_per_camera`` candidates are kept (0 or None: all), chosen by
     :func:`colmap_screwcal.pair_selection.select_pairs` from the view graph and each pair's information on K
-    (inliers × rotation² from the stored F: :func:`pair_selection.pair_information`; by inlier count alone
+    (inliers × rotation content² from the stored F: :func:`pair_selection.pair_information`; by inlier count alone
     for a camera whose ``median_rotation_deg`` is below ``min_rotation_deg``, a near-pure translation, where no
     pair carries information on the focal and the best-matched F's serve what the F's do tell, the epipoles
     and the distortion: measured, the rotation ranking there flipped kitti-seq1's distortion test and cost
@@ -695,13 +695,14 @@ def read_database(
         failed: dict[int, set[int]] = {cid: set() for cid in cameras}
         n_reest: Counter[int] = Counter()
         cap = int(max_pairs_per_camera or 0)
-        rotations: dict[int, np.ndarray] = {}  # per camera: each candidate's rotation from its stored F
+        rotations: dict[int, np.ndarray] = {}  # per camera: each candidate's rotation content (its stored F)
         for cid, cands in candidates.items():
             info = cameras[cid]
-            rotations[cid] = rotation_measures([_stored_F_for_selection(c, info) for c in cands], info.image_size)
-            verified = np.array([not c.planar for c in cands], bool)  # a plane's F says nothing of the motion
-            finite = rotations[cid][verified & np.isfinite(rotations[cid])]
-            info.median_rotation_deg = float(np.degrees(np.median(finite))) if finite.size else None
+            stored = [_stored_F_for_selection(c, info) for c in cands]
+            rotations[cid] = rotation_contents(stored, info.image_size)
+            motion = [F for F, c in zip(stored, cands) if F is not None and not c.planar]  # a plane's F: no motion
+            med = median_rotation_deg(motion, info.image_size)
+            info.median_rotation_deg = med if np.isfinite(med) else None
         information: dict[int, np.ndarray] = {}  # per camera, when its candidates exceed the cap
         h_max_error = float(pycolmap.TwoViewGeometryOptions().ransac.max_error)  # COLMAP's homography threshold
         try:

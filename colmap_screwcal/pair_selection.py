@@ -44,10 +44,9 @@ from typing import Sequence
 import numpy as np
 
 from .errors import ScrewcalError
-from .fundamental import rotation_from_symmetry
-from .image_coords import colmap_guess_K
+from .fundamental import rotation_content
 
-__all__ = ["DEFAULT_MAX_PAIRS", "DEFAULT_MIN_PAIRS_PER_IMAGE", "pair_information", "rotation_measures", "select_pairs"]
+__all__ = ["DEFAULT_MAX_PAIRS", "DEFAULT_MIN_PAIRS_PER_IMAGE", "pair_information", "rotation_contents", "select_pairs"]
 
 #: Default cap of pairs per camera, chosen by measurement (docs/scale_bench.md, 300 images, 3 seeds: the
 #: median K error 2.97× that of all 44 600 pairs with 200, for ~2 s less than 400, ≈ 6 % of COLMAP's incremental
@@ -58,26 +57,18 @@ DEFAULT_MAX_PAIRS = 400
 DEFAULT_MIN_PAIRS_PER_IMAGE = 3
 
 
-def rotation_measures(fundamentals: Sequence[np.ndarray | None], image_size: tuple[int, int]) -> np.ndarray:
-    """Each pair's rotation (radians, to first order) from its F alone, under COLMAP's guess of K
-    (:func:`fundamental.rotation_from_symmetry`, vectorised; :func:`image_coords.colmap_guess_K`); NaN where there
-    is no F.
+def rotation_contents(fundamentals: Sequence[np.ndarray | None], image_size: tuple[int, int]) -> np.ndarray:
+    """Each pair's :func:`fundamental.rotation_content` (from its F alone, no K); NaN where there is no F.
 
     Args:
         fundamentals: m F's (3, 3) in pixels, or None; image_size: (w, h).
     Returns:
-        (m,) rotation measures.
+        (m,) contents in [0, 1].
     """
-    guess = colmap_guess_K(image_size)
     out = np.full(len(fundamentals), np.nan)
     have = [k for k, F in enumerate(fundamentals) if F is not None]
-    if have:  # rotation_from_symmetry over the stack at once (300 images: 44 600 pairs)
-        E = np.einsum("ji,njk,kl->nil", guess, np.stack([np.asarray(fundamentals[k], float) for k in have]), guess)
-        Et = np.swapaxes(E, 1, 2)
-        skew = np.linalg.norm((E - Et).reshape(len(have), -1), axis=1)
-        sym = np.linalg.norm((E + Et).reshape(len(have), -1), axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out[have] = np.where(np.isfinite(skew) & (skew > 0), sym / skew, np.nan)
+    if have:
+        out[have] = rotation_content(np.stack([np.asarray(fundamentals[k], float) for k in have]), image_size)
     return out
 
 
@@ -87,11 +78,13 @@ def pair_information(rotations: Sequence[float] | np.ndarray, num_inliers: Seque
     To first order the information of a pair's F on K grows with the square of its rotation and with its
     number of matches: a pure translation's F says nothing of K (a critical motion), and in a street drive the
     best-matched pairs are the near-pure translations (inlier count and rotation angle correlate at −0.75 on
-    the synthetic street). Hence inliers × rotation². A pair without a rotation (NaN: no stored F, e.g. a
+    the synthetic street). Hence inliers × rotation content² (bounded: it saturates for large rotations as the
+    information does; measured, the unbounded first-order angle in its place gave a median 0.88× the error of all
+    pairs on the 300-image databases, one seed 12.8×, against 0.59×). A pair without one (NaN: no stored F, e.g. a
     plane-dominated pair re-estimated from its raw matches) gets the median of the others.
 
     Args:
-        rotations: m rotation measures (:func:`rotation_measures`); num_inliers: m counts.
+        rotations: m rotation contents (:func:`rotation_contents`); num_inliers: m counts.
     Returns:
         (m,) non-negative information measures, for :func:`select_pairs`' ``information``.
     """

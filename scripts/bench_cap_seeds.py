@@ -77,7 +77,7 @@ def bootstrap_median_interval(x: np.ndarray, level: float = 0.9, n: int = 2000, 
 
 def main(argv=None) -> int:
     from bench_scale import IMAGE_SIZE
-    from colmap_screwcal.pair_selection import pair_information, rotation_measures, select_pairs
+    from colmap_screwcal.pair_selection import pair_information, rotation_contents, select_pairs
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--images", type=int, default=300)
@@ -94,7 +94,7 @@ def main(argv=None) -> int:
         m = len(d["F"])
         row = {"seed": seed, "pairs": m, "all": k_rms(d, np.arange(m), seed)}
         for cap in args.caps:
-            info = pair_information(rotation_measures(list(d["F"]), IMAGE_SIZE), d["inl"])
+            info = pair_information(rotation_contents(list(d["F"]), IMAGE_SIZE), d["inl"])
             row[f"cap{cap}"] = k_rms(d, select_pairs(d["ids"], d["inl"], cap, information=info), seed)
         rows.append(row)
         print(json.dumps(row), flush=True)

@@ -254,13 +254,13 @@ def test_zero_distortion_and_refused_models():
 
 
 def test_pair_information_prefers_rotation_and_fills_missing_with_the_median():
-    from colmap_screwcal.pair_selection import pair_information, rotation_measures
+    from colmap_screwcal.pair_selection import pair_information, rotation_contents
 
     K = np.array([[768.0, 0.0, 320.0], [0.0, 768.0, 240.0], [0.0, 0.0, 1.0]])
     yaw = lambda a: np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
     t = np.array([0.1, 0.0, 1.0])
     Fs = [np.linalg.inv(K).T @ np.cross(np.eye(3), t) @ yaw(np.radians(a)) @ np.linalg.inv(K) for a in (0.0, 2.0, 8.0)]
-    rot = rotation_measures(Fs + [None], (640, 480))
+    rot = rotation_contents(Fs + [None], (640, 480))
     assert rot[0] < 1e-12 < rot[1] < rot[2] and np.isnan(rot[3])
     info = pair_information(rot, [900, 300, 100, 400])
     assert info[0] < 1e-20  # a pure translation tells nothing of K, however well matched
@@ -279,7 +279,7 @@ def test_pair_information_prefers_rotation_and_fills_missing_with_the_median():
 def test_read_database_ranks_by_information_except_in_near_pure_translation(synthetic_database):
     # the camera's median rotation over all its pairs is read before any selection; a camera below
     # min_rotation_deg (a street drive) keeps the inlier ranking, any other the information ranking
-    from colmap_screwcal.pair_selection import pair_information, rotation_measures
+    from colmap_screwcal.pair_selection import pair_information, rotation_contents
 
     s = synthetic_database
     full = colmap_io.read_database(s.database_path, reestimate=False, num_workers=1)
@@ -287,7 +287,7 @@ def test_read_database_ranks_by_information_except_in_near_pure_translation(synt
     assert rot is not None and rot > 1.0  # large rotations (a first-order measure: not an angle there)
     ids = [(p.image_id1, p.image_id2) for p in full.pairs[1]]
     inl = [p.num_inliers for p in full.pairs[1]]
-    info = pair_information(rotation_measures([p.F for p in full.pairs[1]], full.cameras[1].image_size), inl)
+    info = pair_information(rotation_contents([p.F for p in full.pairs[1]], full.cameras[1].image_size), inl)
     by_info = {ids[k] for k in select_pairs(ids, inl, 7, information=info)}
     by_inliers = {ids[k] for k in select_pairs(ids, inl, 7)}
     assert by_info != by_inliers  # the two rankings differ on this database, so the test below can fail
@@ -297,14 +297,20 @@ def test_read_database_ranks_by_information_except_in_near_pure_translation(synt
     assert got(min_rotation_deg=rot + 1.0) == by_inliers
 
 
-def test_rotation_measures_equal_rotation_from_symmetry_pair_by_pair():
-    from colmap_screwcal.fundamental import rotation_from_symmetry
-    from colmap_screwcal.image_coords import colmap_guess_K
-    from colmap_screwcal.pair_selection import rotation_measures
+def test_rotation_contents_are_the_bounded_share_of_f_a_translation_cannot_explain():
+    from colmap_screwcal.fundamental import median_rotation_deg, rotation_from_symmetry
+    from colmap_screwcal.image_coords import colmap_guess_K, normalising_transform
+    from colmap_screwcal.pair_selection import rotation_contents
 
     rng = np.random.default_rng(11)
     Fs = [rng.normal(size=(3, 3)) for _ in range(5)] + [None, np.zeros((3, 3))]
-    got = rotation_measures(Fs, (640, 480))
-    want = [np.nan if F is None else rotation_from_symmetry(F, colmap_guess_K((640, 480))) for F in Fs]
-    np.testing.assert_allclose(got, want, rtol=1e-12)
+    got = rotation_contents(Fs, (640, 480))
+    T = normalising_transform((640, 480))
+    for F, g in zip(Fs[:5], got):
+        Fn = T.T @ F @ T
+        np.testing.assert_allclose(g, np.linalg.norm(Fn + Fn.T) / (2 * np.linalg.norm(Fn)), rtol=1e-12)
+        assert 0.0 <= g <= 1.0
     assert np.isnan(got[5]) and np.isnan(got[6])
+    # the motion statistic: the median first-order angle under COLMAP's guess, the same core
+    want = np.degrees(np.median([rotation_from_symmetry(F, colmap_guess_K((640, 480))) for F in Fs[:5]]))
+    np.testing.assert_allclose(median_rotation_deg(np.stack(Fs[:5]), (640, 480)), want, rtol=1e-12)
