@@ -433,24 +433,33 @@ def test_forward_motion_principal_point_contradicted_keeps_the_mapping(synthetic
     assert "principal_point_test" not in info[cid]
 
 
-def test_forward_motion_principal_point_moves_only_on_evidence_against_the_held_one(synthetic_database):
-    """The mapping held the principal point 8 px off; bundle adjustment frees it. F's at the truth with σ 1 px
-    reject the held one and agree with bundle adjustment's: it moves. F's as vague as σ 100 px cannot reject the
-    held one: the mapping's reconstruction stands, principal point as held."""
-
+def _mapped_with_principal_point_shift(s, shift):
+    """(camera id, its calibration, the true reconstruction with its principal point moved by ``shift`` px (as a
+    mapping that held a wrong one), the principal point's parameter indices)."""
     from colmap_screwcal.camera_calibration import calibrate_camera
 
-    s = synthetic_database
     read = colmap_io.read_database(s.database_path)
     cid = s.camera_ids[0]
     cc = calibrate_camera(read.pairs[cid], read.cameras[cid])
     rec = pycolmap.Reconstruction(s.reconstruction)
     cam = rec.cameras[cid]
+    idx = list(cam.principal_point_idxs())
     params = np.array(cam.params, float)
-    params[list(cam.principal_point_idxs())] += [8.0, 0.0]
+    params[idx] += np.asarray(shift, float)
     cam.params = params
     rec.cameras[cid] = cam
-    held = np.array(rec.cameras[cid].params, float)[list(cam.principal_point_idxs())]
+    return cid, cc, rec, idx
+
+
+def test_forward_motion_principal_point_moves_only_on_evidence_against_the_held_one(synthetic_database):
+    """The mapping held the principal point 8 px off; bundle adjustment frees it. F's at the truth with σ 1 px
+    reject the held one and agree with bundle adjustment's: it moves. F's as vague as σ 100 px cannot reject the
+    held one: the mapping's reconstruction stands, principal point as held."""
+
+    s = synthetic_database
+    cid, cc, rec, idx = _mapped_with_principal_point_shift(s, (8.0, 0.0))
+    cam = rec.cameras[cid]
+    held = np.array(rec.cameras[cid].params, float)[idx]
     cov = np.zeros((5, 5))
     cov[3:5, 3:5] = np.eye(2)
     sharp = dataclasses.replace(cc, forward_motion=True, K=s.K[cid].copy(), covariance=cov)
@@ -474,19 +483,9 @@ def test_forward_motion_principal_point_from_the_fs_where_they_reject_the_held_o
     with σ 1 px: bundle adjustment's freed one (near the truth) disagrees with them (χ² ~16), but scaled by that
     disagreement the F's still reject the held one (χ² ~3000 / 8): the principal point is held at the F's and the
     rest re-adjusted. Where the disagreement is as large as the rejection the mapping stands (test above)."""
-    from colmap_screwcal.camera_calibration import calibrate_camera
-
     s = synthetic_database
-    read = colmap_io.read_database(s.database_path)
-    cid = s.camera_ids[0]
-    cc = calibrate_camera(read.pairs[cid], read.cameras[cid])
-    rec = pycolmap.Reconstruction(s.reconstruction)
-    cam = rec.cameras[cid]
-    idx = list(cam.principal_point_idxs())
-    params = np.array(cam.params, float)
-    params[idx] += [60.0, 0.0]
-    cam.params = params
-    rec.cameras[cid] = cam
+    cid, cc, rec, idx = _mapped_with_principal_point_shift(s, (60.0, 0.0))
+    params = np.array(rec.cameras[cid].params, float)
     cov = np.zeros((5, 5))
     cov[3:5, 3:5] = np.eye(2)
     K_fs = s.K[cid].copy()
