@@ -422,8 +422,8 @@ def mapping_plans(decisions: dict[int, Decision], opts: PipelineOptions, mapper:
     motion: the global mapper); and, with refine and mapper "auto", COLMAP's own default mode (incremental,
     principal point held, the cameras as stored) where the policy's refinement is another: the model that
     registers more images is kept, so that no image COLMAP's default would register is lost to the policy
-    (measured before the forward-motion test looked at all pairs: kitti-seq1's corner crop, refine-all from
-    the view-graph focal, registered 3 of 51 images where COLMAP's default registered 51)."""
+    (measured on an intermediate version whose motion test missed a drive: kitti-seq1's corner crop, mapped
+    with refine-all from the view-graph focal, registered 3 of 51 images where COLMAP's default registered 51)."""
     refine = _mapping_refine(decisions)
     plans = [MappingPlan(mapper or resolve_mapper(decisions, opts), refine)]
     fallback = fallback_mapper(decisions, opts) if mapper is None else None
