@@ -131,10 +131,19 @@ def aggregate(rows: Sequence[dict]) -> Dict[Tuple[str, str], dict]:
 
 
 def best_baseline(medians: Dict[Tuple[str, str], dict], scene: str, metric: str,
-                  baselines: Sequence[str] = BASELINES) -> Tuple[Optional[str], Optional[float]]:
-    """The baseline with the smallest median `metric` on `scene` (None when no baseline ran there)."""
-    cands = [(medians[(scene, b)][metric], b) for b in baselines
-             if (scene, b) in medians and medians[(scene, b)].get(metric) is not None]
+                  baselines: Sequence[str] = BASELINES, min_registered: Optional[float] = None
+                  ) -> Tuple[Optional[str], Optional[float]]:
+    """The baseline with the smallest median `metric` on `scene` (None when no baseline ran there), among those
+    whose median registration is at least `min_registered` (ratio_rows: PARTIAL_FRACTION of the method's own; an
+    error over 5 of 51 images is not comparable with one over 51: kitti-seq1-barrel-corner's PINHOLE refine-all);
+    all of them where none is."""
+    ran = [b for b in baselines if (scene, b) in medians and medians[(scene, b)].get(metric) is not None]
+
+    def comparable(b: str) -> bool:
+        reg = medians[(scene, b)].get("registered")
+        return min_registered is None or reg is None or reg >= min_registered
+
+    cands = [(medians[(scene, b)][metric], b) for b in ([b for b in ran if comparable(b)] or ran)]
     if not cands:
         return None, None
     v, b = min(cands)
@@ -164,8 +173,10 @@ def ratio_rows(medians: Dict[Tuple[str, str], dict], method: str, scenes: Sequen
         if (s, method) not in medians:
             continue
         row = {"scene": s, "method": method}
+        own = medians[(s, method)].get("registered")
         for metric in ("center_err", "rot_err_deg"):
-            b, bv = best_baseline(medians, s, metric, baselines)
+            b, bv = best_baseline(medians, s, metric, baselines,
+                                  min_registered=None if own is None else PARTIAL_FRACTION * own)
             v = medians[(s, method)].get(metric)
             r = ratio(v, bv)
             row[metric] = {"best_baseline": b, "best": bv, "value": v, "ratio": r,

@@ -385,3 +385,21 @@ def test_camera_of_size_same_turned_downscaled_or_none():
                                [[400.0, 0.0, 159.75], [0.0, 405.0, 119.75], [0, 0, 1]])
     assert bm.camera_of_size(K, (640, 480), (600, 480)) is None
     assert bm.camera_of_size(K, (640, 480), (320, 160)) is None
+
+
+def test_best_baseline_ignores_reconstructions_of_under_half_the_method_s_images(bp):
+    rows = [_row("x", "colmap_default", 0, center_err=0.05, rot_err_deg=0.30),
+            _row("x", "colmap_pinhole_all", 0, registered=2, center_err=0.90, rot_err_deg=0.10),  # 2 of 10
+            _row("x", "screwcal", 0, center_err=0.04, rot_err_deg=0.28),
+            _row("y", "colmap_default", 0, registered=3, rot_err_deg=0.5),
+            _row("y", "colmap_pinhole_all", 0, registered=3, rot_err_deg=0.2),
+            _row("y", "viewgraph_global", 0, registered=10, rot_err_deg=9.0),
+            _row("y", "screwcal", 0, registered=3, rot_err_deg=0.1)]
+    med = bp.aggregate(rows)
+    assert bp.best_baseline(med, "x", "rot_err_deg", min_registered=5) == ("colmap_default", 0.30)
+    assert bp.best_baseline(med, "x", "rot_err_deg") == ("colmap_pinhole_all", 0.10)
+    assert bp.best_baseline(med, "x", "rot_err_deg", min_registered=20) == ("colmap_pinhole_all", 0.10)  # none: all
+    rr = {r["scene"]: r for r in bp.ratio_rows(med, "screwcal", ["x", "y"])}
+    assert rr["x"]["rot_err_deg"]["best_baseline"] == "colmap_default"  # 2 images are under half of screwcal's 10
+    # a method that registers 3 is compared with the baselines of 3 and more (the flag says it registered fewer)
+    assert rr["y"]["rot_err_deg"]["best_baseline"] == "colmap_pinhole_all" and rr["y"]["registered"]["flag"]
