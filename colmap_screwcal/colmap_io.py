@@ -141,12 +141,17 @@ class CameraInfo:
     image_ids: list[int] = field(default_factory=list)
     undistorted_with: str | None = None
     corner_distortion: float = 0.0
-    median_rotation_deg: float | None = None  # over all its verified pairs' stored F's (pair_information)
+    median_rotation_deg: float | None = None  # over all its candidate pairs' stored F's (read_database)
 
     @property
     def image_size(self) -> tuple[int, int]:
         """(width, height)."""
         return (self.width, self.height)
+
+    def pycolmap_camera(self) -> "pycolmap.Camera":
+        """The stored camera as a ``pycolmap.Camera`` (its parameter layout: focal, principal point, extra)."""
+        return pycolmap.Camera(model=self.model_name, width=int(self.width), height=int(self.height),
+                               params=[float(v) for v in self.params])
 
 
 @dataclass(frozen=True)
@@ -514,15 +519,22 @@ def off_plane_support(F: np.ndarray, H: np.ndarray, p1: np.ndarray, p2: np.ndarr
     return int(np.count_nonzero(off & on_F))
 
 
+def _F_of_stored_E(c: _Candidate, cam: CameraInfo) -> np.ndarray | None:
+    """F = K⁻ᵀ E K⁻¹ of a calibrated candidate's stored E (the camera's stored K), None without a finite E."""
+    g = c.geometry
+    if c.config not in _USE_E or g.E is None or not np.all(np.isfinite(g.E)):
+        return None
+    Kinv = np.linalg.inv(cam.K)
+    return Kinv.T @ np.asarray(g.E, dtype=float) @ Kinv
+
+
 def _stored_F(c: _Candidate, cam: CameraInfo) -> tuple[np.ndarray | None, str]:
     g = c.geometry
     if c.config in _USE_F and _valid_rank2(g.F):
         return np.asarray(g.F, dtype=float), "F"
-    if c.config in _USE_E and g.E is not None and np.all(np.isfinite(g.E)):
-        Kinv = np.linalg.inv(cam.K)
-        F_e = Kinv.T @ np.asarray(g.E, dtype=float) @ Kinv
-        if _valid_rank2(F_e):
-            return F_e, "E"
+    F_e = _F_of_stored_E(c, cam)
+    if F_e is not None and _valid_rank2(F_e):
+        return F_e, "E"
     return None, "reestimated"
 
 
@@ -534,10 +546,7 @@ def _stored_F_for_selection(c: _Candidate, cam: CameraInfo) -> np.ndarray | None
     F = None if g.F is None else np.asarray(g.F, dtype=float)
     if F is not None and F.shape == (3, 3) and np.all(np.isfinite(F)) and np.any(F):
         return F
-    if c.config in _USE_E and g.E is not None and np.all(np.isfinite(g.E)):
-        Kinv = np.linalg.inv(cam.K)
-        return Kinv.T @ np.asarray(g.E, dtype=float) @ Kinv
-    return None
+    return _F_of_stored_E(c, cam)
 
 
 def _has_parallax(c: _Candidate, F: np.ndarray, job, min_inliers: int, max_error: float) -> bool:
@@ -695,15 +704,18 @@ def read_database(
         failed: dict[int, set[int]] = {cid: set() for cid in cameras}
         n_reest: Counter[int] = Counter()
         cap = int(max_pairs_per_camera or 0)
-        rotations: dict[int, np.ndarray] = {}  # per camera: each candidate's rotation content (its stored F)
+        # per camera, from the stored F's: the motion statistic, and where the candidates exceed the cap and the
+        # camera is not in near-pure translation, each candidate's information on K for the selection
+        information: dict[int, np.ndarray] = {}
         for cid, cands in candidates.items():
             info = cameras[cid]
             stored = [_stored_F_for_selection(c, info) for c in cands]
-            rotations[cid] = rotation_contents(stored, info.image_size)
             motion = [F for F, c in zip(stored, cands) if F is not None and not c.planar]  # a plane's F: no motion
             med = median_rotation_deg(motion, info.image_size)
             info.median_rotation_deg = med if np.isfinite(med) else None
-        information: dict[int, np.ndarray] = {}  # per camera, when its candidates exceed the cap
+            if cap and len(cands) > cap and not med < min_rotation_deg:
+                information[cid] = pair_information(rotation_contents(stored, info.image_size),
+                                                    [c.num_inliers for c in cands])
         h_max_error = float(pycolmap.TwoViewGeometryOptions().ransac.max_error)  # COLMAP's homography threshold
         try:
             while True:
@@ -712,10 +724,6 @@ def read_database(
                     done = result_F[cid]
                     pool = [j for j in range(len(cands)) if j not in failed[cid]]
                     pos = {j: k for k, j in enumerate(pool)}
-                    translating = (cameras[cid].median_rotation_deg is not None
-                                   and cameras[cid].median_rotation_deg < min_rotation_deg)
-                    if cid not in information and cap and len(cands) > cap and not translating:
-                        information[cid] = pair_information(rotations[cid], [c.num_inliers for c in cands])
                     sel = select_pairs([(cands[j].image_id1, cands[j].image_id2) for j in pool],
                                        [cands[j].num_inliers for j in pool], cap,
                                        preselected=[pos[j] for j in done],

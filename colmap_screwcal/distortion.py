@@ -641,12 +641,8 @@ def _camera_of(pairs: Sequence[PairGeometry], cameras) -> CameraInfo:
 def _stores_distortion(cam: CameraInfo) -> bool:
     if cam.undistorted_with:
         return True
-    import pycolmap
-
     try:
-        pc = pycolmap.Camera(model=cam.model_name, width=int(cam.width), height=int(cam.height),
-                             params=[float(v) for v in cam.params])
-        extra = [int(i) for i in pc.extra_params_idxs()]
+        extra = [int(i) for i in cam.pycolmap_camera().extra_params_idxs()]
     except Exception:  # an unknown model: be safe, treat it as storing distortion
         return True
     return bool(extra) and bool(np.any(np.asarray(cam.params, float)[extra] != 0.0))

@@ -99,8 +99,14 @@ def rotation_from_symmetry(F, K) -> float:
     Returns:
         the measure (radians, to first order); NaN for a zero or non-finite F.
     """
-    sym, skew, _ = symmetry_parts(F, K)
-    return float(sym[0] / skew[0]) if np.isfinite(skew[0]) and skew[0] > 0 else float("nan")
+    return float(_first_order_angles(F, K)[0])
+
+
+def _first_order_angles(Fs, K) -> np.ndarray:
+    """:func:`rotation_from_symmetry` over a stack of F's: (n,) ‖sym E‖ / ‖skew E‖, NaN where E has no skew part."""
+    sym, skew, _ = symmetry_parts(Fs, K)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(np.isfinite(skew) & (skew > 0), sym / skew, np.nan)
 
 
 def rotation_content(Fs, image_size) -> np.ndarray:
@@ -134,9 +140,7 @@ def median_rotation_deg(Fs, image_size) -> float:
     Fs = np.asarray(Fs, dtype=float).reshape(-1, 3, 3)
     if not len(Fs):
         return float("inf")
-    sym, skew, _ = symmetry_parts(Fs, colmap_guess_K(image_size))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        th = np.where(np.isfinite(skew) & (skew > 0), sym / skew, np.nan)
+    th = _first_order_angles(Fs, colmap_guess_K(image_size))
     th = th[np.isfinite(th)]
     return float(np.degrees(np.median(th))) if th.size else float("inf")
 

@@ -8,7 +8,7 @@ the stored F's), BEFORE any F is re-estimated, so that only the selected pairs a
 
 The algorithm (:func:`select_pairs`), greedy and deterministic:
 
-1. Candidates are ranked by their information on K (:func:`pair_information`: inliers × rotation²;
+1. Candidates are ranked by their information on K (:func:`pair_information`: inliers × rotation content²;
    without it, by inlier count), descending (ties: the order given).
 2. Each step adds the not-yet-selected candidate with the lexicographically largest key
 

@@ -47,11 +47,11 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     from . import mapping
 
     total = stages.database_image_count(paths.database)
-    rec, mapper = con.stage("mapping", lambda: stages.map_database(paths, decisions, opts),
+    rec, mapper, refine = con.stage("mapping", lambda: stages.map_database(paths, decisions, opts),
                             lambda r: f"{r[1]}: {r[0].num_reg_images()}/{total} images registered, "
                                       f"{r[0].num_points3D()} points, mean reprojection error "
                                       f"{r[0].compute_mean_reprojection_error():.3f} px", long=True)
-    report["mapping_refine"] = "default" if mapper.endswith("(COLMAP default)") else stages._mapping_refine(decisions)
+    report["mapping_refine"] = refine
     report["mapper_run"] = mapper
     info = None
     if opts.refine == "auto":

@@ -201,8 +201,7 @@ def _with_pinhole(model: str, size: tuple[int, int], extra: list[float], K: np.n
 
 def _extra_params(camera) -> list[float]:
     """The distortion parameters a database camera stores."""
-    cam = pycolmap.Camera(model=camera.model_name, width=int(camera.width), height=int(camera.height),
-                          params=[float(v) for v in camera.params])
+    cam = camera.pycolmap_camera()
     return [float(cam.params[i]) for i in cam.extra_params_idxs()]
 
 
@@ -266,8 +265,7 @@ class Decision:
 
 def _one_focal(camera) -> bool:
     """Whether a stored camera (colmap_io.CameraInfo) has a single focal length (SIMPLE_* models)."""
-    cam = pycolmap.Camera(model=camera.model_name, width=camera.width, height=camera.height, params=camera.params)
-    return len(list(cam.focal_length_idxs())) == 1
+    return len(list(camera.pycolmap_camera().focal_length_idxs())) == 1
 
 
 def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) -> dict[int, Decision]:
@@ -435,7 +433,7 @@ def mapping_plans(decisions: dict[int, Decision], opts: PipelineOptions, mapper:
 
 
 def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOptions,
-                 mapper: str | None = None) -> tuple["pycolmap.Reconstruction", str]:
+                 mapper: str | None = None) -> tuple["pycolmap.Reconstruction", str, str]:
     """pycolmap's mapper with the refinement the decisions ask for, on a private copy of the database; while
     images are left out, the next of :func:`mapping_plans` too, and the model that registers the most images is
     kept (the earlier one on a tie).
@@ -445,7 +443,7 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
 
     Returns:
         (the largest model, also written to ``output/sparse/0``; the name of the mapper that made it, with
-        " (COLMAP default)" for COLMAP's default mode).
+        " (COLMAP default)" for COLMAP's default mode; the refinement it mapped with).
     """
     import sqlite3
 
@@ -453,7 +451,7 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
     plans = mapping_plans(decisions, opts, mapper)
-    best, best_name, total = None, plans[0].mapper, None
+    best, best_plan, total = None, plans[0], None
     try:
         for k, plan in enumerate(plans):
             if k:
@@ -473,10 +471,11 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
             if rec is not None and (best is None or rec.num_reg_images() > best.num_reg_images()):
                 if k:
                     mapping.write_sparse(rec, paths.output)
-                best, best_name = rec, plan.mapper + ("" if plan.start == "policy" else " (COLMAP default)")
+                best, best_plan = rec, plan
             if best is not None and best.num_reg_images() >= total:
                 break
-        return best, best_name
+        name = best_plan.mapper + ("" if best_plan.start == "policy" else " (COLMAP default)")
+        return best, name, best_plan.refine
     except sqlite3.Error as exc:
         raise ScrewcalError(f"cannot copy {paths.database} for mapping: {exc}") from None
     finally:
@@ -613,11 +612,8 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     out = pycolmap.Reconstruction(rec)
     if to_fs:
         for cid, pp in to_fs.items():
-            cam = out.cameras[cid]
-            params = np.array(cam.params, float)
-            params[list(cam.principal_point_idxs())] = pp
-            cam.params = params
-            out.cameras[cid] = cam
+            K = mapping.camera_K(out.cameras[cid])
+            out.cameras[cid].params = intrinsics_fusion.with_pinhole(out.cameras[cid], [K[0, 0], K[1, 1], *pp])
         intrinsics_fusion.bundle_adjust(out, refine_focal=True, refine_principal_point=False, refine_extra=True,
                                         num_threads=opts.num_threads,
                                         stop_within_sigma=opts.calibration.fusion.stop_within_sigma)

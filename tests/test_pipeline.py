@@ -309,7 +309,7 @@ def test_map_database_keeps_a_complete_first_model_and_names_its_mapper(syntheti
     images.mkdir()
     paths = Paths(Path(s.database_path), images, out, False)
     drive = {1: Decision(1, False, None, None, "default", "not trusted", start="stored", forward_motion=True)}
-    rec, mapper = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
+    rec, mapper, _ = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
     assert mapper == "incremental"
     assert rec.num_reg_images() == database_image_count(paths.database) == 6
     assert (out / "sparse" / "0" / "cameras.bin").is_file() and not (out / "_mapping_db").exists()
@@ -336,7 +336,7 @@ def test_map_database_tries_the_fallback_when_images_are_left_out(synthetic_data
     paths = Paths(Path(s.database_path), images, out, False)
     drive = {1: Decision(1, False, None, None, "default", "not trusted", start="stored", forward_motion=True)}
     with caplog.at_level(logging.INFO, logger="colmap_screwcal.stages"):
-        rec, mapper = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
+        rec, mapper, _ = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check())
     assert "registered 5 of 6 images: trying the global mapper" in caplog.text
     assert mapper == "incremental" and rec.num_reg_images() == 5
     assert database_fingerprint(s.database_path) == before
@@ -345,7 +345,7 @@ def test_map_database_tries_the_fallback_when_images_are_left_out(synthetic_data
     caplog.clear()
     orbit = {1: Decision(1, False, None, None, "all", "not trusted", start="view_graph")}
     with caplog.at_level(logging.INFO, logger="colmap_screwcal.stages"):
-        rec, mapper = map_database(paths, orbit, PipelineOptions(database=s.database_path, seed=0).check())
+        rec, mapper, _ = map_database(paths, orbit, PipelineOptions(database=s.database_path, seed=0).check())
     assert ("registered 5 of 6 images: trying the incremental mapper with COLMAP's default refinement from the "
             "stored cameras") in caplog.text
     assert mapper == "incremental" and rec.num_reg_images() == 5  # no more registered: the first model kept
