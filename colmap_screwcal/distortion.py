@@ -96,6 +96,11 @@ class DistortionOptions:
         out only where every λ within detection_sigmas·σ_λ of the estimate moves the corner by less.
     reestimate_threshold_px: MAGSAC threshold of the F re-estimation on undistorted keypoints (1.5, the value
         colmap_io.read_database uses).
+    second_term: where distortion is present, also estimate λ₂ (the r⁴ term) jointly with λ and keep it when
+        the data tell it from zero (|λ₂| > detection_sigmas·σ_λ₂, curvature and jackknife as for λ) (True).
+        Why: the one-parameter model cannot follow a lens's r⁴ term, nor even the r⁴ term a pure COLMAP k1 has
+        as a division model (−2k1²); measured on fountain-P11-barrel-strong (k1 −0.15, k2 +0.02), the F's
+        undistorted with λ alone gave a focal 0.90–1.07 % off, undistorted with the true k1, k2 0.32 %.
     seed: seed of the point subsets (0).
     """
 
@@ -111,6 +116,7 @@ class DistortionOptions:
     detection_sigmas: float = 3.0
     min_corner_shift_fraction: float = 0.005
     reestimate_threshold_px: float = 1.5
+    second_term: bool = True
     seed: int = 0
 
     def check(self) -> "DistortionOptions":
@@ -131,12 +137,15 @@ class DistortionOptions:
             raise ScrewcalError("DistortionOptions.min_points_per_pair must not exceed max_points_per_pair")
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
             raise ScrewcalError(f"DistortionOptions.seed must be an integer, got {self.seed!r}")
+        if not isinstance(self.second_term, (bool, np.bool_)):
+            raise ScrewcalError(f"DistortionOptions.second_term must be True or False, got {self.second_term!r}")
         return self
 
 
 @dataclass
 class DivisionModel:
-    """A one-parameter division model x_u = c + (x_d − c) / (1 + λ r_d²), r_d = |x_d − c| / scale.
+    """A division model x_u = c + (x_d − c) / (1 + λ r_d² + λ₂ r_d⁴), r_d = |x_d − c| / scale (λ₂ = 0: the
+    one-parameter model).
 
     lam: the λ to apply (0.0 when distortion was judged absent); lam_estimate / lam_std: the estimate and its
     standard error (curvature and jackknife, the larger); present: |lam_estimate| > detection_sigmas·lam_std.
@@ -149,6 +158,9 @@ class DivisionModel:
     C(0) and C(λ̂).  reason: why the model is what it is (one line).  corner_shift_px: the displacement
     the model applies at the image corner.  num_failed: pairs whose corrected F could not be estimated (left
     out by :func:`correct_pairs`).
+    lam2: the second term applied (0.0 unless it was tested in, see :func:`estimate_division_model`);
+    lam2_estimate / lam2_std: its estimate and standard error (NaN where it was not estimated: no distortion
+    present); with λ₂ applied, lam is the λ of the joint fit.
     """
 
     lam: float
@@ -167,6 +179,9 @@ class DivisionModel:
     lam_std_curvature: float = float("nan")
     lam_std_jackknife: float = float("nan")
     ruled_out: bool = False
+    lam2: float = 0.0
+    lam2_estimate: float = float("nan")
+    lam2_std: float = float("nan")
 
     @property
     def centre(self) -> np.ndarray:
@@ -188,13 +203,15 @@ class DivisionModel:
     def line(self) -> str:
         """One-line summary."""
         state = "present" if self.present else "not detected"
-        return (f"radial distortion {state}: λ = {self.lam_estimate:.4g} ± {self.lam_std:.2g} "
+        second = f", λ₂ = {self.lam2:.4g} ± {self.lam2_std:.2g}" if self.lam2 else ""
+        return (f"radial distortion {state}: λ = {self.lam_estimate:.4g} ± {self.lam_std:.2g}{second} "
                 f"({self.num_pairs} pairs, {self.num_points} points; corner shift {self.corner_shift_px:.2f} px"
                 f" applied); {self.reason}")
 
     def summary(self) -> dict:
         """JSON-friendly dict of the fields."""
         return {"lambda": self.lam, "lambda_estimate": self.lam_estimate, "lambda_std": self.lam_std,
+                "lambda2": self.lam2, "lambda2_estimate": self.lam2_estimate, "lambda2_std": self.lam2_std,
                 "lambda_std_curvature": self.lam_std_curvature, "lambda_std_jackknife": self.lam_std_jackknife,
                 "present": self.present, "image_size": list(self.image_size), "centre": self.centre.tolist(),
                 "scale": self.scale, "num_pairs": self.num_pairs, "num_points": self.num_points,
@@ -204,12 +221,16 @@ class DivisionModel:
                 "time_s": self.time_s}
 
 
-def corner_shift_fraction(lam: float, image_size) -> float:
-    """How far the division model with ``lam`` moves the image corner, as a fraction of its distance to the
-    centre: |λ r²/(1 + λ r²)| at the corner (inf where 1 + λ r² ≤ 0: the model folds before the corner)."""
+def corner_shift_fraction(lam: float, image_size, lam2: float = 0.0) -> float:
+    """How far the division model with ``lam`` (and ``lam2``) moves the image corner, as a fraction of its
+    distance to the centre: |(D − 1)/D| at the corner, D = 1 + λ r² + λ₂ r⁴ (inf where D ≤ 0 at the corner or
+    halfway to it: the model folds before the corner)."""
     w, h = image_size
     r2 = (0.5 * np.hypot(w, h) / max(w, h)) ** 2  # the corner, in the units of r
-    return float(abs(lam * r2 / (1 + lam * r2))) if 1 + lam * r2 > 0 else float("inf")
+    D = 1 + lam * r2 + lam2 * r2 ** 2
+    if D <= 0 or 1 + lam * r2 / 4 + lam2 * r2 ** 2 / 16 <= 0:
+        return float("inf")
+    return float(abs((D - 1) / D))
 
 
 def _size(image_size) -> tuple[int, int]:
@@ -229,42 +250,59 @@ def _check_xy(xy, what: str = "xy") -> np.ndarray:
 
 
 def undistort_points(xy, model: DivisionModel) -> np.ndarray:
-    """Undistort pixels with a division model: x_u = c + (x_d − c) / (1 + λ r_d²).
+    """Undistort pixels with a division model: x_u = c + (x_d − c) / (1 + λ r_d² + λ₂ r_d⁴).
 
     Args:
         xy: (n, 2) distorted pixels (COLMAP convention).
-        model: the :class:`DivisionModel` (its ``lam``; 0 gives the points back).
+        model: the :class:`DivisionModel` (its ``lam``, ``lam2``; 0 gives the points back).
     Returns:
-        (n, 2) undistorted pixels; NaN where 1 + λ r² ≤ 0 (beyond the model's valid radius).
+        (n, 2) undistorted pixels; NaN where 1 + λ r² + λ₂ r⁴ ≤ 0 (beyond the model's valid radius).
     """
     xy = _check_xy(xy)
     c, s = model.centre, model.scale
     p = (xy - c) / s
-    D = 1.0 + model.lam * np.sum(p * p, axis=1)
+    r2 = np.sum(p * p, axis=1)
+    D = 1.0 + model.lam * r2 + model.lam2 * r2 ** 2
     out = c + s * p / np.where(D > 0, D, np.nan)[:, None]
     return out
 
 
 def distort_points(xy_u, model: DivisionModel) -> np.ndarray:
-    """The inverse of :func:`undistort_points` (closed form: r_d = (1 − √(1 − 4 λ r_u²)) / (2 λ r_u)).
+    """The inverse of :func:`undistort_points` (λ₂ = 0: closed form r_d = (1 − √(1 − 4 λ r_u²)) / (2 λ r_u);
+    else Newton's method on r_d = r_u (1 + λ r_d² + λ₂ r_d⁴), started from the closed form's root).
 
     Args:
         xy_u: (n, 2) undistorted pixels.
         model: the :class:`DivisionModel`.
     Returns:
-        (n, 2) distorted pixels; NaN where the radius has no preimage (1 − 4 λ r_u² < 0).
+        (n, 2) distorted pixels; NaN where the radius has no preimage on the branch through the centre.
     """
     xy_u = _check_xy(xy_u, "xy_u")
-    c, s, lam = model.centre, model.scale, model.lam
+    c, s, lam, lam2 = model.centre, model.scale, model.lam, model.lam2
     u = (xy_u - c) / s
     ru = np.linalg.norm(u, axis=1)
-    if lam == 0:
+    if lam == 0 and lam2 == 0:
         return xy_u.copy()
-    disc = 1.0 - 4.0 * lam * ru ** 2
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rd = np.where(ru > 0, (1.0 - np.sqrt(disc)) / (2.0 * lam * np.where(ru > 0, ru, 1.0)), 0.0)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        if lam != 0:
+            disc = 1.0 - 4.0 * lam * ru ** 2
+            rd = np.where(ru > 0, (1.0 - np.sqrt(np.where(disc >= 0, disc, np.nan)))
+                          / (2.0 * lam * np.where(ru > 0, ru, 1.0)), 0.0)
+        else:
+            rd = ru.copy()
+        if lam2 != 0:
+            rd = np.where(np.isfinite(rd), rd, ru)
+            for _ in range(50):  # g(r) = r − r_u (1 + λ r² + λ₂ r⁴) = 0, on the branch where g' > 0
+                g = rd - ru * (1.0 + lam * rd ** 2 + lam2 * rd ** 4)
+                dg = 1.0 - ru * (2.0 * lam * rd + 4.0 * lam2 * rd ** 3)
+                step = g / np.where(dg > 0, dg, np.nan)
+                rd = rd - step
+                if np.all(~np.isfinite(step) | (np.abs(step) < 1e-15)):
+                    break
+            D = 1.0 + lam * rd ** 2 + lam2 * rd ** 4
+            ok = (D > 0) & (1.0 - ru * (2.0 * lam * rd + 4.0 * lam2 * rd ** 3) > 0)
+            rd = np.where(ok & (np.abs(rd - ru * D) < 1e-12), rd, np.nan)
         factor = np.where(ru > 0, rd / np.where(ru > 0, ru, 1.0), 1.0)
-    factor = np.where(disc >= 0, factor, np.nan)
     return c + s * u * factor[:, None]
 
 
@@ -352,15 +390,18 @@ def _rank2(F: np.ndarray) -> np.ndarray:
     return (U * sv[:, None, :]) @ Vt
 
 
-def _pair_costs(pb: _PairBatch, lam: float, opt: DistortionOptions, scale: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per pair at λ, its F profiled out: (robust cost, sum of squared Sampson distances in px²), each (P,).
+def _pair_costs(pb: _PairBatch, lam: float, opt: DistortionOptions, scale: float,
+                lam2: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Per pair at (λ, λ₂), its F profiled out: (robust cost, sum of squared Sampson distances in px²), each (P,).
 
-    A pair whose undistortion 1 + λ r² is not positive at one of its points costs inf.
+    A pair whose undistortion 1 + λ r² + λ₂ r⁴ is not positive at one of its points costs inf.
     """
     m = pb.mask
     valid = m > 0
-    D1 = 1.0 + lam * pb.r1
-    D2 = 1.0 + lam * pb.r2
+    D1 = 1.0 + lam * pb.r1 + lam2 * pb.r1 ** 2
+    D2 = 1.0 + lam * pb.r2 + lam2 * pb.r2 ** 2
+    G1 = 2.0 * (lam + 2.0 * lam2 * pb.r1)  # ∂D/∂p = G p
+    G2 = 2.0 * (lam + 2.0 * lam2 * pb.r2)
     bad = np.any(valid & ((D1 <= 0) | (D2 <= 0)), axis=1)
     D1 = np.where(D1 > 0, D1, 1.0)
     D2 = np.where(D2 > 0, D2, 1.0)
@@ -387,9 +428,10 @@ def _pair_costs(pb: _PairBatch, lam: float, opt: DistortionOptions, scale: float
         Ftu2 = h2 @ F  # Fᵀ u2
         g = dot(h2, Fu1)
         a1, a2 = Ftu2[..., :2], Fu1[..., :2]
-        # Jacobians of the undistortion u = p / (1 + λ|p|²): J = I/D − 2λ p pᵀ / D²; Jᵀ a = a / D − 2λ p (p·a) / D²
-        j1 = a1 / D1[..., None] - (2 * lam * dot(pb.p1, a1) / D1 ** 2)[..., None] * pb.p1
-        j2 = a2 / D2[..., None] - (2 * lam * dot(pb.p2, a2) / D2 ** 2)[..., None] * pb.p2
+        # Jacobians of the undistortion u = p / D, D = 1 + λ|p|² + λ₂|p|⁴, ∂D/∂p = G p with G = 2(λ + 2λ₂|p|²):
+        # J = I/D − G p pᵀ / D²; Jᵀ a = a / D − G p (p·a) / D²
+        j1 = a1 / D1[..., None] - (G1 * dot(pb.p1, a1) / D1 ** 2)[..., None] * pb.p1
+        j2 = a2 / D2[..., None] - (G2 * dot(pb.p2, a2) / D2 ** 2)[..., None] * pb.p2
         den = np.maximum(dot(j1, j1) + dot(j2, j2), 1e-300)
         d2 = np.where(valid, g * g / den, 0.0)
         return d2, den
@@ -452,6 +494,64 @@ def _prepare_pairs(correspondences, size, opt: DistortionOptions) -> _PairBatch:
     return _PairBatch(p1s, p2s, np.sum(p1s ** 2, axis=2), np.sum(p2s ** 2, axis=2), mask, n)
 
 
+def _derivatives2(per_pair, theta: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pair gradients (P, 2) and Hessians (P, 2, 2) of the profile costs at θ = (λ, λ₂), by central
+    differences on a 3×3 stencil of steps h (2,)."""
+    f = {}
+    for i in (-1, 0, 1):
+        for j in (-1, 0, 1):
+            f[i, j] = per_pair(theta[0] + i * h[0], theta[1] + j * h[1])
+    g = np.stack([(f[1, 0] - f[-1, 0]) / (2 * h[0]), (f[0, 1] - f[0, -1]) / (2 * h[1])], axis=1)
+    H11 = (f[1, 0] - 2 * f[0, 0] + f[-1, 0]) / h[0] ** 2
+    H22 = (f[0, 1] - 2 * f[0, 0] + f[0, -1]) / h[1] ** 2
+    H12 = (f[1, 1] - f[1, -1] - f[-1, 1] + f[-1, -1]) / (4 * h[0] * h[1])
+    H = np.stack([np.stack([H11, H12], axis=1), np.stack([H12, H22], axis=1)], axis=1)
+    return g, H
+
+
+def _joint_fit(per_pair, lam_hat: float, sigma2: float, opt: DistortionOptions) -> dict | None:
+    """(λ, λ₂) minimising the summed profile cost, by Newton steps from (λ̂, 0) on finite-difference derivatives
+    (halved while the cost does not drop), with the covariance of the estimate: the curvature's 2σ̂² H⁻¹ and
+    the jackknife over pairs (leave-one-pair-out minima by one Newton step, θ₋ₖ = θ − (H − Hₖ)⁻¹ (g − gₖ)).
+    None where the Hessian is not positive definite or a cost is not finite."""
+    h = np.array([opt.derivative_step, 2.0 * opt.derivative_step])  # r⁴ ≤ r² / 2 over a 3:2 image
+    total = lambda t: float(np.sum(per_pair(t[0], t[1])))  # noqa: E731
+    theta = np.array([lam_hat, 0.0])
+    for _ in range(6):
+        g, H = _derivatives2(per_pair, theta, h)
+        G, Hs = g.sum(axis=0), H.sum(axis=0)
+        if not (np.all(np.isfinite(Hs)) and np.all(np.linalg.eigvalsh(Hs) > 0)):
+            return None
+        step = -np.linalg.solve(Hs, G)
+        c0 = total(theta)
+        for _ in range(6):
+            if total(theta + step) <= c0:
+                break
+            step = step / 2
+        else:
+            break
+        theta = theta + step
+        if float(step @ Hs @ step) < 1e-4 * 2 * sigma2:  # within 0.01 σ of the optimum (Mahalanobis)
+            break
+    g, H = _derivatives2(per_pair, theta, h)
+    G, Hs = g.sum(axis=0), H.sum(axis=0)
+    if not (np.all(np.isfinite(Hs)) and np.all(np.linalg.eigvalsh(Hs) > 0)):
+        return None
+    cov_curv = 2.0 * sigma2 * np.linalg.inv(Hs)
+    K = len(g)
+    cov_jack = np.full((2, 2), np.nan)
+    if K >= 4:
+        try:
+            loo = np.stack([theta - np.linalg.solve(Hs - H[k], G - g[k]) for k in range(K)])
+            d = loo - loo.mean(axis=0)
+            cov_jack = (K - 1) / K * d.T @ d
+        except np.linalg.LinAlgError:
+            cov_jack = np.full((2, 2), np.inf)
+    std2 = float(np.nanmax([np.sqrt(cov_curv[1, 1]), np.sqrt(cov_jack[1, 1])]))
+    return {"theta": theta, "cost": total(theta), "std2": std2,
+            "std1": float(np.nanmax([np.sqrt(cov_curv[0, 0]), np.sqrt(cov_jack[0, 0])]))}
+
+
 def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarray]], image_size,
                             *, options: DistortionOptions | None = None) -> DivisionModel:
     """One division-model λ for a camera from the correspondences of all its pairs (each pair its own F).
@@ -479,13 +579,13 @@ def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarr
                              reason=f"too few pairs with {opt.min_points_per_pair}+ matches ({len(pairs)} < "
                                     f"{opt.min_pairs}): λ = 0 kept", time_s=time.perf_counter() - t0)
 
-    evaluated: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # λ -> per-pair (cost, ssq): λ's recur
+    evaluated: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}  # (λ, λ₂) -> per-pair (cost, ssq)
 
-    def evaluate(lam: float) -> tuple[np.ndarray, np.ndarray]:
-        lam = float(lam)
-        if lam not in evaluated:
-            evaluated[lam] = _pair_costs(pairs, lam, opt, s)
-        return evaluated[lam]
+    def evaluate(lam: float, lam2: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        key = (float(lam), float(lam2))
+        if key not in evaluated:
+            evaluated[key] = _pair_costs(pairs, key[0], opt, s, lam2=key[1])
+        return evaluated[key]
 
     def per_pair(lam: float) -> np.ndarray:
         return evaluate(lam)[0]
@@ -550,12 +650,29 @@ def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarr
         reason += ("; ruled out (within ±{0:g} σ_λ the corner moves < {1:g} %)" if ruled_out else
                    "; not ruled out (within ±{0:g} σ_λ the corner may move ≥ {1:g} %)").format(
                        opt.detection_sigmas, 100 * opt.min_corner_shift_fraction)
+    lam_apply, lam2, lam2_est, lam2_std, cost_est = (lam_hat if present else 0.0), 0.0, float("nan"), \
+        float("nan"), total(lam_hat)
+    if present and opt.second_term:
+        fit = _joint_fit(lambda a, b: evaluate(a, b)[0], lam_hat, sigma2, opt)
+        if fit is None:
+            reason += "; λ₂ not estimable (the joint cost is not convex there): one-parameter model"
+        else:
+            lam2_est, lam2_std = float(fit["theta"][1]), fit["std2"]
+            folds = not np.isfinite(corner_shift_fraction(fit["theta"][0], size, fit["theta"][1]))
+            if np.isfinite(lam2_std) and abs(lam2_est) > opt.detection_sigmas * lam2_std and not folds \
+                    and fit["cost"] < cost_est:
+                lam_apply, lam2, cost_est = float(fit["theta"][0]), lam2_est, fit["cost"]
+                reason += (f"; λ₂ = {lam2_est:.3g} > {opt.detection_sigmas:g} σ_λ₂ ({lam2_std:.2g}): "
+                           f"two-parameter model, λ = {lam_apply:.4g}")
+            else:
+                reason += (f"; λ₂ = {lam2_est:.3g} ± {lam2_std:.2g} not told from 0"
+                           f"{' (or the model folds before the corner)' if folds else ''}: one-parameter model")
     model = DivisionModel(
-        lam=lam_hat if present else 0.0, image_size=size, lam_estimate=lam_hat, lam_std=lam_std,
+        lam=lam_apply, image_size=size, lam_estimate=lam_hat, lam_std=lam_std,
         present=present, num_pairs=K, num_points=n_pts, sigma_px=float(np.sqrt(ssq / max(1, n_pts))),
-        cost_at_zero=total(0.0), cost_at_estimate=total(lam_hat), reason=reason,
+        cost_at_zero=total(0.0), cost_at_estimate=cost_est, reason=reason,
         time_s=time.perf_counter() - t0, lam_std_curvature=std_curv, lam_std_jackknife=std_jack,
-        ruled_out=ruled_out and not present)
+        ruled_out=ruled_out and not present, lam2=lam2, lam2_estimate=lam2_est, lam2_std=lam2_std)
     log.info("%s", model.line())
     return model
 

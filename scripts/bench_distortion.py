@@ -93,7 +93,11 @@ def fmt_row(r: dict) -> str:
     kg = r["k_gt"]
     b, a = r["before"], r["after"]
     k_gt = f"{kg[0]:+.2f}" + (f" / {kg[1]:+.2f}" if len(kg) > 1 and kg[1] else "")
-    est = (f"{r['lambda']:+.4f} ± {r['lambda_std']:.4f} → k1 {r['k1_est_radial']:+.3f}, k2 {r['k2_est_radial']:+.3f}"
+    m = r.get("model", {})
+    second = (f"; λ₂ {m['lambda2_estimate']:+.4f} ± {m['lambda2_std']:.4f} "
+              f"{'kept: λ, λ₂ = ' + format(m['lambda'], '+.4f') + ', ' + format(m['lambda2'], '+.4f') if m['lambda2'] else 'not kept'}"
+              if r["present"] and m.get("lambda2_std") == m.get("lambda2_std") and "lambda2_std" in m else "")
+    est = (f"{r['lambda']:+.4f} ± {r['lambda_std']:.4f}{second} → k1 {r['k1_est_radial']:+.3f}, k2 {r['k2_est_radial']:+.3f}"
            if r["present"] else f"{r['lambda']:+.4f} ± {r['lambda_std']:.4f} (absent, λ = 0)")
     t = r["time_s"]
     return (f"| {r['scene']} | {k_gt} | {est} | {b['f_err_pct']:.2f} | {b['pp_err_pct_width']:.2f} | "
@@ -123,9 +127,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", nargs="*", help="scene names (default: all)")
     ap.add_argument("--out", default="docs/distortion_bench", help="output stem (.json, .md)")
+    ap.add_argument("--one-term", action="store_true",
+                    help="the one-parameter division model only (DistortionOptions.second_term=False)")
     args = ap.parse_args(argv)
     wanted = [s for s in SCENES if not args.scenes or s[0] in args.scenes]
-    opt = DistortionOptions()
+    opt = DistortionOptions(second_term=not args.one_term)
     out = Path(args.out)
     rows = []
     old = {}

@@ -73,6 +73,22 @@ def test_undistort_distort_round_trip():
     assert np.linalg.norm(undistort_points(corner, m) - m.centre) > np.linalg.norm(corner - m.centre)
 
 
+def test_two_parameter_round_trip_and_corner_shift():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform([0, 0], SIZE, size=(200, 2))
+    for lam, lam2 in ((-0.15, -0.06), (-0.1, 0.05), (0.08, 0.03), (0.0, -0.05)):
+        m = DivisionModel(lam, SIZE, lam2=lam2)
+        xd = distort_points(xy, m)
+        assert np.all(np.isfinite(xd))
+        assert np.allclose(undistort_points(xd, m), xy, atol=1e-9)
+    from colmap_screwcal.distortion import corner_shift_fraction
+    r2 = (0.5 * np.hypot(*SIZE) / max(SIZE)) ** 2
+    D = 1 - 0.15 * r2 - 0.06 * r2 ** 2
+    assert corner_shift_fraction(-0.15, SIZE, -0.06) == pytest.approx(abs((D - 1) / D), rel=1e-12)
+    assert corner_shift_fraction(-0.15, SIZE) == pytest.approx(0.15 * r2 / (1 - 0.15 * r2), rel=1e-12)
+    assert corner_shift_fraction(-2.0, SIZE, -20.0) == float("inf")  # folds before the corner
+
+
 def test_division_to_colmap_reproduces_the_model():
     m = DivisionModel(-0.1, SIZE)
     for name, n in (("SIMPLE_RADIAL", 1), ("RADIAL", 2)):
@@ -114,6 +130,30 @@ def test_division_model_recovered_exactly(scene_points):
     assert f_c < 1e-3 and pp_c < 1e-3
     (f_raw, _), _ = _calib_error(corr)
     assert f_raw > 1.0  # the bias the correction removes
+
+
+def test_two_parameter_model_recovered_exactly(scene_points):
+    truth = DivisionModel(-0.15, SIZE, lam2=-0.06)
+    xd = np.stack([distort_points(x, truth) for x in scene_points])
+    corr = _pairs(xd)
+    m = estimate_division_model(corr, SIZE)
+    assert m.present and "two-parameter model" in m.reason
+    assert m.lam == pytest.approx(-0.15, abs=1e-4) and m.lam2 == pytest.approx(-0.06, abs=3e-4)
+    (f_c, pp_c), _ = _calib_error(corr, m)
+    assert f_c < 0.01 and pp_c < 0.01
+    one = estimate_division_model(corr, SIZE, options=DistortionOptions(second_term=False))
+    assert one.lam2 == 0.0 and np.isnan(one.lam2_estimate)
+    (f_1, _), _ = _calib_error(corr, one)
+    assert f_1 > 10 * max(f_c, 1e-3)  # the one-parameter model cannot follow the r⁴ term
+
+
+def test_second_term_kept_only_where_the_data_tell_it_from_zero(scene_points):
+    rng = np.random.default_rng(11)
+    xd = add_noise(rng, np.stack([distort_points(x, DivisionModel(-0.12, SIZE)) for x in scene_points]), 0.5)
+    m = estimate_division_model(_pairs(xd), SIZE)
+    assert m.present and m.lam2 == 0.0 and "one-parameter model" in m.reason
+    assert np.isfinite(m.lam2_std) and abs(m.lam2_estimate) <= 3 * m.lam2_std
+    assert m.lam == m.lam_estimate
 
 
 def test_pair_costs_do_not_depend_on_the_batch(scene_points):
