@@ -107,16 +107,21 @@ def fmt_row(r: dict) -> str:
 NOTES = """Notes (reading the table):
 
 * Target: |k1| ≤ 0.15 (+ k2) → focal within 1 %, principal point within 1 % of the width. Strecha scenes
-  (herzjesu-P8-*, fountain-P11-*) and facade-barrel: focal 0.09–0.56 % and pp 0.30–0.65 % after correction,
-  except fountain-P11-barrel-strong (k1 −0.15, k2 +0.02): focal 1.07 % — the one-parameter division model
-  does not follow the k2 term exactly (its RADIAL equivalent has k2 ≈ +0.04).
+  (herzjesu-P8-*, fountain-P11-*) and facade-barrel: focal 0.03–0.48 % and pp 0.10–0.68 % after correction
+  (run of 2026-12-16, 8th session). With the one-parameter model only (`--one-term`, same databases, same code
+  otherwise: /tmp output, figures in the README) fountain-P11-barrel-strong was at 0.90 % (1.07 % in an earlier
+  run): the division model needs its r⁴ term λ₂ to follow k1 = −0.15, k2 = +0.02 (its exact division
+  equivalent has λ₂ ≈ (k2 − 2k1²)(s/f)⁴ ≈ −0.04). λ₂ is kept on four of the seven (|λ₂| > 3σ, σ the larger
+  of curvature and jackknife over pairs); it cost focal accuracy on one, herzjesu-P8-pincushion (0.15 → 0.48 %:
+  λ₂ = +0.025 ± 0.0035 where the truth's is ≈ +0.004, a bias the σ does not cover, likely from the distortion
+  centre fixed at the image centre, ~12 px from the lens's).
 * Undistorted counterparts (herzjesu-P8, fountain-P11, facade): λ within 1σ of 0, judged absent, K unchanged.
 * dtu-scan37*: the calibration fails before AND after (focal error ~67 %, already on the undistorted scene:
   the DTU camera arc is a degenerate motion for F-based self-calibration), so these rows say nothing about the
   correction's effect on K. With a narrow field of view (f ≈ 1.8 max(w, h)) the distortion displaces the
-  corners by only ~10 px and λ is small; the undistorted scene's λ is +0.016 ± 0.004 (detected at 4.5σ: a
-  model/scene bias of that size), the barrel copy's −0.013, i.e. the difference (−0.028) is near the expected
-  λ ≈ k1 (s/f)² ≈ −0.025.
+  corners by only ~10 px and λ is small; the undistorted scene's λ is +0.0135 ± 0.003 (detected at 4σ: a
+  model/scene bias of that size), and its λ₂ is "kept" too (+0.042 ± 0.009) with the joint fit's profile
+  within ~1 px of the one-parameter one over the image.
 """
 
 HEADER = ("| scene | k1 (/ k2) gt | λ ± σ → k estimated (RADIAL) | focal err % before | pp err % w before | "
