@@ -101,6 +101,14 @@ class DistortionOptions:
         Why: the one-parameter model cannot follow a lens's r⁴ term, nor even the r⁴ term a pure COLMAP k1 has
         as a division model (−2k1²); measured on fountain-P11-barrel-strong (k1 −0.15, k2 +0.02), the F's
         undistorted with λ alone gave a focal 0.90–1.07 % off, undistorted with the true k1, k2 0.32 %.
+    recentre_rounds: at most this many re-estimations of the distortion about the calibrated principal point,
+        where distortion is present and that principal point is off the image centre beyond the χ² test of
+        FusionOptions.alpha (stages.calibrate_database; not in forward motion, where the F's say nothing of
+        radial distortion); stopped once the principal point moves less than its own σ (3; 0: the distortion
+        centre stays the image centre). Why: COLMAP's radial models are centred at the principal point, and a
+        crop moves it; measured on the Strecha barrel corner crops and the facade's barrel crop (principal
+        point 275 px, 275 px and ~500 px off-centre), the principal point before mapping 32 → 5.6 px,
+        38 → 11 px and 145 → 8 px off (with the true centre: 5.6, 10 and 6.9 px).
     seed: seed of the point subsets (0).
     """
 
@@ -117,6 +125,7 @@ class DistortionOptions:
     min_corner_shift_fraction: float = 0.005
     reestimate_threshold_px: float = 1.5
     second_term: bool = True
+    recentre_rounds: int = 3
     seed: int = 0
 
     def check(self) -> "DistortionOptions":
@@ -129,7 +138,7 @@ class DistortionOptions:
         if self.lambda_bound > 2.0:
             raise ScrewcalError(f"DistortionOptions.lambda_bound must be at most 2, got {self.lambda_bound}")
         for name, low in (("grid_points", 3), ("max_points_per_pair", 8), ("min_points_per_pair", 8),
-                          ("min_pairs", 1), ("irls_iterations", 0)):
+                          ("min_pairs", 1), ("irls_iterations", 0), ("recentre_rounds", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
                 raise ScrewcalError(f"DistortionOptions.{name} must be an integer >= {low}, got {v!r}")
@@ -182,10 +191,14 @@ class DivisionModel:
     lam2: float = 0.0
     lam2_estimate: float = float("nan")
     lam2_std: float = float("nan")
+    centre_px: tuple[float, float] | None = None
 
     @property
     def centre(self) -> np.ndarray:
-        """Distortion centre (2,) in pixels: the image centre."""
+        """Distortion centre (2,) in pixels: ``centre_px`` where given (e.g. the calibrated principal point of a
+        cropped image, COLMAP's own centre of its radial models), else the image centre."""
+        if self.centre_px is not None:
+            return np.array([float(self.centre_px[0]), float(self.centre_px[1])])
         w, h = self.image_size
         return np.array([w / 2.0, h / 2.0])
 
@@ -196,9 +209,10 @@ class DivisionModel:
 
     @property
     def corner_shift_px(self) -> float:
-        """|x_u − x_d| at the image corner (pixels)."""
-        return float(np.linalg.norm(undistort_points(np.array([[0.0, 0.0]]), self)[0]
-                                    - np.array([0.0, 0.0])))
+        """|x_u − x_d| at the image corner farthest from the centre (pixels)."""
+        corners = _corners(self.image_size)
+        far = corners[np.argmax(np.sum((corners - self.centre) ** 2, axis=1))][None]
+        return float(np.linalg.norm(undistort_points(far, self)[0] - far[0]))
 
     def line(self) -> str:
         """One-line summary."""
@@ -214,6 +228,7 @@ class DivisionModel:
                 "lambda2": self.lam2, "lambda2_estimate": self.lam2_estimate, "lambda2_std": self.lam2_std,
                 "lambda_std_curvature": self.lam_std_curvature, "lambda_std_jackknife": self.lam_std_jackknife,
                 "present": self.present, "image_size": list(self.image_size), "centre": self.centre.tolist(),
+                "centre_source": "given" if self.centre_px is not None else "image centre",
                 "scale": self.scale, "num_pairs": self.num_pairs, "num_points": self.num_points,
                 "sigma_px": self.sigma_px, "cost_at_zero": self.cost_at_zero,
                 "cost_at_estimate": self.cost_at_estimate, "corner_shift_px": self.corner_shift_px,
@@ -221,12 +236,18 @@ class DivisionModel:
                 "time_s": self.time_s}
 
 
-def corner_shift_fraction(lam: float, image_size, lam2: float = 0.0) -> float:
-    """How far the division model with ``lam`` (and ``lam2``) moves the image corner, as a fraction of its
-    distance to the centre: |(D − 1)/D| at the corner, D = 1 + λ r² + λ₂ r⁴ (inf where D ≤ 0 at the corner or
-    halfway to it: the model folds before the corner)."""
+def _corners(image_size) -> np.ndarray:
     w, h = image_size
-    r2 = (0.5 * np.hypot(w, h) / max(w, h)) ** 2  # the corner, in the units of r
+    return np.array([[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]], dtype=float)
+
+
+def corner_shift_fraction(lam: float, image_size, lam2: float = 0.0, centre=None) -> float:
+    """How far the division model with ``lam`` (and ``lam2``) moves the image corner farthest from its centre
+    (default the image centre), as a fraction of its distance to the centre: |(D − 1)/D| there,
+    D = 1 + λ r² + λ₂ r⁴ (inf where D ≤ 0 at the corner or halfway to it: the model folds before the corner)."""
+    w, h = image_size
+    c = np.array([w / 2.0, h / 2.0]) if centre is None else np.asarray(centre, dtype=float)
+    r2 = float(np.max(np.sum((_corners(image_size) - c) ** 2, axis=1))) / float(max(w, h)) ** 2  # units of r
     D = 1 + lam * r2 + lam2 * r2 ** 2
     if D <= 0 or 1 + lam * r2 / 4 + lam2 * r2 ** 2 / 16 <= 0:
         return float("inf")
@@ -458,9 +479,9 @@ def _pair_costs(pb: _PairBatch, lam: float, opt: DistortionOptions, scale: float
     return cost, ssq
 
 
-def _prepare_pairs(correspondences, size, opt: DistortionOptions) -> _PairBatch:
+def _prepare_pairs(correspondences, size, opt: DistortionOptions, centre=None) -> _PairBatch:
     w, h = size
-    c = np.array([w / 2.0, h / 2.0])
+    c = np.array([w / 2.0, h / 2.0]) if centre is None else np.asarray(centre, dtype=float)
     s = float(max(w, h))
     rng = np.random.default_rng(int(opt.seed))
     out = []
@@ -553,7 +574,7 @@ def _joint_fit(per_pair, lam_hat: float, sigma2: float, opt: DistortionOptions) 
 
 
 def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarray]], image_size,
-                            *, options: DistortionOptions | None = None) -> DivisionModel:
+                            *, options: DistortionOptions | None = None, centre=None) -> DivisionModel:
     """One division-model λ for a camera from the correspondences of all its pairs (each pair its own F).
 
     Args:
@@ -562,6 +583,7 @@ def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarr
             Rows with NaN are dropped; pairs with fewer than ``min_points_per_pair`` rows are left out.
         image_size: (width, height) in pixels.
         options: :class:`DistortionOptions`.
+        centre: (2,) distortion centre in pixels (default None: the image centre).
     Returns:
         :class:`DivisionModel` with ``lam`` = the estimate when distortion is present
         (|λ̂| > detection_sigmas·σ_λ), else 0.0 (``lam_estimate`` and ``lam_std`` are reported either way).
@@ -571,11 +593,18 @@ def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarr
     t0 = time.perf_counter()
     opt = (options or DistortionOptions()).check()
     size = _size(image_size)
-    pairs = _prepare_pairs(correspondences, size, opt)
+    if centre is not None:
+        centre = np.asarray(centre, dtype=float)
+        if centre.shape != (2,) or not np.all(np.isfinite(centre)):
+            raise ScrewcalError(f"centre must be a finite (x, y) pixel position, got {centre!r}")
+        centre_px = (float(centre[0]), float(centre[1]))
+    else:
+        centre_px = None
+    pairs = _prepare_pairs(correspondences, size, opt, centre)
     s = float(max(size))
     n_pts = int(pairs.n.sum())
     if len(pairs) < opt.min_pairs:
-        return DivisionModel(0.0, size, num_pairs=len(pairs), num_points=n_pts,
+        return DivisionModel(0.0, size, num_pairs=len(pairs), num_points=n_pts, centre_px=centre_px,
                              reason=f"too few pairs with {opt.min_points_per_pair}+ matches ({len(pairs)} < "
                                     f"{opt.min_pairs}): λ = 0 kept", time_s=time.perf_counter() - t0)
 
@@ -630,10 +659,10 @@ def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarr
     lam_std = float(np.nanmax([std_curv, std_jack]))
     present = bool(np.isfinite(lam_std) and abs(lam_hat) > opt.detection_sigmas * lam_std)
     edge = abs(abs(lam_hat) - b) < 2 * hstep
-    corner_fraction = corner_shift_fraction(lam_hat, size)
+    corner_fraction = corner_shift_fraction(lam_hat, size, centre=centre)
     half = opt.detection_sigmas * lam_std
-    ruled_out = bool(np.isfinite(half) and max(corner_shift_fraction(lam_hat - half, size),
-                                               corner_shift_fraction(lam_hat + half, size))
+    ruled_out = bool(np.isfinite(half) and max(corner_shift_fraction(lam_hat - half, size, centre=centre),
+                                               corner_shift_fraction(lam_hat + half, size, centre=centre))
                      < opt.min_corner_shift_fraction)
     if present and edge:
         present = False
@@ -658,7 +687,7 @@ def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarr
             reason += "; λ₂ not estimable (the joint cost is not convex there): one-parameter model"
         else:
             lam2_est, lam2_std = float(fit["theta"][1]), fit["std2"]
-            folds = not np.isfinite(corner_shift_fraction(fit["theta"][0], size, fit["theta"][1]))
+            folds = not np.isfinite(corner_shift_fraction(fit["theta"][0], size, fit["theta"][1], centre))
             if np.isfinite(lam2_std) and abs(lam2_est) > opt.detection_sigmas * lam2_std and not folds \
                     and fit["cost"] < cost_est:
                 lam_apply, lam2, cost_est = float(fit["theta"][0]), lam2_est, fit["cost"]
@@ -672,7 +701,8 @@ def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarr
         present=present, num_pairs=K, num_points=n_pts, sigma_px=float(np.sqrt(ssq / max(1, n_pts))),
         cost_at_zero=total(0.0), cost_at_estimate=cost_est, reason=reason,
         time_s=time.perf_counter() - t0, lam_std_curvature=std_curv, lam_std_jackknife=std_jack,
-        ruled_out=ruled_out and not present, lam2=lam2, lam2_estimate=lam2_est, lam2_std=lam2_std)
+        ruled_out=ruled_out and not present, lam2=lam2, lam2_estimate=lam2_est, lam2_std=lam2_std,
+        centre_px=centre_px)
     log.info("%s", model.line())
     return model
 
@@ -767,7 +797,8 @@ def _stores_distortion(cam: CameraInfo) -> bool:
 
 def correct_pairs(pairs: Sequence[PairGeometry], cameras: Mapping[int, CameraInfo] | CameraInfo,
                   database_path: str | os.PathLike,
-                  options: DistortionOptions | None = None) -> tuple[list[PairGeometry], DivisionModel]:
+                  options: DistortionOptions | None = None, *,
+                  centre=None) -> tuple[list[PairGeometry], DivisionModel]:
     """Estimate one camera's radial distortion from its pairs and, if present, re-estimate their F's.
 
     Args:
@@ -775,6 +806,8 @@ def correct_pairs(pairs: Sequence[PairGeometry], cameras: Mapping[int, CameraInf
         cameras: ``read_database(...).cameras`` (or the camera's :class:`CameraInfo`).
         database_path: the database the pairs were read from (read on a private copy; never modified).
         options: :class:`DistortionOptions`.
+        centre: (2,) distortion centre in pixels (default None: the image centre; see
+            :func:`estimate_division_model`).
     Returns:
         (new_pairs, model).  When the camera stores distortion (any non-zero extra parameter: its keypoints
         were already undistorted by read_database) or has fewer than ``min_pairs`` pairs, or when the
@@ -809,7 +842,7 @@ def correct_pairs(pairs: Sequence[PairGeometry], cameras: Mapping[int, CameraInf
                                         time_s=time.perf_counter() - t0)
     ids = [(p.image_id1, p.image_id2) for p in general]
     corr = read_inlier_correspondences(database_path, cam.camera_id, ids)
-    model = estimate_division_model(corr, size, options=opt)
+    model = estimate_division_model(corr, size, options=opt, centre=centre)
     if not model.present:
         model.time_s = time.perf_counter() - t0
         return unchanged, model

@@ -163,6 +163,8 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> Calibrati
                 continue
         cc = calibrate_camera(cam_pairs, cameras[cid], skipped=read.skipped,
                               focal_prior=stored_focal_prior(path, cid), options=opts.calibration)
+        if model is not None and model.present:
+            cc, model = _recentre_distortion(cc, model, pairs[cid], cameras, path, read.skipped, opts)
         # PINHOLE where the test rules distortion out. In forward motion the test has no power either way (the
         # epipolar lines run radially from the focus of expansion, so radial distortion moves points along
         # them: kitti-seq1's rectified images "found" λ = 0.19), and a free k there made the incremental mapper
@@ -178,6 +180,54 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> Calibrati
         cid = min(out.left_out)
         raise ScrewcalError(f"camera {cid}: {out.left_out[cid]}")
     return out
+
+
+def _off_centre_chi2(cc: CameraCalibration) -> float:
+    """χ² of the calibrated principal point against the image centre, under its stated covariance."""
+    d = np.asarray(cc.K[:2, 2], float) - np.asarray(cc.image_size, float) / 2.0
+    S = np.asarray(cc.covariance, float)[3:5, 3:5]
+    if not np.all(np.isfinite(S)):
+        return 0.0
+    try:
+        return float(d @ np.linalg.solve(S, d))
+    except np.linalg.LinAlgError:
+        return 0.0
+
+
+def _recentre_distortion(cc: CameraCalibration, model, pairs, cameras, path: Path, skipped, opts: PipelineOptions):
+    """Re-estimate a found distortion about the calibrated principal point where that point is off the image
+    centre (χ² beyond FusionOptions.alpha's quantile), and re-calibrate, until the principal point moves less
+    than its own σ or DistortionOptions.recentre_rounds rounds; a round whose distortion is not present ends it
+    with the previous round's result. Not in forward motion (the F's say nothing of radial distortion there).
+
+    Returns:
+        (calibration, model) of the last accepted round (the inputs where nothing was re-centred).
+    """
+    from scipy.special import chdtri
+
+    rounds = int(opts.distortion.recentre_rounds)
+    limit = float(chdtri(2, opts.calibration.fusion.alpha))
+    if rounds < 1 or cc.forward_motion or _off_centre_chi2(cc) <= limit:
+        return cc, model
+    first_chi2 = _off_centre_chi2(cc)
+    for k in range(rounds):
+        pp = np.asarray(cc.K[:2, 2], float)
+        new_pairs, new_model = distortion.correct_pairs(pairs, cameras, path, opts.distortion, centre=pp)
+        if not new_model.present or len(new_pairs) < opts.calibration.min_pairs:
+            break
+        new_cc = calibrate_camera(new_pairs, cameras[cc.camera_id], skipped=skipped,
+                                  focal_prior=stored_focal_prior(path, cc.camera_id), options=opts.calibration)
+        if new_cc.forward_motion:
+            break
+        S = np.asarray(new_cc.covariance, float)[3:5, 3:5]
+        d = np.asarray(new_cc.K[:2, 2], float) - pp
+        moved = float(np.sqrt(d @ np.linalg.solve(S, d))) if np.all(np.isfinite(S)) else np.inf
+        cc, model = new_cc, new_model
+        model.reason += (f"; centred at the calibrated principal point ({pp[0]:.1f}, {pp[1]:.1f}), round {k + 1}: "
+                         f"it is off the image centre at χ² {first_chi2:.3g} > {limit:.3g}")
+        if moved < 1.0:
+            break
+    return cc, model
 
 
 # ----------------------------------------------------------------------------------------------------------

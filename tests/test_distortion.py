@@ -147,6 +147,26 @@ def test_two_parameter_model_recovered_exactly(scene_points):
     assert f_1 > 10 * max(f_c, 1e-3)  # the one-parameter model cannot follow the r⁴ term
 
 
+def test_off_centre_distortion_recovered_about_its_own_centre(scene_points):
+    """A crop: the lens's distortion centre (its principal point) is far from the image centre. About the right
+    centre the division model is recovered exactly; about the image centre it is not."""
+    c = (330.0, 260.0)
+    truth = DivisionModel(-0.12, SIZE, centre_px=c)
+    assert np.allclose(truth.centre, c)
+    xd = np.stack([distort_points(x, truth) for x in scene_points])
+    corr = _pairs(xd)
+    m = estimate_division_model(corr, SIZE, centre=c)
+    assert m.present and m.lam == pytest.approx(-0.12, abs=1e-5) and np.allclose(m.centre, c)
+    assert m.summary()["centre_source"] == "given"
+    assert m.corner_shift_px == pytest.approx(truth.corner_shift_px, rel=1e-3)
+    (f_c, pp_c), _ = _calib_error(corr, m)
+    wrong = estimate_division_model(corr, SIZE)
+    (f_w, pp_w), _ = _calib_error(corr, wrong)
+    assert f_c < 0.01 and pp_c < 0.01 and max(f_w, pp_w) > 10 * max(f_c, pp_c, 1e-3)
+    with pytest.raises(ScrewcalError, match="centre"):
+        estimate_division_model(corr, SIZE, centre=(np.nan, 1.0))
+
+
 def test_second_term_kept_only_where_the_data_tell_it_from_zero(scene_points):
     rng = np.random.default_rng(11)
     xd = add_noise(rng, np.stack([distort_points(x, DivisionModel(-0.12, SIZE)) for x in scene_points]), 0.5)
