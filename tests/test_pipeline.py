@@ -244,7 +244,8 @@ def test_lens_distortion_is_found_undone_and_written(synthetic_database):
     from colmap_screwcal import distortion
 
     s = synthetic_database
-    truth = distortion.DivisionModel(lam=-0.12, image_size=s.image_size)
+    # about the principal point (11.7 px off the image centre), as COLMAP's radial models and a real lens
+    truth = distortion.DivisionModel(lam=-0.12, image_size=s.image_size, centre_px=tuple(s.K[1][:2, 2]))
     with pycolmap.Database.open(str(s.database_path)) as db:
         for image in db.read_all_images():
             kp = np.array(db.read_keypoints(image.image_id), dtype=np.float32)
@@ -255,6 +256,17 @@ def test_lens_distortion_is_found_undone_and_written(synthetic_database):
     assert cc.distortion is not None and cc.distortion.present
     assert abs(cc.distortion.lam_estimate - truth.lam) < 0.01
     assert np.all(np.abs(_rel(cc.K, s.K[1], s.image_size[0])) < 0.01), cc.K
+    # re-centred on the calibrated principal point (off the image centre beyond its σ): towards the lens's own
+    # centre (each round halves the distance here, 11.7 px at the start), whose fixed point it is
+    assert np.linalg.norm(cc.distortion.centre - truth.centre) < 0.2 * 11.7 and "centred at" in cc.distortion.reason
+    many = stages.calibrate_database(s.database_path, PipelineOptions(
+        database=s.database_path, distortion=distortion.DistortionOptions(recentre_rounds=8)).check())[1]
+    assert np.linalg.norm(many.distortion.centre - truth.centre) < 0.1
+    assert abs(many.distortion.lam - truth.lam) < 1e-3 and np.hypot(*(many.K[:2, 2] - s.K[1][:2, 2])) < 0.1
+    kept = stages.calibrate_database(s.database_path, PipelineOptions(
+        database=s.database_path, distortion=distortion.DistortionOptions(recentre_rounds=0)).check())[1]
+    assert np.allclose(kept.distortion.centre, np.array(s.image_size) / 2.0)
+    assert np.hypot(*(kept.K[:2, 2] - s.K[1][:2, 2])) > 3 * np.hypot(*(cc.K[:2, 2] - s.K[1][:2, 2]))
     model, params = stages.camera_parameters(cc)
     assert model == "OPENCV" and params[4] < 0  # fx ≠ fy, and the barrel distortion as COLMAP's k1
     # without the estimate the same F's bias K
