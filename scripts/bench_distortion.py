@@ -23,6 +23,8 @@ import numpy as np
 from colmap_screwcal import colmap_io
 from colmap_screwcal.camera_calibration import calibrate_camera
 from colmap_screwcal.distortion import DistortionOptions, correct_pairs, division_to_colmap
+from colmap_screwcal.options import PipelineOptions
+from colmap_screwcal.stages import recentre_distortion
 from colmap_screwcal.research.bench_methods import build_database, read_scene
 
 BENCH = Path("/work/bench_scenes")
@@ -33,7 +35,7 @@ CACHE = Path("/work/bench_cache/db")
 SCENES = [
     ("herzjesu-P8-barrel", BENCH), ("herzjesu-P8-pincushion", BENCH), ("herzjesu-P8-barrel-strong", BENCH),
     ("fountain-P11-barrel", BENCH), ("fountain-P11-pincushion", BENCH), ("fountain-P11-barrel-strong", BENCH),
-    ("facade-barrel", BENCH),
+    ("facade-barrel", BENCH), ("facade-barrel-crop", BENCH),
     ("herzjesu-P8", SHARED), ("fountain-P11", SHARED), ("facade", BENCH), ("dtu-scan37", SHARED),
     ("dtu-scan37-barrel", BENCH), ("dtu-scan37-pincushion", BENCH), ("dtu-scan37-barrel-strong", BENCH),
 ]
@@ -71,6 +73,9 @@ def run_scene(name: str, folder: Path, opt: DistortionOptions) -> dict:
     t_corr = time.perf_counter() - t0
     t0 = time.perf_counter()
     after = calibrate_camera(new_pairs, cam, skipped=res.skipped) if model.present else before
+    if model.present:  # as the pipeline does: about the calibrated principal point where it is off-centre
+        after, model = recentre_distortion(after, model, pairs, res.cameras, db_path, res.skipped,
+                                           PipelineOptions(database=db_path, distortion=opt).check())
     t_after = time.perf_counter() - t0 if model.present else 0.0
     k_est = division_to_colmap(model, after.K, (w, h), "RADIAL")
     k_simple = division_to_colmap(model, after.K, (w, h), "SIMPLE_RADIAL")
@@ -134,9 +139,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="docs/distortion_bench", help="output stem (.json, .md)")
     ap.add_argument("--one-term", action="store_true",
                     help="the one-parameter division model only (DistortionOptions.second_term=False)")
+    ap.add_argument("--image-centre", action="store_true",
+                    help="the distortion centred at the image centre only (DistortionOptions.recentre_rounds=0)")
     args = ap.parse_args(argv)
     wanted = [s for s in SCENES if not args.scenes or s[0] in args.scenes]
-    opt = DistortionOptions(second_term=not args.one_term)
+    opt = DistortionOptions(second_term=not args.one_term, recentre_rounds=0 if args.image_centre else 3)
     out = Path(args.out)
     rows = []
     old = {}
