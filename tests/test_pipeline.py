@@ -275,6 +275,30 @@ def test_lens_distortion_is_found_undone_and_written(synthetic_database):
     assert np.max(np.abs(_rel(biased.K, s.K[1], s.image_size[0]))) > 0.01
 
 
+def test_a_crop_through_a_lens_is_calibrated_about_its_own_distortion_centre(synthetic_database_factory):
+    """Failure family "crop + lens": the principal point, and with it the lens's distortion centre, 125 px off the
+    image centre. About the image centre the division model is wrong and K 12 % off, untrusted; re-centred on the
+    calibrated principal point (3 rounds) K is within 0.5 %, trusted."""
+    import pycolmap
+
+    from colmap_screwcal import distortion
+
+    K = np.array([[800.0, 0.0, 430.0], [0.0, 800.0, 300.0], [0.0, 0.0, 1.0]])
+    s = synthetic_database_factory(num_cameras=1, num_images_per_camera=6, seed=3, true_K={1: K})
+    truth = distortion.DivisionModel(lam=-0.12, image_size=s.image_size, centre_px=(430.0, 300.0))
+    with pycolmap.Database.open(str(s.database_path)) as db:
+        for image in db.read_all_images():
+            kp = np.array(db.read_keypoints(image.image_id), dtype=np.float32)
+            kp[:, :2] = distortion.distort_points(kp[:, :2].astype(float), truth)
+            db.update_keypoints(image.image_id, kp)
+    cc = stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path).check())[1]
+    assert cc.trusted and abs(cc.K[0, 0] / 800.0 - 1) < 0.005 and np.hypot(*(cc.K[:2, 2] - K[:2, 2])) < 5.0
+    assert np.hypot(*(cc.distortion.centre - truth.centre)) < 10.0
+    centred = stages.calibrate_database(s.database_path, PipelineOptions(
+        database=s.database_path, distortion=distortion.DistortionOptions(recentre_rounds=0)).check())[1]
+    assert not centred.trusted and abs(centred.K[0, 0] / 800.0 - 1) > 0.05
+
+
 def test_mapper_auto_is_incremental_with_a_global_fallback_only_for_an_untrusted_camera_in_forward_motion():
     from colmap_screwcal.stages import Decision, fallback_mapper, resolve_mapper
 
