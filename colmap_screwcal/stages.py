@@ -305,16 +305,12 @@ class Decision:
     distortion_start: object | None = None  # untrusted: the distortion.DivisionModel found, the mapping's start k
     forward_motion: bool = False  # untrusted, motion near-pure translation: mapper "auto" may fall back to global
     pinhole_model: str = "PINHOLE"  # the model of a pinhole_start: SIMPLE_PINHOLE in forward motion from one focal
-    principal_point_start: tuple[float, float] | None = None  # untrusted: the F's principal point, where they
-    # reject the image centre (the mapping's start; COLMAP's camera stays in the database)
 
     def summary(self) -> dict:
         return {"written": self.write, "model_written": self.model, "params_written": self.params,
                 "mapping_start": self.start, "mapping_refine": self.mapping_refine, "reason": self.reason,
                 "mapping_start_model": (self.pinhole_model if self.pinhole_start else
-                                        "RADIAL" if self.distortion_start is not None else None),
-                "mapping_start_principal_point": (None if self.principal_point_start is None
-                                                  else list(self.principal_point_start))}
+                                        "RADIAL" if self.distortion_start is not None else None)}
 
 
 def _one_focal(camera) -> bool:
@@ -353,35 +349,15 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
             pinhole_model = ("SIMPLE_PINHOLE" if cc.forward_motion and _one_focal(cc.camera) else "PINHOLE")
             start += f" ({pinhole_model}: distortion ruled out)" if pinhole else ""
             start += " (RADIAL: the distortion found, k1 and k2 at that focal)" if radial else ""
-            pp_start = _principal_point_start(cc, opts)
-            if pp_start is not None:
-                start += (f", the principal point at the fundamental matrices' ({pp_start[0]:.1f}, {pp_start[1]:.1f}), "
-                          f"which reject the image centre (χ² {_off_centre_chi2(cc):.3g})")
             action = f"the database keeps COLMAP's camera; the mapping starts from {start} with {what}"
             out[cid] = Decision(cid, False, None, None, refine,
                                 "not trusted (" + "; ".join(cc.trust_reasons) + "): " + action, action=action,
                                 start=opts.untrusted_start,
                                 pinhole_start=pinhole, pinhole_model=pinhole_model, forward_motion=cc.forward_motion,
-                                distortion_start=cc.distortion if radial else None,
-                                principal_point_start=pp_start)
+                                distortion_start=cc.distortion if radial else None)
     for cid, why in getattr(calibrations, "left_out", {}).items():
         out[cid] = leave_to_colmap(cid, why, opts)
     return out
-
-
-def _principal_point_start(cc: CameraCalibration, opts: PipelineOptions) -> tuple[float, float] | None:
-    """An untrusted camera's principal point to start the mapping from: the F's, where their covariance rejects
-    COLMAP's image centre (χ² beyond FusionOptions.alpha's quantile, the test the distortion's centre uses);
-    None elsewhere and in forward motion (whose principal-point rule is its own: held while mapping). Bundle
-    adjustment refines it (untrusted cameras map with the principal point free); the start is what the
-    incremental mapper builds its first models with (a crop's image centre is hundreds of pixels off)."""
-    from scipy.special import chdtri
-
-    if cc.forward_motion or cc.trusted:
-        return None
-    if _off_centre_chi2(cc) <= float(chdtri(2, opts.calibration.fusion.alpha)):
-        return None
-    return float(cc.K[0, 2]), float(cc.K[1, 2])
 
 
 def leave_to_colmap(camera_id: int, why: str, opts: PipelineOptions) -> Decision:
@@ -466,8 +442,6 @@ def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts
     if stored:
         return
     untrusted = [cid for cid, d in decisions.items() if not d.write]
-    if opts.refine == "auto":  # the principal points first: the view-graph focal is estimated with them
-        _principal_point_starts(copy, decisions)
     if untrusted and opts.refine == "auto" and opts.untrusted_start == "view_graph":
         _view_graph_start(copy, decisions, opts, focal_only=mapper != "global")
     if opts.refine == "auto":
@@ -591,28 +565,6 @@ def _view_graph_start(copy: Path, decisions: dict[int, Decision], opts: Pipeline
 #: Stored models an untrusted camera's found distortion may replace in the mapping copy (COLMAP's guesses: a
 #: single focal length and at most one radial term, all of them zero where the distortion test ran).
 _RADIAL_START_FROM = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL")
-
-
-def _principal_point_starts(copy: Path, decisions: dict[int, Decision]) -> None:
-    """The untrusted cameras' principal_point_start written into the private mapping copy (their stored model
-    otherwise unchanged)."""
-    todo = {cid: d.principal_point_start for cid, d in decisions.items()
-            if not d.write and d.principal_point_start is not None}
-    if not todo:
-        return
-    stored = database_write.read_cameras(copy)
-    out: dict[bool, dict] = {}
-    for cid, (cx, cy) in todo.items():
-        if cid not in stored:
-            continue
-        model, params, width, height, prior = stored[cid]
-        cam = pycolmap.Camera(model=model, width=width, height=height, params=params)
-        new = np.asarray(cam.params, float).copy()
-        i, j = cam.principal_point_idxs()
-        new[i], new[j] = cx, cy
-        out.setdefault(bool(prior), {})[cid] = (model, [float(v) for v in new])
-    for prior, cams in out.items():  # the stored prior_focal_length flag kept
-        database_write.write_cameras(copy, cams, backup=False, prior_focal_length=prior)
 
 
 def _start_models(copy: Path, decisions: dict[int, Decision]) -> None:

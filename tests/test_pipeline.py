@@ -439,44 +439,6 @@ def test_untrusted_start_with_distortion_found_is_radial_at_the_stored_focal(syn
     assert database_write.read_cameras(db)[cid][:2] == before[:2]
 
 
-def test_untrusted_start_takes_the_principal_point_the_fundamental_matrices_set_apart_from_the_centre(
-        synthetic_database):
-    """An untrusted camera whose F's reject the image centre (a crop) starts the mapping at their principal
-    point, in the mapping copy only (model and prior flag as stored); one whose F's do not, or in forward
-    motion, keeps COLMAP's centre."""
-    from colmap_screwcal.camera_calibration import calibrate_camera
-    from colmap_screwcal.stages import _principal_point_start, _principal_point_starts
-
-    s = synthetic_database
-    read = colmap_io.read_database(s.database_path)
-    cid = s.camera_ids[0]
-    cc = calibrate_camera(read.pairs[cid], read.cameras[cid])
-    w, h = cc.image_size
-    cov = np.zeros((5, 5))
-    cov[3:5, 3:5] = 25.0 * np.eye(2)  # σ 5 px
-    K = cc.K.copy()
-    K[:2, 2] = [w / 2 + 40.0, h / 2 - 30.0]  # 50 px off: χ² 100
-    opts = PipelineOptions()
-    off = dataclasses.replace(cc, trusted=False, forward_motion=False, K=K, covariance=cov)
-    assert _principal_point_start(off, opts) == (w / 2 + 40.0, h / 2 - 30.0)
-    near = K.copy()
-    near[:2, 2] = [w / 2 + 4.0, h / 2 - 3.0]  # 5 px off: χ² 1
-    assert _principal_point_start(dataclasses.replace(off, K=near), opts) is None
-    assert _principal_point_start(dataclasses.replace(off, forward_motion=True), opts) is None
-    assert _principal_point_start(dataclasses.replace(off, trusted=True), opts) is None
-    db = s.database_path
-    model0, params0, _, _, prior0 = database_write.read_cameras(db)[cid]
-    d = stages.decide({cid: off}, opts)[cid]
-    assert d.principal_point_start == (w / 2 + 40.0, h / 2 - 30.0) and "reject the image centre" in d.action
-    _principal_point_starts(db, {cid: d})
-    model, params, _, _, prior = database_write.read_cameras(db)[cid]
-    cam = pycolmap.Camera(model=model, width=w, height=h, params=params)
-    assert model == model0 and prior == prior0
-    np.testing.assert_allclose([params[i] for i in cam.principal_point_idxs()], [w / 2 + 40.0, h / 2 - 30.0])
-    np.testing.assert_allclose([params[i] for i in cam.focal_length_idxs()],
-                               [params0[i] for i in cam.focal_length_idxs()])
-
-
 def test_forward_motion_principal_point_contradicted_keeps_the_mapping(synthetic_database):
     """Forward motion: bundle adjustment's freed principal point is tested against the F's (χ², 2 dof); where
     the F's state it 60 px away with σ 1 px, the mapping's reconstruction (principal point as mapped) stands."""
