@@ -215,8 +215,11 @@ def recentre_distortion(cc: CameraCalibration, model, pairs, cameras, path: Path
         new_pairs, new_model = distortion.correct_pairs(pairs, cameras, path, opts.distortion, centre=pp)
         if not new_model.present or len(new_pairs) < opts.calibration.min_pairs:
             break
-        new_cc = calibrate_camera(new_pairs, cameras[cc.camera_id], skipped=skipped,
-                                  focal_prior=stored_focal_prior(path, cc.camera_id), options=opts.calibration)
+        try:  # a round that cannot be calibrated leaves the previous one standing
+            new_cc = calibrate_camera(new_pairs, cameras[cc.camera_id], skipped=skipped,
+                                      focal_prior=stored_focal_prior(path, cc.camera_id), options=opts.calibration)
+        except ScrewcalError:
+            break
         if new_cc.forward_motion:
             break
         S = np.asarray(new_cc.covariance, float)[3:5, 3:5]
