@@ -305,7 +305,8 @@ def test_correct_pairs_without_distortion_and_with_stored_distortion(tmp_path):
 @pytest.mark.parametrize("field,value", [("lambda_bound", 0.0), ("lambda_bound", 5.0), ("grid_points", 2),
                                          ("detection_sigmas", -1.0), ("max_points_per_pair", 3),
                                          ("robust_scale_px", float("nan")), ("seed", 1.5),
-                                         ("min_points_per_pair", 10_000)])
+                                         ("min_points_per_pair", 10_000), ("second_term", 1),
+                                         ("recentre_rounds", -1), ("recentre_rounds", 2.5)])
 def test_bad_options(field, value):
     with pytest.raises(ScrewcalError, match=field) as exc:
         DistortionOptions(**{field: value}).check()
