@@ -691,7 +691,7 @@ def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarr
             if np.isfinite(lam2_std) and abs(lam2_est) > opt.detection_sigmas * lam2_std and not folds \
                     and fit["cost"] < cost_est:
                 lam_apply, lam2, cost_est = float(fit["theta"][0]), lam2_est, fit["cost"]
-                reason += (f"; λ₂ = {lam2_est:.3g} > {opt.detection_sigmas:g} σ_λ₂ ({lam2_std:.2g}): "
+                reason += (f"; |λ₂| = {abs(lam2_est):.3g} > {opt.detection_sigmas:g} σ_λ₂ ({lam2_std:.2g}): "
                            f"two-parameter model, λ = {lam_apply:.4g}")
             else:
                 reason += (f"; λ₂ = {lam2_est:.3g} ± {lam2_std:.2g} not told from 0"
