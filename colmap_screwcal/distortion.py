@@ -57,6 +57,7 @@ __all__ = [
     "division_to_colmap",
     "corner_shift_fraction",
     "read_inlier_correspondences",
+    "estimation_pairs",
     "correct_pairs",
     "CORRECTED_SOURCE",
 ]
@@ -197,10 +198,7 @@ class DivisionModel:
     def centre(self) -> np.ndarray:
         """Distortion centre (2,) in pixels: ``centre_px`` where given (e.g. the calibrated principal point of a
         cropped image, COLMAP's own centre of its radial models), else the image centre."""
-        if self.centre_px is not None:
-            return np.array([float(self.centre_px[0]), float(self.centre_px[1])])
-        w, h = self.image_size
-        return np.array([w / 2.0, h / 2.0])
+        return _centre_of(self.image_size, self.centre_px)
 
     @property
     def scale(self) -> float:
@@ -236,6 +234,12 @@ class DivisionModel:
                 "time_s": self.time_s}
 
 
+def _centre_of(image_size, centre=None) -> np.ndarray:
+    """(2,) the distortion centre: ``centre`` where given, else the image centre (w/2, h/2)."""
+    w, h = image_size
+    return np.array([w / 2.0, h / 2.0]) if centre is None else np.asarray(centre, dtype=float).reshape(2)
+
+
 def _corners(image_size) -> np.ndarray:
     w, h = image_size
     return np.array([[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]], dtype=float)
@@ -246,7 +250,7 @@ def corner_shift_fraction(lam: float, image_size, lam2: float = 0.0, centre=None
     (default the image centre), as a fraction of its distance to the centre: |(D − 1)/D| there,
     D = 1 + λ r² + λ₂ r⁴ (inf where D ≤ 0 at the corner or halfway to it: the model folds before the corner)."""
     w, h = image_size
-    c = np.array([w / 2.0, h / 2.0]) if centre is None else np.asarray(centre, dtype=float)
+    c = _centre_of(image_size, centre)
     r2 = float(np.max(np.sum((_corners(image_size) - c) ** 2, axis=1))) / float(max(w, h)) ** 2  # units of r
     D = 1 + lam * r2 + lam2 * r2 ** 2
     if D <= 0 or 1 + lam * r2 / 4 + lam2 * r2 ** 2 / 16 <= 0:
@@ -481,7 +485,7 @@ def _pair_costs(pb: _PairBatch, lam: float, opt: DistortionOptions, scale: float
 
 def _prepare_pairs(correspondences, size, opt: DistortionOptions, centre=None) -> _PairBatch:
     w, h = size
-    c = np.array([w / 2.0, h / 2.0]) if centre is None else np.asarray(centre, dtype=float)
+    c = _centre_of(size, centre)
     s = float(max(w, h))
     rng = np.random.default_rng(int(opt.seed))
     out = []
@@ -537,11 +541,12 @@ def _joint_fit(per_pair, lam_hat: float, sigma2: float, opt: DistortionOptions) 
     None where the Hessian is not positive definite or a cost is not finite."""
     h = np.array([opt.derivative_step, 2.0 * opt.derivative_step])  # r⁴ ≤ r² / 2 over a 3:2 image
     total = lambda t: float(np.sum(per_pair(t[0], t[1])))  # noqa: E731
+    convex = lambda A: bool(np.all(np.isfinite(A)) and np.all(np.linalg.eigvalsh(A) > 0))  # noqa: E731
     theta = np.array([lam_hat, 0.0])
     for _ in range(6):
         g, H = _derivatives2(per_pair, theta, h)
         G, Hs = g.sum(axis=0), H.sum(axis=0)
-        if not (np.all(np.isfinite(Hs)) and np.all(np.linalg.eigvalsh(Hs) > 0)):
+        if not convex(Hs):
             return None
         step = -np.linalg.solve(Hs, G)
         c0 = total(theta)
@@ -556,7 +561,7 @@ def _joint_fit(per_pair, lam_hat: float, sigma2: float, opt: DistortionOptions) 
             break
     g, H = _derivatives2(per_pair, theta, h)
     G, Hs = g.sum(axis=0), H.sum(axis=0)
-    if not (np.all(np.isfinite(Hs)) and np.all(np.linalg.eigvalsh(Hs) > 0)):
+    if not convex(Hs):
         return None
     cov_curv = 2.0 * sigma2 * np.linalg.inv(Hs)
     K = len(g)
@@ -569,8 +574,7 @@ def _joint_fit(per_pair, lam_hat: float, sigma2: float, opt: DistortionOptions) 
         except np.linalg.LinAlgError:
             cov_jack = np.full((2, 2), np.inf)
     std2 = float(np.nanmax([np.sqrt(cov_curv[1, 1]), np.sqrt(cov_jack[1, 1])]))
-    return {"theta": theta, "cost": total(theta), "std2": std2,
-            "std1": float(np.nanmax([np.sqrt(cov_curv[0, 0]), np.sqrt(cov_jack[0, 0])]))}
+    return {"theta": theta, "cost": total(theta), "std2": std2}
 
 
 def estimate_division_model(correspondences: Sequence[tuple[np.ndarray, np.ndarray]], image_size,
@@ -795,10 +799,16 @@ def _stores_distortion(cam: CameraInfo) -> bool:
     return bool(extra) and bool(np.any(np.asarray(cam.params, float)[extra] != 0.0))
 
 
+def estimation_pairs(pairs: Sequence[PairGeometry]) -> list[PairGeometry]:
+    """The pairs the distortion is estimated from: all but the plane-dominated ones (an F from their raw
+    matches, whose inlier matches are the plane's)."""
+    return [p for p in pairs if p.source != OFF_PLANE_SOURCE]
+
+
 def correct_pairs(pairs: Sequence[PairGeometry], cameras: Mapping[int, CameraInfo] | CameraInfo,
                   database_path: str | os.PathLike,
                   options: DistortionOptions | None = None, *,
-                  centre=None) -> tuple[list[PairGeometry], DivisionModel]:
+                  centre=None, correspondences=None) -> tuple[list[PairGeometry], DivisionModel]:
     """Estimate one camera's radial distortion from its pairs and, if present, re-estimate their F's.
 
     Args:
@@ -808,6 +818,8 @@ def correct_pairs(pairs: Sequence[PairGeometry], cameras: Mapping[int, CameraInf
         options: :class:`DistortionOptions`.
         centre: (2,) distortion centre in pixels (default None: the image centre; see
             :func:`estimate_division_model`).
+        correspondences: the inlier correspondences of :func:`estimation_pairs` (``pairs``), as
+            :func:`read_inlier_correspondences` gives them, where already read (default None: read here).
     Returns:
         (new_pairs, model).  When the camera stores distortion (any non-zero extra parameter: its keypoints
         were already undistorted by read_database) or has fewer than ``min_pairs`` pairs, or when the
@@ -835,13 +847,18 @@ def correct_pairs(pairs: Sequence[PairGeometry], cameras: Mapping[int, CameraInf
         return unchanged, DivisionModel(0.0, size, reason=f"camera {cam.camera_id} stores its distortion "
                                         f"({cam.model_name}): keypoints already undistorted, nothing to do",
                                         time_s=time.perf_counter() - t0)
-    # plane-dominated pairs (F from their raw matches) stay out: their inlier matches are the plane's
-    general = [p for p in pairs if p.source != OFF_PLANE_SOURCE]
+    general = estimation_pairs(pairs)
     if not general:
         return unchanged, DivisionModel(0.0, size, reason="only plane-dominated pairs: distortion not estimated",
                                         time_s=time.perf_counter() - t0)
-    ids = [(p.image_id1, p.image_id2) for p in general]
-    corr = read_inlier_correspondences(database_path, cam.camera_id, ids)
+    if correspondences is None:
+        corr = read_inlier_correspondences(database_path, cam.camera_id,
+                                           [(p.image_id1, p.image_id2) for p in general])
+    elif len(correspondences) != len(general):
+        raise ScrewcalError(f"correspondences must have one entry per estimation pair ({len(general)}), got "
+                            f"{len(correspondences)}")
+    else:
+        corr = list(correspondences)
     model = estimate_division_model(corr, size, options=opt, centre=centre)
     if not model.present:
         model.time_s = time.perf_counter() - t0

@@ -182,16 +182,17 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> Calibrati
     return out
 
 
-def _off_centre_chi2(cc: CameraCalibration) -> float:
-    """χ² of the calibrated principal point against the image centre, under its stated covariance."""
-    d = np.asarray(cc.K[:2, 2], float) - np.asarray(cc.image_size, float) / 2.0
+def _principal_point_chi2(cc: CameraCalibration, reference) -> float | None:
+    """χ² of the calibrated principal point against ``reference`` (2,), under its stated covariance; None where
+    that covariance is not finite or singular."""
+    d = np.asarray(cc.K[:2, 2], float) - np.asarray(reference, float)
     S = np.asarray(cc.covariance, float)[3:5, 3:5]
     if not np.all(np.isfinite(S)):
-        return 0.0
+        return None
     try:
         return float(d @ np.linalg.solve(S, d))
     except np.linalg.LinAlgError:
-        return 0.0
+        return None
 
 
 def recentre_distortion(cc: CameraCalibration, model, pairs, cameras, path: Path, skipped, opts: PipelineOptions):
@@ -207,24 +208,28 @@ def recentre_distortion(cc: CameraCalibration, model, pairs, cameras, path: Path
 
     rounds = int(opts.distortion.recentre_rounds)
     limit = float(chdtri(2, opts.calibration.fusion.alpha))
-    if rounds < 1 or cc.forward_motion or _off_centre_chi2(cc) <= limit:
+    first_chi2 = _principal_point_chi2(cc, np.asarray(cc.image_size, float) / 2.0) or 0.0
+    if rounds < 1 or cc.forward_motion or first_chi2 <= limit:
         return cc, model
-    first_chi2 = _off_centre_chi2(cc)
+    # what every round re-uses: the estimation pairs' inlier matches (one read of the database) and its focal prior
+    general = distortion.estimation_pairs(pairs)
+    corr = distortion.read_inlier_correspondences(path, cc.camera_id, [(p.image_id1, p.image_id2) for p in general])
+    focal_prior = stored_focal_prior(path, cc.camera_id)
     for k in range(rounds):
         pp = np.asarray(cc.K[:2, 2], float)
-        new_pairs, new_model = distortion.correct_pairs(pairs, cameras, path, opts.distortion, centre=pp)
+        new_pairs, new_model = distortion.correct_pairs(pairs, cameras, path, opts.distortion, centre=pp,
+                                                        correspondences=corr)
         if not new_model.present or len(new_pairs) < opts.calibration.min_pairs:
             break
         try:  # a round that cannot be calibrated leaves the previous one standing
-            new_cc = calibrate_camera(new_pairs, cameras[cc.camera_id], skipped=skipped,
-                                      focal_prior=stored_focal_prior(path, cc.camera_id), options=opts.calibration)
+            new_cc = calibrate_camera(new_pairs, cameras[cc.camera_id], skipped=skipped, focal_prior=focal_prior,
+                                      options=opts.calibration)
         except ScrewcalError:
             break
         if new_cc.forward_motion:
             break
-        S = np.asarray(new_cc.covariance, float)[3:5, 3:5]
-        d = np.asarray(new_cc.K[:2, 2], float) - pp
-        moved = float(np.sqrt(d @ np.linalg.solve(S, d))) if np.all(np.isfinite(S)) else np.inf
+        chi2 = _principal_point_chi2(new_cc, pp)
+        moved = np.inf if chi2 is None else float(np.sqrt(chi2))
         cc, model = new_cc, new_model
         model.reason += (f"; centred at the calibrated principal point ({pp[0]:.1f}, {pp[1]:.1f}), round {k + 1}: "
                          f"it is off the image centre at χ² {first_chi2:.3g} > {limit:.3g}")
