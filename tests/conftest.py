@@ -213,6 +213,19 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+def distort_keypoints(database_path, model) -> None:
+    """Distort every keypoint of a database in place with a distortion.DivisionModel (its distort_points): the
+    images as a lens with that distortion would have given them."""
+    from colmap_screwcal.distortion import distort_points
+
+    with pycolmap.Database.open(str(database_path)) as db:
+        with pycolmap.DatabaseTransaction(db):
+            for im in db.read_all_images():
+                kp = np.array(db.read_keypoints(im.image_id), dtype=np.float64)
+                kp[:, :2] = distort_points(kp[:, :2], model)
+                db.update_keypoints(im.image_id, kp.astype(np.float32))
+
+
 @pytest.fixture
 def synthetic_database(tmp_path) -> SyntheticDatabase:
     """One camera (true K = DEFAULT_TRUE_K[1]), 6 images, 640×480, 150 points; stored K = default guess."""

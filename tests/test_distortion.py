@@ -16,7 +16,7 @@ from colmap_screwcal.fundamental import fundamental_8point
 from colmap_screwcal.manifold_intersection import calibrate
 from colmap_screwcal.research.synthetic import add_noise, project, random_scene
 
-from conftest import make_synthetic_database
+from conftest import distort_keypoints, make_synthetic_database
 
 SIZE = (1000, 750)
 K_TRUE = np.array([[900.0, 0.0, 510.0], [0.0, 880.0, 370.0], [0.0, 0.0, 1.0]])
@@ -257,12 +257,7 @@ def test_too_few_pairs_keeps_zero(scene_points):
 def _distort_database(path, lam):
     with pycolmap.Database.open(str(path)) as db:
         cam = db.read_camera(1)
-        model = DivisionModel(lam, (int(cam.width), int(cam.height)))
-        with pycolmap.DatabaseTransaction(db):
-            for im in db.read_all_images():
-                kp = np.array(db.read_keypoints(im.image_id), dtype=np.float64)
-                kp[:, :2] = distort_points(kp[:, :2], model)
-                db.update_keypoints(im.image_id, kp.astype(np.float32))
+    distort_keypoints(path, DivisionModel(lam, (int(cam.width), int(cam.height))))
 
 
 def test_correct_pairs_on_a_database(tmp_path):

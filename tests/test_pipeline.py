@@ -19,6 +19,8 @@ from colmap_screwcal.errors import ScrewcalError
 from colmap_screwcal.options import PipelineOptions
 from colmap_screwcal.research.evaluation import read_strecha_ground_truth
 
+from conftest import distort_keypoints
+
 
 def _rel(K, Kt, width):
     """Relative errors of fx, fy and principal-point errors as fractions of the image width."""
@@ -239,18 +241,12 @@ def test_synthetic_database_global_mapper(synthetic_database, tmp_path):
 
 def test_lens_distortion_is_found_undone_and_written(synthetic_database):
     # issue 10: the keypoints of a camera stored without distortion carry barrel distortion (division model)
-    import pycolmap
-
     from colmap_screwcal import distortion
 
     s = synthetic_database
     # about the principal point (11.7 px off the image centre), as COLMAP's radial models and a real lens
     truth = distortion.DivisionModel(lam=-0.12, image_size=s.image_size, centre_px=tuple(s.K[1][:2, 2]))
-    with pycolmap.Database.open(str(s.database_path)) as db:
-        for image in db.read_all_images():
-            kp = np.array(db.read_keypoints(image.image_id), dtype=np.float32)
-            kp[:, :2] = distortion.distort_points(kp[:, :2].astype(float), truth)
-            db.update_keypoints(image.image_id, kp)
+    distort_keypoints(s.database_path, truth)
     opts = PipelineOptions(database=s.database_path).check()
     cc = stages.calibrate_database(s.database_path, opts)[1]
     assert cc.distortion is not None and cc.distortion.present
@@ -279,18 +275,12 @@ def test_a_crop_through_a_lens_is_calibrated_about_its_own_distortion_centre(syn
     """Failure family "crop + lens": the principal point, and with it the lens's distortion centre, 125 px off the
     image centre. About the image centre the division model is wrong and K 12 % off, untrusted; re-centred on the
     calibrated principal point (3 rounds) K is within 0.5 %, trusted."""
-    import pycolmap
-
     from colmap_screwcal import distortion
 
     K = np.array([[800.0, 0.0, 430.0], [0.0, 800.0, 300.0], [0.0, 0.0, 1.0]])
     s = synthetic_database_factory(num_cameras=1, num_images_per_camera=6, seed=3, true_K={1: K})
     truth = distortion.DivisionModel(lam=-0.12, image_size=s.image_size, centre_px=(430.0, 300.0))
-    with pycolmap.Database.open(str(s.database_path)) as db:
-        for image in db.read_all_images():
-            kp = np.array(db.read_keypoints(image.image_id), dtype=np.float32)
-            kp[:, :2] = distortion.distort_points(kp[:, :2].astype(float), truth)
-            db.update_keypoints(image.image_id, kp)
+    distort_keypoints(s.database_path, truth)
     cc = stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path).check())[1]
     assert cc.trusted and abs(cc.K[0, 0] / 800.0 - 1) < 0.005 and np.hypot(*(cc.K[:2, 2] - K[:2, 2])) < 5.0
     assert np.hypot(*(cc.distortion.centre - truth.centre)) < 10.0
