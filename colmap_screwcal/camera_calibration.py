@@ -68,14 +68,17 @@ class CameraCalibrationOptions:
         synthetic facade); the F's then do not determine the focal length (Bougnoux; Sturm's critical
         motions).
     fusion: :class:`intrinsics_fusion.FusionOptions` (the centre prior's σ and the χ² level).
-    jackknife_groups: in forward motion, the principal point's covariance is also estimated by a delete-a-group
-        jackknife over this many contiguous blocks of images (8; below 2: not at all), and the larger of it and
-        the stated one (the stated one inflated in each direction where the jackknife's is larger) is what the
-        pipeline tests bundle adjustment's principal point against. A
-        sequence's pairs share images, so their residuals are correlated, which the Jacobian's covariance
-        ignores. Measured (stated → jackknife σ of cy, error of cy): the synthetic street 1.06 → 1.04 px, 2.6 px;
-        forward-barrel 1.0 → 3.1 px, 6.3 px; kitti-seq1 3.0 → 10.0 px, 13.3 px. Cost: about 4 s of calibration on
-        those 400-pair cameras (the calibration stage 11 → 15 s; their pipelines take 70–160 s).
+    cluster_groups: in forward motion, the principal point's covariance is also estimated cluster-robustly
+        (the sandwich over this many contiguous blocks of images, a pair in the block of its first image: the
+        infinitesimal jackknife over the blocks; 8; below 2: not at all), and the larger of it and the stated one
+        (the stated one inflated in each direction where the clustered one is larger) is what the pipeline tests
+        bundle adjustment's principal point against. A sequence's pairs share images, so their residuals are
+        correlated, which the Jacobian's covariance ignores. Not the delete-a-group jackknife it replaces: where
+        one block holds the turn a drive's principal point rests on, deleting it leaves that point undetermined
+        and the re-solved estimate lands in another minimum (kitti-seq1-barrel-corner: two of eight blocks sent it
+        ~300 px away, a jackknife σ of (343, 82) px against an error of (3, 13) px; clustered (7.0, 4.1) px).
+        Measured (stated → clustered σ of cy, error of cy, seed 0): the synthetic street 1.06 → 1.25 px, 2.6 px;
+        forward-barrel 1.0 → 2.2 px, 6.3 px; kitti-seq1 1.7 → 3.7 px, 12 px.
     seed: seed of the calibration's random draws (0).
     """
 
@@ -90,7 +93,7 @@ class CameraCalibrationOptions:
     planar_fraction: float = 0.5
     axes_meet_fraction: float = 0.005
     fusion: fusion.FusionOptions = field(default_factory=fusion.FusionOptions)
-    jackknife_groups: int = 8
+    cluster_groups: int = 8
     seed: int = 0
 
     def check(self) -> "CameraCalibrationOptions":
@@ -103,9 +106,9 @@ class CameraCalibrationOptions:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ScrewcalError(f"CameraCalibrationOptions.{name} must be a positive number, got {v}")
-        v = self.jackknife_groups
+        v = self.cluster_groups
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-            raise ScrewcalError(f"CameraCalibrationOptions.jackknife_groups must be an integer >= 0, got {v!r}")
+            raise ScrewcalError(f"CameraCalibrationOptions.cluster_groups must be an integer >= 0, got {v!r}")
         self.fusion.check()
         return self
 
@@ -149,14 +152,14 @@ class CameraCalibration:
     distortion_absent: bool = False  # the distortion test ran on this camera and rules out a distortion worth
     # modelling (DivisionModel.ruled_out: an equivalence test, not merely |λ| ≤ 3σ)
     forward_motion: bool = False  # near-pure translation named (the pipeline's mapper "auto" may map it globally)
-    principal_point_cov_jackknife: np.ndarray | None = None  # (2, 2), forward motion only (jackknife_groups)
+    principal_point_cov_clustered: np.ndarray | None = None  # (2, 2), forward motion only (cluster_groups)
 
     def principal_point_test_covariance(self) -> np.ndarray:
         """(2, 2) covariance of (cx, cy) to test another estimate against: the stated one S, inflated where the
-        jackknife's J is larger: the smallest M with M ⪰ S and M ⪰ J of the form S^½ U max(Λ, 1) Uᵀ S^½, where
+        clustered one J is larger: the smallest M with M ⪰ S and M ⪰ J of the form S^½ U max(Λ, 1) Uᵀ S^½, where
         U Λ Uᵀ = S^-½ J S^-½ (so no direction is tested more strictly than either covariance says)."""
         S = np.asarray(self.covariance, float)[3:5, 3:5]
-        J = self.principal_point_cov_jackknife
+        J = self.principal_point_cov_clustered
         if J is None or not np.all(np.isfinite(J)) or not np.all(np.isfinite(S)):
             return S
         w, V = np.linalg.eigh(S)
@@ -186,8 +189,8 @@ class CameraCalibration:
             "confidence": self.confidence,
             "trusted": self.trusted, "trust_reasons": list(self.trust_reasons),
             "forward_motion": self.forward_motion,
-            "principal_point_std_jackknife_px": (None if self.principal_point_cov_jackknife is None else
-                                                 np.sqrt(np.diag(self.principal_point_cov_jackknife)).tolist()),
+            "principal_point_std_clustered_px": (None if self.principal_point_cov_clustered is None else
+                                                 np.sqrt(np.diag(self.principal_point_cov_clustered)).tolist()),
             "degeneracies": list(self.degeneracies),
             "focal_rel_std": self.focal_rel_std, "principal_point_std_px": self.principal_point_std,
             "principal_point_source": self.principal_point_source,
@@ -220,8 +223,20 @@ def stored_focal_prior(database_path: str | Path, camera_id: int) -> float | Non
     return float(params[0]) if len(params) else None
 
 
-def _run(Fs, size, ids, weights, priors, seed, start_K=None) -> Calibration:
-    return calibrate(Fs, size, pairs=ids, weights=weights, priors=tuple(priors), seed=seed, start_K=start_K)
+def _run(Fs, size, ids, weights, priors, seed, start_K=None, groups=None) -> Calibration:
+    return calibrate(Fs, size, pairs=ids, weights=weights, priors=tuple(priors), seed=seed, start_K=start_K,
+                     groups=groups)
+
+
+def image_blocks(ids, G: int) -> np.ndarray | None:
+    """(m,) block of every pair: the camera's images (sorted by id, i.e. in capture order for a sequence) cut
+    into G contiguous blocks, a pair in the block of its first image; None below 2 blocks or 2 images a block."""
+    ids = np.asarray(ids).reshape(-1, 2)
+    images = np.unique(ids)
+    if G < 2 or len(images) < 2 * G:
+        return None
+    starts = np.array([b[0] for b in np.array_split(images, G)])
+    return np.searchsorted(starts, ids.min(axis=1), side="right") - 1
 
 
 def _select_model(full: Calibration, sigmas: float) -> dict[str, bool]:
@@ -339,13 +354,14 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
     wts = np.array([p.num_inliers for p in pairs], float) if opt.weights == "inliers" else None
     size = camera.image_size
     base = [FocalLength(focal_prior, opt.exif_focal_sigma * focal_prior)] if focal_prior else []
-    full = _run(Fs, size, ids, wts, base, opt.seed)
+    blocks = image_blocks(ids, int(opt.cluster_groups))
+    full = _run(Fs, size, ids, wts, base, opt.seed, groups=blocks)
     square = _select_model(full, opt.model_selection_sigmas)
     constraints = [k for k, v in square.items() if v]
     cal = full
     if constraints:
         extra = ([ZeroSkew()] if square["zero_skew"] else []) + ([UnitAspect()] if square["unit_aspect"] else [])
-        cal = _run(Fs, size, ids, wts, base + extra, opt.seed, start_K=full.K)
+        cal = _run(Fs, size, ids, wts, base + extra, opt.seed, start_K=full.K, groups=blocks)
         cal.diagnostics.update({k: full.diagnostics[k] for k in
                                 ("levels", "votes", "region_half_width", "K_voting", "voting_pairs")})
         cal.diagnostics["voting_of"] = "the five-parameter calibration (skew and aspect free)"
@@ -387,8 +403,8 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
         moved = float(np.hypot(*(K[:2, 2] - cal.K[:2, 2])))
         msgs.append(f"principal point drawn {moved:.2g} px towards the image centre: the data do not contradict "
                     "COLMAP's centred principal point (a weak prior)")
-    pp_jack = (_principal_point_jackknife(Fs, size, ids, wts, base + (extra if constraints else []), opt, cal.K)
-               if forward and opt.jackknife_groups >= 2 else None)
+    pp_clustered = (np.asarray(cal.covariance_clustered, float)[3:5, 3:5]
+                    if forward and cal.covariance_clustered is not None else None)
     return CameraCalibration(
         camera_id=cid, image_size=tuple(size), K=np.asarray(K, float), K_std=K_std, covariance=cov,
         confidence=float(cal.confidence), trusted=not reasons, trust_reasons=reasons, degeneracies=degeneracies,
@@ -397,26 +413,4 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
         focal_prior=prior_info, num_pairs=len(pairs), pairs_used=len(cal.pairs_used),
         pairs_rejected=len(cal.pairs_rejected), calibration=cal, fundamentals=Fs, image_pairs=ids, camera=camera,
         warnings=msgs, time_s=time.perf_counter() - t0, forward_motion=forward,
-        principal_point_cov_jackknife=pp_jack)
-
-
-def _principal_point_jackknife(Fs, size, ids, wts, priors, opt: CameraCalibrationOptions, K) -> np.ndarray | None:
-    """Delete-a-group jackknife covariance (2, 2) of the principal point: G contiguous blocks of the camera's
-    images, each left out with every pair it is in, the calibration refined from K without it; None when fewer
-    than G images or a block leaves fewer than ``opt.min_pairs`` pairs."""
-    G = int(opt.jackknife_groups)
-    ids = np.asarray(ids)
-    images = np.unique(ids)
-    if len(images) < G:
-        return None
-    est = []
-    for block in np.array_split(images, G):
-        keep = ~np.isin(ids, block).any(axis=1)
-        if keep.sum() < opt.min_pairs:
-            return None
-        r = _run(Fs[keep], size, [tuple(p) for p in ids[keep]], None if wts is None else wts[keep], priors,
-                 opt.seed, start_K=K)
-        est.append(np.asarray(r.K, float)[:2, 2])
-    est = np.array(est)
-    d = est - est.mean(axis=0)
-    return (G - 1) / G * (d.T @ d)
+        principal_point_cov_clustered=pp_clustered)

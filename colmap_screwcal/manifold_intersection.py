@@ -77,6 +77,7 @@ class Calibration:
     f_rel_std: float = float("nan")  # relative std of fx
     degenerate: bool = False  # the data leave K (partly) undetermined
     degeneracy: str | None = None  # what is undetermined (NO_VOTES, FEW_PAIRS, UNDETERMINED_DIRECTION) or None
+    covariance_clustered: np.ndarray | None = None  # (5, 5) cluster-robust covariance (calibrate's groups=)
 
     @property
     def fx(self) -> float:
@@ -263,6 +264,7 @@ def _result(data: _Data, space: SearchSpace, voting: Voting, start: Start, fit: 
         principal_point_determined=a.principal_point_determined, pairs_used=fit.used, pairs_rejected=fit.rejected,
         theta=theta, gamma=gamma, axis_vanishing_point=h3_pix, residuals=fit.per_pair, diagnostics=diagnostics,
         warnings=a.warnings, f_rel_std=a.f_rel_std, degenerate=a.degenerate, degeneracy=a.degeneracy,
+        covariance_clustered=unc.clustered,
     )
 
 
@@ -280,6 +282,7 @@ def calibrate(
     options: CalibrationOptions | None = None,
     seed: int = 0,
     start_K=None,
+    groups=None,
 ) -> Calibration:
     """The full K of one camera from fundamental matrices between pairs of its images.
 
@@ -294,6 +297,9 @@ def calibrate(
         seed: the random draws of the voting are seeded.
         start_K: (3, 3) K in pixels: skip the voting and refine from it (e.g. to re-calibrate under extra priors
             from an earlier result).
+        groups: optional (m,) integer cluster of every pair (pairs whose errors may be correlated, e.g. pairs of
+            one block of a sequence's images): ``Calibration.covariance_clustered`` is then the cluster-robust
+            covariance too (refinement._clustered_v).
     Returns:
         Calibration; its ``warnings``, ``confidence``, ``degenerate`` and ``degeneracy`` say how far to trust it.
     Raises:
@@ -313,7 +319,11 @@ def calibrate(
         fit = robust_refinement(data.parts.F, data.weights, space, starts, opts)
     else:
         fit = no_refinement(start.v, space, m)
-    unc = uncertainty(fit, space, data.T, opts)
+    if groups is not None:
+        groups = np.asarray(groups)
+        if groups.shape != (m,):
+            raise ScrewcalError(f"groups must have one label per fundamental matrix ({m}), got shape {groups.shape}")
+    unc = uncertainty(fit, space, data.T, opts, groups=groups)
     return _result(data, space, voting, start, fit, unc, opts, t0)
 
 

@@ -172,18 +172,48 @@ class Uncertainty:
     std: np.ndarray  # (5,) standard deviations of (fx, fy, skew, cx, cy), pixels
     singular_values: np.ndarray | None  # of the refinement's Jacobian (None: not assessed)
     residual_variance: float | None  # s² = |r|² / dof over the inliers and priors
+    clustered: np.ndarray | None = None  # (5, 5) cluster-robust covariance, pixels² (None: no groups given)
 
 
-def uncertainty(fit: Refinement, space: SearchSpace, T: np.ndarray, options: CalibrationOptions) -> Uncertainty:
+def _clustered_v(fit: Refinement, groups: np.ndarray, s2: float, JtJ_inv: np.ndarray) -> np.ndarray | None:
+    """Cluster-robust (sandwich) covariance over the free coordinates: (JᵀJ)⁺ M (JᵀJ)⁺ with the meat
+    M = G/(G−1) Σ_g (J_gᵀ r_g)(J_gᵀ r_g)ᵀ over the clusters g of the inlier pairs, plus s² J_pᵀ J_p of the priors'
+    rows (Liang & Zeger 1986). The infinitesimal jackknife over the clusters: it allows any correlation of the
+    residuals within a cluster, and, being linear at the solution, a cluster without which some direction of K
+    would be undetermined does not send a deleted estimate to another minimum. None below 2 clusters."""
+    used = fit.used
+    k = len(used)
+    J = fit.jacobian
+    r = fit.objective.residuals(fit.x, used)
+    g = np.asarray(groups)[used]
+    labels = np.unique(g)
+    G = len(labels)
+    if G < 2:
+        return None
+    meat = np.zeros((J.shape[1], J.shape[1]))
+    for lab in labels:
+        rows = np.flatnonzero(g == lab)
+        s = J[rows].T @ r[rows]
+        meat += np.outer(s, s)
+    meat *= G / (G - 1)
+    if J.shape[0] > k:  # the priors' rows: their model-based share
+        meat += s2 * J[k:].T @ J[k:]
+    return JtJ_inv @ meat @ JtJ_inv
+
+
+def uncertainty(fit: Refinement, space: SearchSpace, T: np.ndarray, options: CalibrationOptions,
+                groups: np.ndarray | None = None) -> Uncertainty:
     """Covariance of K from the Jacobian, s² (JᵀJ)⁺ in v, propagated to pixels.
 
     Args:
         fit: the refinement; space: the search space; T: (3, 3) normalised → pixels; options: the tuned constants.
+        groups: optional (m,) cluster label of every pair (pairs of one cluster may have correlated errors, e.g.
+            pairs sharing images): the cluster-robust covariance is computed too (:func:`_clustered_v`).
     Returns:
         Uncertainty.
     """
     cov_pix = np.zeros((5, 5))
-    sv, s2 = None, None
+    sv, s2, clustered = None, None, None
     if fit.jacobian is not None and len(fit.used) >= 1:
         r = fit.objective.residuals(fit.x, fit.used)
         dof = max(r.size - len(fit.x), 1)
@@ -194,5 +224,10 @@ def uncertainty(fit: Refinement, space: SearchSpace, T: np.ndarray, options: Cal
         cov_v[np.ix_(space.free, space.free)] = JtJ_inv * s2
         G = pixel_jacobian(fit.v, T, options.covariance_difference_step)
         cov_pix = G @ cov_v @ G.T
+        cl = None if groups is None else _clustered_v(fit, groups, s2, JtJ_inv)
+        if cl is not None:
+            cl_v = np.zeros((5, 5))
+            cl_v[np.ix_(space.free, space.free)] = cl
+            clustered = G @ cl_v @ G.T
     std = np.sqrt(np.clip(np.diag(cov_pix), 0, None))
-    return Uncertainty(covariance=cov_pix, std=std, singular_values=sv, residual_variance=s2)
+    return Uncertainty(covariance=cov_pix, std=std, singular_values=sv, residual_variance=s2, clustered=clustered)

@@ -9,10 +9,10 @@ Subcommands (each prints its raw numbers; nothing in the cache is modified, data
   recentre-division  re-centre the division distortion model at the calibrated principal point and re-calibrate,
                      round after round: does the principal point move towards the truth?
       python scripts/diagnostics.py recentre-division forward-barrel --rounds 4
-  pp-jackknife       the calibration's stated σ of the principal point beside its delete-a-group jackknife σ
-                     (CameraCalibration.principal_point_cov_jackknife), its error against the truth, and the χ²
+  pp-clustered       the calibration's stated σ of the principal point beside its cluster-robust σ
+                     (CameraCalibration.principal_point_cov_clustered), its error against the truth, and the χ²
                      with which it rejects (or not) the principal point the mapping held
-      python scripts/diagnostics.py pp-jackknife forward-barrel kitti-seq1 forward kitti-seq1-barrel --seeds 0 1 2
+      python scripts/diagnostics.py pp-clustered forward-barrel kitti-seq1 forward kitti-seq1-barrel --seeds 0 1 2
   distortion-test    the F's distortion test per scene: λ̂ ± σ_λ, detected, ruled out, the model it leads to
       python scripts/diagnostics.py distortion-test orbit orbit-barrel dtu-scan37-barrel fountain-P11
   drop-k2            screwcal's final model re-adjusted as RADIAL and as SIMPLE_RADIAL (k2 dropped): errors and
@@ -40,7 +40,7 @@ import pycolmap
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from colmap_screwcal import distortion, intrinsics_fusion, stages  # noqa: E402
-from colmap_screwcal.research import model_selection  # noqa: E402
+from colmap_screwcal.research import evaluation, model_selection  # noqa: E402
 from colmap_screwcal.camera_calibration import CameraCalibrationOptions  # noqa: E402
 from colmap_screwcal.options import PipelineOptions  # noqa: E402
 from colmap_screwcal.research.bench_methods import evaluate, gt_from_json  # noqa: E402
@@ -65,9 +65,17 @@ def private_database(path: Path):
 
 
 def true_K(scene: str, roots) -> np.ndarray:
+    """The scene's ground-truth K; for a benchmark crop NAME-KIND (evaluation.CROP_KINDS) of a scene NAME, the
+    source's K cropped as bench_policy.py crops it."""
     for root in roots:
         if (Path(root) / scene / "gt" / "K.txt").is_file():
             return read_strecha_ground_truth(Path(root) / scene)[0]
+    source, _, kind = scene.rpartition("-")
+    if source and kind in evaluation.CROP_KINDS and kind != "full":
+        for root in roots:
+            if (Path(root) / source / "gt" / "K.txt").is_file():
+                K, gt = read_strecha_ground_truth(Path(root) / source)
+                return evaluation.crop_K(K, kind, next(iter(gt.values()))[2])[0]
     raise SystemExit(f"no ground truth K for {scene} under {', '.join(map(str, roots))}")
 
 
@@ -183,19 +191,19 @@ def recentre_division(cache: Path, scene: str, truth: np.ndarray, rounds: int = 
     return pps
 
 
-def pp_jackknife(cache: Path, scene: str, truth: np.ndarray, seeds=(0,)) -> dict:
-    """The calibration's stated σ of the principal point beside its jackknife σ and its actual error.
+def pp_clustered(cache: Path, scene: str, truth: np.ndarray, seeds=(0,)) -> dict:
+    """The calibration's stated σ of the principal point beside its cluster-robust σ and its actual error.
 
-    Claims (README and CameraCalibrationOptions.jackknife_groups): in forward motion the Jacobian's σ is
-    optimistic (a sequence's pairs share images) and the delete-a-group jackknife's σ is nearer the error; and
+    Claims (README and CameraCalibrationOptions.cluster_groups): in forward motion the Jacobian's σ is
+    optimistic (a sequence's pairs share images) and the cluster-robust σ over image blocks is nearer the error; and
     the fusion moves the principal point only where the F's reject the one the mapping held, the stored camera's
     (the "held" χ², 2 dof, against its 1 % threshold: intrinsics_fusion.principal_point_test). Prints the
-    product's own fields (K_std, principal_point_cov_jackknife, principal_point_test_covariance), per seed (the
+    product's own fields (K_std, principal_point_cov_clustered, principal_point_test_covariance), per seed (the
     calibration's voting seed, the CLI's --seed)."""
     for seed in seeds:
         cals = calibrate(database_of(cache, scene), seed)
         for cid, cc in cals.items():
-            pp, J = cc.K[:2, 2], cc.principal_point_cov_jackknife
+            pp, J = cc.K[:2, 2], cc.principal_point_cov_clustered
             jack = "n/a (not forward motion)" if J is None else "({:.2f}, {:.2f})".format(*np.sqrt(np.diag(J)))
             S = cc.principal_point_test_covariance()
             test = np.sqrt(np.diag(S))
@@ -203,7 +211,7 @@ def pp_jackknife(cache: Path, scene: str, truth: np.ndarray, seeds=(0,)) -> dict
             h = intrinsics_fusion.consistency_test(pp, S, held, np.zeros((2, 2)), intrinsics_fusion.FusionOptions().alpha)
             print(f"{scene} seed {seed} camera {cid}: pp ({pp[0]:.1f}, {pp[1]:.1f}) err ({pp[0] - truth[0]:+.1f}, "
                   f"{pp[1] - truth[1]:+.1f}) px; σ (cx, cy) stated ({cc.K_std[0, 2]:.2f}, {cc.K_std[1, 2]:.2f}) "
-                  f"jackknife (G={CameraCalibrationOptions().jackknife_groups}) {jack} test ({test[0]:.2f}, "
+                  f"clustered (G={CameraCalibrationOptions().cluster_groups}) {jack} test ({test[0]:.2f}, "
                   f"{test[1]:.2f}); held ({held[0]:.1f}, {held[1]:.1f}) err ({held[0] - truth[0]:+.1f}, "
                   f"{held[1] - truth[1]:+.1f}) χ² {h['chi2']:.2f} / {h['threshold']:.2f} "
                   f"{'rejected' if not h['consistent'] else 'not rejected'}; forward motion {cc.forward_motion}, "
@@ -302,7 +310,7 @@ def main(argv=None) -> int:
     p = sub.add_parser("recentre-division", help=recentre_division.__doc__.splitlines()[0])
     p.add_argument("scene")
     p.add_argument("--rounds", type=int, default=4)
-    p = sub.add_parser("pp-jackknife", help=pp_jackknife.__doc__.splitlines()[0])
+    p = sub.add_parser("pp-clustered", help=pp_clustered.__doc__.splitlines()[0])
     p.add_argument("scenes", nargs="+")
     p.add_argument("--seeds", nargs="+", type=int, default=[0])
     p = sub.add_parser("distortion-test", help=distortion_test.__doc__.splitlines()[0])
@@ -317,9 +325,9 @@ def main(argv=None) -> int:
         epipolar_cost(args.cache, args.scene, args.methods, args.seeds, args.tau)
     elif args.command == "recentre-division":
         recentre_division(args.cache, args.scene, true_K(args.scene, args.scene_roots)[:2, 2], args.rounds)
-    elif args.command == "pp-jackknife":
+    elif args.command == "pp-clustered":
         for scene in args.scenes:
-            pp_jackknife(args.cache, scene, true_K(scene, args.scene_roots)[:2, 2], args.seeds)
+            pp_clustered(args.cache, scene, true_K(scene, args.scene_roots)[:2, 2], args.seeds)
     elif args.command == "distortion-test":
         distortion_test(args.cache, args.scenes)
     elif args.command == "drop-k2":

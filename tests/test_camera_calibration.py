@@ -8,7 +8,7 @@ from itertools import combinations
 import numpy as np
 import pytest
 
-from colmap_screwcal.camera_calibration import CameraCalibrationOptions, calibrate_camera
+from colmap_screwcal.camera_calibration import CameraCalibrationOptions, calibrate_camera, image_blocks
 from colmap_screwcal.colmap_io import CameraInfo, PairGeometry
 from colmap_screwcal.errors import ScrewcalError
 from colmap_screwcal.research.synthetic import random_scene, true_fundamental
@@ -75,9 +75,9 @@ def test_pure_translation_is_named_and_not_trusted():
     assert cc.forward_motion and cc.summary()["forward_motion"] is True
 
 
-def test_forward_motion_principal_point_jackknife():
+def test_forward_motion_principal_point_clustered_covariance():
     """Forward motion with small turns: the principal point's test covariance is the stated one or the
-    delete-a-group jackknife's, whichever is larger; exact F's give a jackknife of ~0 (every block agrees)."""
+    cluster-robust one over blocks of images, whichever is larger; exact F's give a clustered covariance of ~0."""
     import dataclasses
 
     rng = np.random.default_rng(4)
@@ -88,30 +88,40 @@ def test_forward_motion_principal_point_jackknife():
     t = -np.einsum("nij,nj->ni", R, C)
     camera = dataclasses.replace(_camera(), image_ids=list(range(1, n + 1)))
     with np.errstate(all="ignore"):
-        cc = calibrate_camera(_pairs(R, t), camera, options=CameraCalibrationOptions(jackknife_groups=5))
+        cc = calibrate_camera(_pairs(R, t), camera, options=CameraCalibrationOptions(cluster_groups=5))
     assert cc.forward_motion
-    J = cc.principal_point_cov_jackknife
+    J = cc.principal_point_cov_clustered
     assert J is not None and J.shape == (2, 2) and np.all(np.linalg.eigvalsh(J) >= -1e-9)
-    assert np.sqrt(np.trace(J)) < 1e-6  # exact F's: every block gives the same principal point
+    assert np.sqrt(np.trace(J)) < 1e-4  # exact F's: zero residuals (to the fit's tolerance), px
     stated = np.asarray(cc.covariance)[3:5, 3:5]
-    np.testing.assert_allclose(cc.principal_point_test_covariance(), stated, rtol=1e-9, atol=1e-18)  # J ⪯ S
-    assert cc.summary()["principal_point_std_jackknife_px"] is not None
-    # a jackknife larger in one direction only: that direction inflated to it, the other kept, M ⪰ S and M ⪰ J
+    M = cc.principal_point_test_covariance()
+    tiny = 1e-9 * np.trace(M)
+    assert np.all(np.linalg.eigvalsh(M - stated) >= -tiny) and np.all(np.linalg.eigvalsh(M - J) >= -tiny)
+    assert cc.summary()["principal_point_std_clustered_px"] is not None
+    # a clustered covariance larger in one direction only: that direction inflated to it, the other kept, M ⪰ S and M ⪰ J
     S = np.array([[4.0, 1.0], [1.0, 2.0]])
     J = np.array([[1.0, 0.0], [0.0, 9.0]])
-    known = dataclasses.replace(cc, covariance=np.pad(S, ((3, 0), (3, 0))), principal_point_cov_jackknife=J)
+    known = dataclasses.replace(cc, covariance=np.pad(S, ((3, 0), (3, 0))), principal_point_cov_clustered=J)
     M = known.principal_point_test_covariance()
     assert np.all(np.linalg.eigvalsh(M - S) >= -1e-9) and np.all(np.linalg.eigvalsh(M - J) >= -1e-9)
     assert M[1, 1] >= 9.0 - 1e-9 and abs(M[0, 0] - 4.0) < 2.0
     # scaled copies: the larger one exactly
-    big = dataclasses.replace(cc, covariance=np.pad(S, ((3, 0), (3, 0))), principal_point_cov_jackknife=3 * S)
+    big = dataclasses.replace(cc, covariance=np.pad(S, ((3, 0), (3, 0))), principal_point_cov_clustered=3 * S)
     np.testing.assert_allclose(big.principal_point_test_covariance(), 3 * S)
-    # more groups than images, or disabled: no jackknife
+    # fewer than 2 images a block, or disabled: none
     with np.errstate(all="ignore"):
-        none = calibrate_camera(_pairs(R, t), camera, options=CameraCalibrationOptions(jackknife_groups=0))
-    assert none.principal_point_cov_jackknife is None
-    with pytest.raises(ScrewcalError, match="jackknife_groups"):
-        CameraCalibrationOptions(jackknife_groups=-1).check()
+        none = calibrate_camera(_pairs(R, t), camera, options=CameraCalibrationOptions(cluster_groups=0))
+    assert none.principal_point_cov_clustered is None
+    with pytest.raises(ScrewcalError, match="cluster_groups"):
+        CameraCalibrationOptions(cluster_groups=-1).check()
+
+
+def test_image_blocks_cut_the_images_into_contiguous_blocks():
+    """Pairs are clustered by the block of their first image; blocks of at least 2 images, else none."""
+    ids = [(1, 2), (2, 3), (3, 5), (5, 6), (6, 1), (4, 6)]  # six images; a pair may be stored either way round
+    np.testing.assert_array_equal(image_blocks(ids, 3), [0, 0, 1, 2, 0, 1])  # blocks {1,2} {3,4} {5,6}
+    assert image_blocks(ids, 4) is None  # fewer than 2 images a block
+    assert image_blocks(ids, 1) is None and image_blocks(ids, 0) is None
 
 
 def test_focal_prior_constrains_what_the_orbit_leaves_open():

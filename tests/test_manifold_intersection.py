@@ -5,8 +5,8 @@ import warnings
 import numpy as np
 import pytest
 
-from colmap_screwcal import (CalibrationOptions, PrincipalPoint, RotationAngles, ScrewcalWarning, UnitAspect,
-                             ZeroSkew, calibrate)
+from colmap_screwcal import (CalibrationOptions, PrincipalPoint, RotationAngles, ScrewcalError, ScrewcalWarning,
+                             UnitAspect, ZeroSkew, calibrate)
 from colmap_screwcal.research import synthetic as sy
 from colmap_screwcal.manifold_intersection import retract, sketch_manifolds
 from colmap_screwcal import screw_transform as st
@@ -83,6 +83,29 @@ def test_noisy_fundamentals_give_a_close_K_with_its_uncertainty():
         z.append(abs(cal.K[0, 0] - sc.K[0, 0]) / cal.K_std[0, 0])
     assert np.median(errs) < 0.01
     assert np.median(z) < 3  # the reported std is of the right size
+
+
+def test_clustered_covariance_counts_a_cluster_as_one_observation():
+    """The cluster-robust covariance (calibrate's groups=): every pair given twice, each with its copy in one
+    cluster, gives exactly the clustered covariance of the pairs once, each its own cluster, while the stated
+    covariance, which takes the copies for independent pairs, shrinks about by half; with iid pairs the clustered and stated
+    covariances agree in size."""
+    sc, Fs, _ = scene_fs(2, n_points=100, noise=0.5)
+    m = len(Fs)
+    start = calibrate(Fs, SIZE).K  # one start for both (the voting draws its subset from m or 2m pairs)
+    once = calibrate(Fs, SIZE, start_K=start, groups=np.arange(m))
+    twice = calibrate(np.concatenate([Fs, Fs]), SIZE, start_K=start, groups=np.r_[np.arange(m), np.arange(m)])
+    np.testing.assert_allclose(twice.K, once.K, rtol=1e-6)
+    # s² (JᵀJ)⁻¹ with s² = |r|²/(rows − 5): the copies double JᵀJ and |r|², and add m rows
+    np.testing.assert_allclose(twice.covariance[0, 0], (m - 5) / (2 * m - 5) * once.covariance[0, 0], rtol=1e-3)
+    np.testing.assert_allclose(twice.covariance_clustered, once.covariance_clustered, rtol=1e-3,
+                               atol=1e-6 * np.abs(once.covariance_clustered).max())
+    ratio = np.diag(once.covariance_clustered)[[0, 3, 4]] / np.diag(once.covariance)[[0, 3, 4]]
+    assert np.all((ratio > 0.2) & (ratio < 5)), ratio
+    assert calibrate(Fs, SIZE).covariance_clustered is None  # no groups, none computed
+    assert calibrate(Fs, SIZE, groups=np.zeros(m, int)).covariance_clustered is None  # one cluster: none
+    with pytest.raises(ScrewcalError, match="groups"):
+        calibrate(Fs, SIZE, groups=np.arange(m - 1))
 
 
 def test_zero_skew_and_unit_aspect_priors():
