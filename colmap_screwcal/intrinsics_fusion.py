@@ -405,9 +405,11 @@ def principal_point_test(reference: GaussianObservation, pp: np.ndarray, pp_cov:
         held: (2,) the principal point the mapping held, or None.
 
     Returns:
-        :func:`consistency_test`'s dict, plus "bundle_adjustment" (its cx, cy), "other" (pp), "supports_move"
-        and, with ``held``, "held" and "held_test" (:func:`consistency_test` of pp against the exact held value,
-        its "consistent" False where the held one is rejected).
+        :func:`consistency_test`'s dict, plus "bundle_adjustment" (its cx, cy), "other" (pp), "supports_move",
+        "fused" (the information-weighted mean of the two, (Σb⁻¹ + Σo⁻¹)⁻¹ (Σb⁻¹ b + Σo⁻¹ o): the minimum-variance
+        combination of two independent estimates, which uses both) and, with ``held``, "held" and "held_test"
+        (:func:`consistency_test` of pp against the exact held value, its "consistent" False where the held one
+        is rejected).
     """
     H = np.asarray(reference.H, float)
     rows = [int(np.flatnonzero(np.all(H == e, axis=1))[0]) for e in np.eye(4)[2:]]
@@ -415,7 +417,12 @@ def principal_point_test(reference: GaussianObservation, pp: np.ndarray, pp_cov:
     cov = np.asarray(reference.cov, float)[np.ix_(rows, rows)]
     pp, pp_cov = np.asarray(pp, float), np.asarray(pp_cov, float)
     test = consistency_test(z, cov, pp, pp_cov, alpha)
-    out = {**test, "bundle_adjustment": z.tolist(), "other": pp.tolist(), "supports_move": test["consistent"]}
+    fused = z
+    if np.all(np.isfinite(pp_cov)) and np.all(np.isfinite(cov)):
+        info_b, info_o = np.linalg.pinv(cov), np.linalg.pinv(pp_cov)
+        fused = np.linalg.pinv(info_b + info_o) @ (info_b @ z + info_o @ pp)
+    out = {**test, "bundle_adjustment": z.tolist(), "other": pp.tolist(), "fused": np.asarray(fused).tolist(),
+           "supports_move": test["consistent"]}
     if held is not None:
         held = np.asarray(held, float)
         against = consistency_test(pp, pp_cov, held, np.zeros((2, 2)), alpha)

@@ -634,8 +634,8 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     # (pycolmap's refinement switch is global). In forward motion a principal-point shift is nearly a rotation
     # of every camera, so bundle adjustment can drift it while stating a small σ (measured on kitti-seq1:
     # 50-65 px off with σ ~5 px, while the F's say 13 px with σ 3 px); on the synthetic street the two agree
-    # within 3 px and the freed one is kept (0.5-0.6 px from the truth, against COLMAP's 6.7 px), in two seeds of
-    # three (χ² 8.5 against 9.2; 9.4 in the third). The F's stated principal-point σ is optimistic in forward
+    # within 3 px and the principal point moves (0.4 px from the truth, against COLMAP's 6.7 px; χ² 6.7-8.0
+    # against 9.2). The F's stated principal-point σ is optimistic in forward
     # motion (errors of 2.4σ on the street, 6σ on forward-barrel, 4.5σ on kitti-seq1): the test is conservative.
     # And the move needs evidence: the F's must also reject the principal point the mapping held. Measured on
     # kitti-seq1-barrel (a real drive through a lens): the F's pp, σ (960, 49) px, "agreed" with bundle
@@ -647,25 +647,39 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
                                                         num_threads=opts.num_threads,
                                                         keep_unchanged=mapper == "global" and not forward,
                                                         principal_point_checks=checks)
-    contradicted, to_fs = [], {}
+    # Where the principal point moves, it moves to the information-weighted mean of bundle adjustment's and the
+    # F's (principal_point_test's "fused"), held there while focal length and distortion are re-adjusted: both
+    # are independent estimates, and either alone throws the other's information away. Measured (6 drives, 3
+    # seeds; error of the final principal point): kitti-seq1-corner 8.8 / 24 / 29 px (bundle adjustment's) →
+    # 10 / 17 / 12 px, kitti-seq1-barrel-corner 16–24 → 11–13 px, forward-barrel's Birge-case seed 7.0 px (the
+    # F's) → 1.1 px (the street's bundle adjustment is ~5× sharper than its F's, the crops' about as sharp);
+    # rotation error 0.115° → 0.057°, 0.198° → 0.056°, 0.039° → 0.012° (docs/policy_bench.md).
+    tested, to_fs = [], {}
     for cid in checks:
         test = info.get(cid, {}).get("principal_point_test")
-        if test is None or test["supports_move"]:
+        if test is None:
             continue
-        contradicted.append(cid)
+        tested.append(cid)
+        if test["supports_move"]:
+            to_fs[cid] = np.asarray(test["fused"], float)
+            info[cid]["status"] = (
+                "bundle adjustment's principal point agrees with the fundamental matrices', which reject the held "
+                "one (forward motion): the principal point held at the information-weighted mean of the two, "
+                "focal length and distortion re-adjusted")
+            continue
         if not test["consistent"] and _held_rejected_beyond_disagreement(test):
-            to_fs[cid] = np.asarray(test["other"], float)
+            to_fs[cid] = np.asarray(test["fused"], float)
             info[cid]["status"] = (
                 "bundle adjustment's principal point contradicts the fundamental matrices', which reject the held "
                 "one even with their covariance scaled until the two agree (forward motion): the principal point "
-                "held at the fundamental matrices' estimate, focal length and distortion re-adjusted")
+                "held at the information-weighted mean of the two, focal length and distortion re-adjusted")
             continue
         info[cid]["status"] = (
             "bundle adjustment's principal point contradicts the fundamental matrices' (forward motion): the "
             "mapping's reconstruction stands, principal point as stored" if not test["consistent"] else
             "the fundamental matrices do not reject the principal point the mapping held (forward motion): no "
             "evidence for bundle adjustment's move, the mapping's reconstruction stands, principal point as stored")
-    if not contradicted:
+    if not tested:
         return final, info
     out = pycolmap.Reconstruction(rec)
     if to_fs:

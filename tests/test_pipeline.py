@@ -495,6 +495,8 @@ def test_forward_motion_principal_point_moves_only_on_evidence_against_the_held_
     np.testing.assert_allclose(test["held"], held)
     moved = np.array(final.cameras[cid].params, float)[list(cam.principal_point_idxs())]
     assert np.hypot(*(moved - s.K[cid][:2, 2])) < 1.0  # back at the truth
+    np.testing.assert_allclose(moved, test["fused"])  # the information-weighted mean of the two
+    assert "information-weighted mean" in info[cid]["status"]
     vague = dataclasses.replace(sharp, covariance=cov * 1e4)
     final, info = stages.fuse_intrinsics(rec, {cid: vague}, PipelineOptions(), mapper="global")
     test = info[cid]["principal_point_test"]
@@ -507,8 +509,9 @@ def test_forward_motion_principal_point_from_the_fs_where_they_reject_the_held_o
         synthetic_database):
     """The mapping held the principal point 60 px off (a crop's image centre); the F's say 4 px from the truth
     with σ 1 px: bundle adjustment's freed one (near the truth) disagrees with them (χ² ~16), but scaled by that
-    disagreement the F's still reject the held one (χ² ~3000 / 8): the principal point is held at the F's and the
-    rest re-adjusted. Where the disagreement is as large as the rejection the mapping stands (test above)."""
+    disagreement the F's still reject the held one (χ² ~3000 / 8): the principal point is held at the
+    information-weighted mean of the two (nearer bundle adjustment's, the sharper) and the rest re-adjusted. Where
+    the disagreement is as large as the rejection the mapping stands (test above)."""
     s = synthetic_database
     cid, cc, rec, idx = _mapped_with_principal_point_shift(s, (60.0, 0.0))
     params = np.array(rec.cameras[cid].params, float)
@@ -521,8 +524,12 @@ def test_forward_motion_principal_point_from_the_fs_where_they_reject_the_held_o
     test = info[cid]["principal_point_test"]
     assert not test["consistent"] and not test["held_test"]["consistent"]
     assert test["held_test"]["chi2"] / (test["chi2"] / 2) > test["held_test"]["threshold"]
-    assert "held at the fundamental matrices' estimate" in info[cid]["status"]
-    np.testing.assert_allclose(np.array(final.cameras[cid].params, float)[idx], K_fs[:2, 2])
+    assert "held at the information-weighted mean" in info[cid]["status"]
+    fused = np.asarray(test["fused"])
+    np.testing.assert_allclose(np.array(final.cameras[cid].params, float)[idx], fused)
+    ba, fs_pp = np.asarray(test["bundle_adjustment"]), K_fs[:2, 2]
+    assert np.linalg.norm(fused - s.K[cid][:2, 2]) < 0.5 * np.linalg.norm(fs_pp - s.K[cid][:2, 2])  # 4 px → < 2
+    assert np.linalg.norm(fused - ba) < np.linalg.norm(fused - fs_pp)  # nearer the sharper estimate
     np.testing.assert_allclose(info[cid]["K_after_principal_point_rule"], mapping.camera_K(final.cameras[cid]))
     np.testing.assert_allclose(np.array(rec.cameras[cid].params, float)[idx], params[idx])  # input untouched
 
