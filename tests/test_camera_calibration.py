@@ -98,7 +98,8 @@ def test_forward_motion_principal_point_clustered_covariance():
     tiny = 1e-9 * np.trace(M)
     assert np.all(np.linalg.eigvalsh(M - stated) >= -tiny) and np.all(np.linalg.eigvalsh(M - J) >= -tiny)
     assert cc.summary()["principal_point_std_clustered_px"] is not None
-    # a clustered covariance larger in one direction only: that direction inflated to it, the other kept, M ⪰ S and M ⪰ J
+    # a clustered covariance larger in one direction only: that direction inflated to it, the other kept,
+    # M ⪰ S and M ⪰ J
     S = np.array([[4.0, 1.0], [1.0, 2.0]])
     J = np.array([[1.0, 0.0], [0.0, 9.0]])
     known = dataclasses.replace(cc, covariance=np.pad(S, ((3, 0), (3, 0))), principal_point_cov_clustered=J)

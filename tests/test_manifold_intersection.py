@@ -88,8 +88,8 @@ def test_noisy_fundamentals_give_a_close_K_with_its_uncertainty():
 def test_clustered_covariance_counts_a_cluster_as_one_observation():
     """The cluster-robust covariance (calibrate's groups=): every pair given twice, each with its copy in one
     cluster, gives exactly the clustered covariance of the pairs once, each its own cluster, while the stated
-    covariance, which takes the copies for independent pairs, shrinks about by half; with iid pairs the clustered and stated
-    covariances agree in size."""
+    covariance, which takes the copies for independent pairs, shrinks about by half; with iid pairs the clustered
+    and stated covariances agree in size."""
     sc, Fs, _ = scene_fs(2, n_points=100, noise=0.5)
     m = len(Fs)
     start = calibrate(Fs, SIZE).K  # one start for both (the voting draws its subset from m or 2m pairs)
