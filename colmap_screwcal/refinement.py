@@ -175,16 +175,18 @@ class Uncertainty:
     clustered: np.ndarray | None = None  # (5, 5) cluster-robust covariance, pixels² (None: no groups given)
 
 
-def _clustered_v(fit: Refinement, groups: np.ndarray, s2: float, JtJ_inv: np.ndarray) -> np.ndarray | None:
+def _clustered_v(fit: Refinement, r: np.ndarray, groups: np.ndarray, s2: float,
+                 JtJ_inv: np.ndarray) -> np.ndarray | None:
     """Cluster-robust (sandwich) covariance over the free coordinates: (JᵀJ)⁺ M (JᵀJ)⁺ with the meat
     M = G/(G−1) Σ_g (J_gᵀ r_g)(J_gᵀ r_g)ᵀ over the clusters g of the inlier pairs, plus s² J_pᵀ J_p of the priors'
     rows (Liang & Zeger 1986). The infinitesimal jackknife over the clusters: it allows any correlation of the
     residuals within a cluster, and, being linear at the solution, a cluster without which some direction of K
-    would be undetermined does not send a deleted estimate to another minimum. None below 2 clusters."""
+    would be undetermined does not send a deleted estimate to another minimum. ``r``: the residuals at the
+    solution, the inlier pairs' rows then the priors' (as :meth:`Objective.residuals`, the rows of
+    ``fit.jacobian``). None below 2 clusters."""
     used = fit.used
     k = len(used)
     J = fit.jacobian
-    r = fit.objective.residuals(fit.x, used)
     g = np.asarray(groups)[used]
     labels = np.unique(g)
     G = len(labels)
@@ -224,7 +226,7 @@ def uncertainty(fit: Refinement, space: SearchSpace, T: np.ndarray, options: Cal
         cov_v[np.ix_(space.free, space.free)] = JtJ_inv * s2
         G = pixel_jacobian(fit.v, T, options.covariance_difference_step)
         cov_pix = G @ cov_v @ G.T
-        cl = None if groups is None else _clustered_v(fit, groups, s2, JtJ_inv)
+        cl = None if groups is None else _clustered_v(fit, r, groups, s2, JtJ_inv)
         if cl is not None:
             cl_v = np.zeros((5, 5))
             cl_v[np.ix_(space.free, space.free)] = cl

@@ -660,19 +660,14 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
         if test is None:
             continue
         tested.append(cid)
-        if test["supports_move"]:
+        if test["supports_move"] or (not test["consistent"] and _held_rejected_beyond_disagreement(test)):
             to_fs[cid] = np.asarray(test["fused"], float)
+            why = ("agrees with the fundamental matrices', which reject the held one" if test["supports_move"] else
+                   "contradicts the fundamental matrices', which reject the held one even with their covariance "
+                   "scaled until the two agree")
             info[cid]["status"] = (
-                "bundle adjustment's principal point agrees with the fundamental matrices', which reject the held "
-                "one (forward motion): the principal point held at the information-weighted mean of the two, "
-                "focal length and distortion re-adjusted")
-            continue
-        if not test["consistent"] and _held_rejected_beyond_disagreement(test):
-            to_fs[cid] = np.asarray(test["fused"], float)
-            info[cid]["status"] = (
-                "bundle adjustment's principal point contradicts the fundamental matrices', which reject the held "
-                "one even with their covariance scaled until the two agree (forward motion): the principal point "
-                "held at the information-weighted mean of the two, focal length and distortion re-adjusted")
+                f"bundle adjustment's principal point {why} (forward motion): the principal point held at the "
+                "information-weighted mean of the two, focal length and distortion re-adjusted")
             continue
         info[cid]["status"] = (
             "bundle adjustment's principal point contradicts the fundamental matrices' (forward motion): the "
