@@ -50,6 +50,7 @@ def _verbosity(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from . import features, mapping
+    from .camera_groups import CAMERA_GROUPINGS
     from .options import CAMERA_MODELS, DEFAULT_MAX_PAIRS, MAPPERS, REFINES, TRUSTED_REFINES
 
     p = argparse.ArgumentParser(prog="screwcal-colmap", description=_DESCRIPTION,
@@ -71,6 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the images are undistorted: do not estimate lens distortion for cameras stored without "
                         "it (implied by --camera-model PINHOLE)")
     p.add_argument("--camera-id", type=_positive_int, help="calibrate only this camera")
+    p.add_argument("--camera-grouping", choices=CAMERA_GROUPINGS, default="identical",
+                   help="identical (default): single-image cameras stored with identical model, size and parameters "
+                        "(COLMAP's default extraction: a camera per image) are calibrated as one lens; stored: each "
+                        "camera on its own")
     p.add_argument("--max-pairs", type=int, default=DEFAULT_MAX_PAIRS,
                    help="image pairs per camera used by the calibration, 0 for all (default: %(default)s)")
     p.add_argument("--dry-run", action="store_true", help="print K, write nothing")
@@ -121,7 +126,7 @@ def _options(args: argparse.Namespace, verbosity: int):
         untrusted_start=args.untrusted_start,
         figure=not args.no_figure, max_pairs=args.max_pairs, planar_pairs=not args.no_planar_pairs,
         estimate_distortion=not args.no_distortion and args.camera_model != "PINHOLE",
-        camera_mode=args.camera_mode, seed=args.seed, verbosity=verbosity)
+        camera_mode=args.camera_mode, camera_grouping=args.camera_grouping, seed=args.seed, verbosity=verbosity)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from . import colmap_io, features, mapping
 from .camera_calibration import CameraCalibrationOptions
+from .camera_groups import CAMERA_GROUPINGS
 from .distortion import DistortionOptions
 from .errors import ScrewcalError
 
@@ -67,6 +68,9 @@ class PipelineOptions:
     figure: write ``calibration.png`` (True). max_pairs: pairs per camera used (:data:`DEFAULT_MAX_PAIRS`).
     planar_pairs: use plane-dominated pairs (COLMAP's PLANAR / PLANAR_OR_PANORAMIC) whose raw matches give an
         F with enough off-plane support (:func:`colmap_io.off_plane_support`; True).
+    camera_grouping: "identical" (default): single-image cameras whose stored rows are identical (model, size,
+        parameters, prior flag; COLMAP's default feature extraction gives every image its own such camera) are
+        calibrated as one lens and each gets the result; "stored": every camera on its own (:mod:`camera_groups`).
     camera_mode: cameras when creating a database (:data:`features.CAMERA_MODES`, "per_image_size": one camera
         per image size; "single" makes pycolmap skip every image of another size, e.g. a photograph turned to portrait).
     min_inliers: fewest inlier matches of a usable pair (30). max_num_features / max_image_size: SIFT settings
@@ -94,6 +98,7 @@ class PipelineOptions:
     figure: bool = True
     max_pairs: int = DEFAULT_MAX_PAIRS
     planar_pairs: bool = True
+    camera_grouping: str = "identical"
     camera_mode: str = "per_image_size"
     min_inliers: int = 30
     max_num_features: int = 8192
@@ -109,6 +114,7 @@ class PipelineOptions:
         """Validate the names and numbers (the paths are checked by the pipeline); returns self."""
         for name, value, allowed in (("mapper", self.mapper, MAPPERS), ("refine", self.refine, REFINES),
                                      ("camera mode", self.camera_mode, features.CAMERA_MODES),
+                                     ("camera grouping", self.camera_grouping, CAMERA_GROUPINGS),
                                      ("camera model", self.camera_model, CAMERA_MODELS),
                                      ("trusted refine", self.trusted_refine, TRUSTED_REFINES),
                                      ("untrusted refine", self.untrusted_refine, ("all", "default")),

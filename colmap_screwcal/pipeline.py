@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import database_write, stages
+from . import camera_groups, database_write, stages
 from .console import Console, quiet_pycolmap
 from .errors import ScrewcalError
 from .options import PipelineOptions
@@ -24,18 +24,31 @@ __all__ = ["run", "run_demo"]
 
 
 def _warn_calibrations(con: Console, cals: dict, decisions: dict) -> None:
-    for cid, cc in cals.items():
+    """The calibrations' warnings, once per calibrated lens (a group of identical cameras is named as one)."""
+    for ids, cc in _unique(cals):
+        who = camera_groups.describe(ids)
         for msg in cc.warnings:
-            con.warn(f"camera {cid}: {msg}")
+            con.warn(f"{who}: {msg}")
         if not cc.trusted:
-            con.warn(f"camera {cid}: calibration not trusted ({'; '.join(cc.trust_reasons)}); "
-                     f"{decisions[cid].action}", always=True)
+            con.warn(f"{who}: calibration not trusted ({'; '.join(cc.trust_reasons)}); "
+                     f"{decisions[ids[0]].action}", always=True)
         S = cc.K_std
-        con.say(f"[calibrate] camera {cid}: std fx={S[0, 0]:.2f} fy={S[1, 1]:.2f} cx={S[0, 2]:.2f} "
+        con.say(f"[calibrate] {who}: std fx={S[0, 0]:.2f} fy={S[1, 1]:.2f} cx={S[0, 2]:.2f} "
                 f"cy={S[1, 2]:.2f}; stored before: {cc.camera.model_name}; degeneracies: "
                 f"{'; '.join(cc.degeneracies) or 'none'}", level=2)
-    for cid, why in getattr(cals, "left_out", {}).items():
-        con.warn(f"camera {cid}: not calibrated ({why}); {decisions[cid].action}", always=True)
+    left_out = getattr(cals, "left_out", {})
+    by_reason: dict[tuple, list[int]] = {}
+    for cid, why in left_out.items():
+        by_reason.setdefault((why, decisions[cid].action), []).append(cid)
+    for (why, action), ids in by_reason.items():
+        con.warn(f"{camera_groups.describe(ids)}: not calibrated ({why}); {action}", always=True)
+
+
+def _unique(cals: dict) -> list:
+    """(camera ids, calibration) once per calibrated lens (stages.Calibrations.unique; a plain dict: each its own)."""
+    if hasattr(cals, "unique"):
+        return cals.unique()
+    return [([cid], cc) for cid, cc in cals.items()]
 
 
 def _K_line(K) -> str:
@@ -108,12 +121,17 @@ def _run(options: PipelineOptions, console: Console | None) -> dict:
         con.stage("features", lambda: stages.build_database(paths, opts), lambda s: s, long=True)
         report["database_created"] = True
     cals = con.stage("calibrate", lambda: stages.calibrate_database(paths.database, opts),
-                     lambda res: [c.line() for c in res.values()])
+                     lambda res: [c.line() + (f" ({camera_groups.describe(ids)}, identical as stored: one lens)"
+                                              if len(ids) > 1 else "") for ids, c in _unique(res)])
     decisions = stages.decide(cals, opts)
+    if cals.groups:
+        report["camera_groups"] = {str(r): ids for r, ids in cals.groups.items()}
     for cid in sorted(decisions):
         cc = cals.get(cid)
         report["cameras"][str(cid)] = {"calibration": cc.summary() if cc is not None else None,
                                        "decision": decisions[cid].summary()}
+        if len(cals.members(cid)) > 1:
+            report["cameras"][str(cid)]["calibrated_with"] = cals.members(cid)
         if cc is None:
             report["cameras"][str(cid)]["not_calibrated"] = cals.left_out[cid]
     _warn_calibrations(con, cals, decisions)
@@ -161,7 +179,7 @@ def _figures(cals: dict, output: Path) -> list[str]:
     from .figures import plot_calibration
 
     paths = []
-    for i, cc in enumerate(cals.values()):
+    for i, (_, cc) in enumerate(_unique(cals)):
         name = "calibration.png" if i == 0 else f"calibration_camera{cc.camera_id}.png"
         paths.append(str(plot_calibration(cc.calibration, cc.fundamentals, cc.image_size, output / name)))
     return paths

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from . import colmap_io, database_write, distortion, features, intrinsics_fusion, mapping
+from . import camera_groups, colmap_io, database_write, distortion, features, intrinsics_fusion, mapping
 from .camera_calibration import CameraCalibration, calibrate_camera, stored_focal_prior
 from .errors import ScrewcalError
 from .options import PipelineOptions
@@ -111,15 +111,72 @@ def build_database(paths: Paths, opts: PipelineOptions) -> str:
 
 class Calibrations(dict):
     """camera_id → :class:`CameraCalibration`, and ``left_out``: camera_id → why a camera was not calibrated
-    (too few pairs among its own images: its camera stays COLMAP's, :func:`leave_to_colmap`)."""
+    (too few pairs among its own images: its camera stays COLMAP's, :func:`leave_to_colmap`); ``groups``:
+    {representative: camera ids} of the cameras calibrated as one lens (:mod:`camera_groups`): every id of a
+    group maps to the same :class:`CameraCalibration` (or the same left-out reason)."""
 
-    def __init__(self, *args, left_out: dict[int, str] | None = None, **kwargs):
+    def __init__(self, *args, left_out: dict[int, str] | None = None,
+                 groups: dict[int, list[int]] | None = None, **kwargs):
         super().__init__(*args, **kwargs)
         self.left_out: dict[int, str] = dict(left_out or {})
+        self.groups: dict[int, list[int]] = dict(groups or {})
+
+    def members(self, cid: int) -> list[int]:
+        """The camera ids calibrated together with ``cid`` (``[cid]`` for a camera on its own)."""
+        for ids in self.groups.values():
+            if cid in ids:
+                return [m for m in ids if m in self or m in self.left_out]
+        return [cid]
+
+    def unique(self) -> list[tuple[list[int], "CameraCalibration"]]:
+        """(camera ids, calibration) once per calibrated lens, in camera-id order."""
+        seen, out = set(), []
+        for cid in sorted(self):
+            cc = self[cid]
+            if id(cc) not in seen:
+                seen.add(id(cc))
+                out.append(([m for m in sorted(self) if self[m] is cc], cc))
+        return out
 
 
 def calibrate_database(database: str | Path, opts: PipelineOptions) -> Calibrations:
     """Calibrate every camera of a database (or only ``opts.camera_id``); writes nothing.
+
+    With ``opts.camera_grouping`` "identical" (default), cameras whose stored rows are identical are one lens
+    (:mod:`camera_groups`: COLMAP's default feature extraction gives every image its own camera): they are
+    calibrated together, from a private copy of the database in which their images refer to the group's
+    smallest camera id, and every camera of the group (with ``opts.camera_id``: that camera only) gets the
+    result. Otherwise see :func:`_calibrate_cameras`.
+    """
+    import dataclasses
+
+    groups = camera_groups.lens_groups(database) if opts.camera_grouping == "identical" else {}
+    if opts.camera_id is not None:
+        groups = {r: ids for r, ids in groups.items() if int(opts.camera_id) in ids}
+    if not groups:
+        return _calibrate_cameras(database, opts)
+    rep_of = {m: r for r, ids in groups.items() for m in ids}
+    with tempfile.TemporaryDirectory(prefix="screwcal-groups-") as tmp:
+        merged = camera_groups.merged_copy(database, groups, Path(tmp) / "database.db")
+        sub = opts if opts.camera_id is None else dataclasses.replace(opts, camera_id=rep_of[int(opts.camera_id)])
+        res = _calibrate_cameras(merged, sub)
+    wanted = (lambda m: True) if opts.camera_id is None else (lambda m: m == int(opts.camera_id))
+    out = Calibrations(groups=groups)
+    for cid, cc in res.items():
+        for m in groups.get(cid, [cid]):
+            if wanted(m):
+                out[m] = cc
+    for cid, why in res.left_out.items():
+        for m in groups.get(cid, [cid]):
+            if wanted(m):
+                out.left_out[m] = why
+    log.info("calibrated as one lens (identical stored cameras): %s",
+             "; ".join(camera_groups.describe(ids) for ids in groups.values()))
+    return Calibrations(sorted(out.items()), left_out=dict(sorted(out.left_out.items())), groups=groups)
+
+
+def _calibrate_cameras(database: str | Path, opts: PipelineOptions) -> Calibrations:
+    """Calibrate every camera of a database (or only ``opts.camera_id``) as stored; writes nothing.
 
     Every camera is checked (enough usable pairs) before any is calibrated, so errors come early. A camera with
     too few pairs among its own images (a portrait photograph among landscape ones, a camera per image) is
@@ -146,7 +203,8 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> Calibrati
     if len(short) == len(todo):
         cid = todo[0]
         skipped = ", ".join(f"{k}: {v}" for k, v in read.skipped.items()) or "none"
-        hint = ("; every camera has a single image: screwcal calibrates a camera from pairs of its own images "
+        hint = ("; every camera has a single image (and no two are stored identically, which would make them one "
+                "lens: --camera-grouping identical): screwcal calibrates a camera from pairs of its own images "
                 "(extract features with one camera for one lens, COLMAP's --ImageReader.single_camera 1)"
                 if len(todo) > 1 and all(len(cameras[c].image_ids) <= 1 for c in todo) else "")
         raise ScrewcalError(f"camera {cid}: only {short[cid]} usable image pair(s) with its images, calibration "

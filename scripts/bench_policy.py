@@ -651,7 +651,7 @@ def main(argv=None) -> int:
 
     pycolmap.logging.logtostderr = True
     pycolmap.logging.minloglevel = 2
-    from colmap_screwcal.research.bench_methods import DatabaseBusy, build_database, gt_to_json
+    from colmap_screwcal.research.bench_methods import DatabaseBusy, build_database, gt_to_json, scene_camera_mode
 
     variants = parse_variants(args.variant)
     methods = list(args.methods or BASE_METHODS)
@@ -711,7 +711,7 @@ def main(argv=None) -> int:
             continue
         try:
             meta = build_database(s.image_dir, db, max_image_size=args.max_image_size, num_threads=args.num_threads,
-                                  wait=wait)
+                                  wait=wait, camera_mode=scene_camera_mode(s.image_dir.parent))
         except DatabaseBusy:
             print(f"{s.name}: database being built by another process: later", flush=True)
             queue.append((s, True))

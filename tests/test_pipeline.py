@@ -564,9 +564,11 @@ def test_view_graph_start_for_the_incremental_mapper_keeps_colmaps_verified_pair
     assert not (tmp_path / "view_graph.db").exists()
 
 
-def test_a_camera_per_image_is_an_error_that_says_why(synthetic_database_factory):
+def test_a_camera_per_image_kept_as_stored_is_an_error_that_says_why(synthetic_database_factory):
+    # by default such identical single-image cameras are one lens (tests/test_camera_groups.py)
     K = np.array([[900.0, 0.0, 331.0], [0.0, 870.0, 236.0], [0.0, 0.0, 1.0]])
     s = synthetic_database_factory(num_cameras=5, num_images_per_camera=1, seed=4,
                                    true_K={c: K for c in range(1, 6)})
     with pytest.raises(ScrewcalError, match="every camera has a single image.*single_camera 1"):
-        stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path).check())
+        stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path,
+                                                                   camera_grouping="stored").check())

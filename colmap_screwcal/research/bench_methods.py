@@ -277,9 +277,28 @@ def _foreign_build_age(database_path: Path) -> Optional[float]:
     return min(ages) if ages else None
 
 
+#: A scene folder's optional ``camera_mode.txt`` (one word): how its benchmark database is built.
+#: "per_size" (default: one camera per image size) or "per_image" (COLMAP's default extraction, pycolmap's
+#: CameraMode.AUTO: every image its own camera, identical where the images share a size and EXIF focal).
+CAMERA_MODE_FILE = "camera_mode.txt"
+BENCH_CAMERA_MODES = ("per_size", "per_image")
+
+
+def scene_camera_mode(scene_dir: Path) -> str:
+    """The camera mode a scene folder asks for (:data:`CAMERA_MODE_FILE`), "per_size" without the file."""
+    f = Path(scene_dir) / CAMERA_MODE_FILE
+    if not f.is_file():
+        return "per_size"
+    mode = f.read_text().strip()
+    if mode not in BENCH_CAMERA_MODES:
+        raise BenchError(f"{f}: unknown camera mode {mode!r}; expected one of {', '.join(BENCH_CAMERA_MODES)}")
+    return mode
+
+
 def build_database(image_dir: Path, database_path: Path, *, max_image_size: int = 1600, num_threads: int = 2,
-                   wait: bool = True, log=print) -> dict:
-    """SIFT (SIMPLE_RADIAL, one camera) + exhaustive matching into database_path, cached with its timings
+                   wait: bool = True, log=print, camera_mode: str = "per_size") -> dict:
+    """SIFT (SIMPLE_RADIAL; one camera per image size, or with camera_mode "per_image" COLMAP's default of a
+    camera per image) + exhaustive matching into database_path, cached with its timings
     (database_path.with_suffix('.json')); rebuilt when the images changed (names and file sizes).
 
     Safe with concurrent builders of the same cache: an exclusive lock file, a per-process temporary name and
@@ -331,6 +350,12 @@ def build_database(image_dir: Path, database_path: Path, *, max_image_size: int 
         # one camera per image size, as screwcal-colmap builds a database (a turned photograph: its own camera;
         # CameraMode.SINGLE would skip it); one group, the images in one call, where all share one size
         groups = list(features.image_size_groups(Path(image_dir), features.list_images(image_dir)).values())
+        if camera_mode == "per_image":  # COLMAP's default extraction: every image its own camera
+            pycolmap.extract_features(tmp, image_dir, camera_mode=pycolmap.CameraMode.AUTO, reader_options=ro,
+                                      extraction_options=eo, device=pycolmap.Device.cpu)
+            groups = []
+        elif camera_mode != "per_size":
+            raise BenchError(f"unknown camera mode {camera_mode!r}")
         for names in groups:
             pycolmap.extract_features(tmp, image_dir, image_names=names if len(groups) > 1 else [],
                                       camera_mode=pycolmap.CameraMode.SINGLE, reader_options=ro,
@@ -347,6 +372,7 @@ def build_database(image_dir: Path, database_path: Path, *, max_image_size: int 
                      "num_matched_pairs": int(db.num_matched_image_pairs()),
                      "num_verified_pairs": int(db.num_verified_image_pairs())}
         meta = {"features_s": t1 - t0, "matching_s": t2 - t1, "fingerprint": fp, "max_image_size": max_image_size,
+                "camera_mode": camera_mode,
                 "num_threads": num_threads, "image_dir": str(image_dir), "pycolmap": pycolmap.__version__,
                 "built": time.strftime("%Y-%m-%dT%H:%M:%S"), "load_avg_1min": os.getloadavg()[0],
                 "sha1": file_sha1(tmp), **stats}

@@ -1,0 +1,117 @@
+"""Which cameras of a database are one lens: cameras COLMAP's image reader made identical.
+
+COLMAP's feature extractor, run with its defaults (``ImageReaderOptions`` without ``single_camera``; pycolmap's
+``CameraMode.AUTO``), gives every image its own camera, each with the same model, size and parameters where the
+images share a size and an EXIF focal length (or have none). screwcal calibrates a camera from pairs of its own
+images, so such a database has no pair to calibrate from: every camera has one image. A COLMAP user expects
+images of one size and one EXIF focal length to be one lens, so by default (``PipelineOptions.camera_grouping =
+"identical"``) the calibration treats single-image cameras whose stored rows are identical (model, width,
+height, parameters, prior-focal-length flag) as one camera: it reads a private copy of the database in which
+their images refer to one representative camera (the smallest id), and the K it finds is written to every
+camera of the group. Cameras with two or more images keep the stored layout, identical or not: that is a
+layout somebody chose (one camera per folder, per lens), and two different lenses of one image size without
+EXIF get identical guesses (tests/test_pipeline.py's two-camera database). The user's database keeps its camera
+layout; the mapping maps the cameras as stored (each refined on its own, as COLMAP's own modes do on that
+database). ``"stored"``: every camera on its own, as stored.
+
+Functions:
+    :func:`lens_groups`: {representative: [camera ids]} for the groups of two or more cameras.
+    :func:`merged_copy`: a copy of the database whose images refer to their group's representative.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from collections import defaultdict
+from pathlib import Path
+
+from .errors import ScrewcalError
+
+__all__ = ["CAMERA_GROUPINGS", "lens_groups", "merged_copy", "describe"]
+
+#: ``PipelineOptions.camera_grouping`` values: "identical" (cameras with identical stored rows are one lens),
+#: "stored" (every camera on its own).
+CAMERA_GROUPINGS = ("identical", "stored")
+
+
+def _connect_ro(path: Path) -> sqlite3.Connection:
+    try:
+        return sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    except sqlite3.Error as exc:
+        raise ScrewcalError(f"not a readable COLMAP database: {path} ({exc})") from None
+
+
+def lens_groups(database: str | Path) -> dict[int, list[int]]:
+    """Single-image cameras whose stored rows are identical, grouped (read-only SQLite: the file is not migrated).
+
+    Args:
+        database: a COLMAP database (3.x or 4.x schema: the ``cameras`` and ``images`` tables are the same).
+    Returns:
+        {representative camera id (the smallest): sorted camera ids of the group} for every group of two or
+        more cameras that each hold exactly one image; {} when there is none.
+    """
+    path = Path(database)
+    con = _connect_ro(path)
+    try:
+        rows = con.execute(
+            "SELECT camera_id, model, width, height, params, prior_focal_length FROM cameras "
+            "WHERE camera_id IN (SELECT camera_id FROM images GROUP BY camera_id HAVING COUNT(*) = 1) "
+            "ORDER BY camera_id").fetchall()
+    except sqlite3.Error as exc:
+        raise ScrewcalError(f"not a readable COLMAP database: {path} ({exc})") from None
+    finally:
+        con.close()
+    by_key: dict[tuple, list[int]] = defaultdict(list)
+    for cid, model, width, height, params, prior in rows:
+        by_key[(int(model), int(width), int(height), bytes(params or b""), int(bool(prior)))].append(int(cid))
+    return {min(ids): sorted(ids) for ids in by_key.values() if len(ids) > 1}
+
+
+def merged_copy(database: str | Path, groups: dict[int, list[int]], destination: str | Path) -> Path:
+    """A copy of ``database`` (SQLite backup API: a consistent snapshot, the -wal included) whose images refer to
+    their group's representative camera; for reading only (its rigs and frames still name the cameras as stored).
+
+    Args:
+        database: the user's database (only read).
+        groups: :func:`lens_groups`' result.
+        destination: the copy's path (must not exist).
+    Returns:
+        ``destination``.
+    """
+    src_path, dst_path = Path(database), Path(destination)
+    if dst_path.exists():
+        raise ScrewcalError(f"{dst_path} exists: the merged copy is never written over a file")
+    src = _connect_ro(src_path)
+    try:
+        dst = sqlite3.connect(str(dst_path))
+        try:
+            src.backup(dst)
+            for rep, members in groups.items():
+                others = [m for m in members if m != rep]
+                dst.executemany("UPDATE images SET camera_id = ? WHERE camera_id = ?", [(rep, m) for m in others])
+            dst.commit()
+        finally:
+            dst.close()
+    except sqlite3.Error as exc:
+        raise ScrewcalError(f"cannot copy {src_path} to group its cameras ({exc})") from None
+    finally:
+        src.close()
+    return dst_path
+
+
+def _ranges(ids: list[int]) -> str:
+    out, start, prev = [], ids[0], ids[0]
+    for i in ids[1:] + [None]:
+        if i is not None and i == prev + 1:
+            prev = i
+            continue
+        out.append(str(start) if start == prev else f"{start}-{prev}")
+        if i is not None:
+            start = prev = i
+    return ", ".join(out)
+
+
+def describe(members: list[int]) -> str:
+    """'cameras 1-24' / 'cameras 1, 3, 5-7' / 'camera 4'."""
+    ids = sorted(int(m) for m in members)
+    return f"camera {ids[0]}" if len(ids) == 1 else f"cameras {_ranges(ids)}"

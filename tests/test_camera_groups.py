@@ -1,0 +1,136 @@
+"""Cameras stored identically are one lens: COLMAP's default extraction (a camera per image) calibrates.
+
+The database: pycolmap's synthesizer with one rig, camera and frame per image (the layout COLMAP's default
+feature extraction writes), every camera with the same true K and COLMAP's identical guess stored.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sqlite3
+
+import numpy as np
+import pytest
+
+from colmap_screwcal import camera_groups, pipeline, stages
+from colmap_screwcal.cli import main
+from colmap_screwcal.errors import ScrewcalError
+from colmap_screwcal.options import PipelineOptions
+
+from conftest import DEFAULT_TRUE_K
+
+N = 6
+TRUE_K = DEFAULT_TRUE_K[1]
+
+
+@pytest.fixture
+def per_image(synthetic_database_factory):
+    """Six images, each its own camera (ids 1-6), all the same lens."""
+    return synthetic_database_factory(num_cameras=N, num_images_per_camera=1,
+                                      true_K={c: TRUE_K for c in range(1, N + 1)}, seed=1)
+
+
+def _sha1(path) -> str:
+    return hashlib.sha1(open(path, "rb").read()).hexdigest()
+
+
+def _rows(path):
+    con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        cams = con.execute("SELECT camera_id, model, params FROM cameras ORDER BY camera_id").fetchall()
+        imgs = con.execute("SELECT image_id, camera_id FROM images ORDER BY image_id").fetchall()
+        version = con.execute("PRAGMA user_version").fetchone()[0]
+    finally:
+        con.close()
+    return cams, imgs, version
+
+
+def test_identical_cameras_form_one_group_read_only(per_image):
+    db = per_image.database_path
+    before = _sha1(db)
+    assert camera_groups.lens_groups(db) == {1: list(range(1, N + 1))}
+    assert _sha1(db) == before  # read-only: not migrated, not touched
+
+
+def test_a_camera_stored_differently_is_its_own(per_image):
+    db = per_image.database_path
+    con = sqlite3.connect(str(db))
+    con.execute("UPDATE cameras SET params = ? WHERE camera_id = 4",
+                (np.array([700.0, 320.0, 240.0, 0.0]).tobytes(),))
+    con.commit()
+    con.close()
+    assert camera_groups.lens_groups(db) == {1: [1, 2, 3, 5, 6]}
+
+
+def test_cameras_of_several_images_keep_the_stored_layout(synthetic_database_multi):
+    # two different lenses of one size, stored with COLMAP's identical guess: a layout somebody chose
+    assert camera_groups.lens_groups(synthetic_database_multi.database_path) == {}
+
+
+def test_merged_copy_refers_images_to_the_representative(per_image, tmp_path):
+    db = per_image.database_path
+    before = _rows(db)
+    copy = camera_groups.merged_copy(db, {1: [1, 2, 3, 4, 5, 6]}, tmp_path / "merged.db")
+    cams, imgs, _ = _rows(copy)
+    assert {c for _, c in imgs} == {1} and len(cams) == N  # camera rows kept, images re-pointed
+    assert _rows(db) == before
+    with pytest.raises(ScrewcalError, match="exists"):
+        camera_groups.merged_copy(db, {1: [1, 2]}, copy)
+
+
+def test_describe():
+    assert camera_groups.describe([3]) == "camera 3"
+    assert camera_groups.describe([1, 2, 3, 4]) == "cameras 1-4"
+    assert camera_groups.describe([7, 1, 3, 4, 5]) == "cameras 1, 3-5, 7"
+
+
+def test_calibrated_as_one_lens(per_image):
+    db = per_image.database_path
+    cals = stages.calibrate_database(db, PipelineOptions(database=db).check())
+    assert sorted(cals) == list(range(1, N + 1)) and cals.groups == {1: list(range(1, N + 1))}
+    assert len({id(cc) for cc in cals.values()}) == 1 and len(cals.unique()) == 1
+    assert cals.members(4) == list(range(1, N + 1))
+    K = cals[1].K
+    assert abs(K[0, 0] / TRUE_K[0, 0] - 1) < 0.02 and abs(K[1, 1] / TRUE_K[1, 1] - 1) < 0.02
+    assert np.hypot(K[0, 2] - TRUE_K[0, 2], K[1, 2] - TRUE_K[1, 2]) < 0.02 * 640
+    with pytest.raises(ScrewcalError, match="every camera has a single image"):
+        stages.calibrate_database(db, PipelineOptions(database=db, camera_grouping="stored").check())
+    with pytest.raises(ScrewcalError, match="camera grouping"):
+        PipelineOptions(database=db, camera_grouping="exif").check()
+
+
+def test_written_to_every_camera_of_the_lens_layout_kept(per_image, tmp_path):
+    db = per_image.database_path
+    cams0, imgs0, version0 = _rows(db)
+    report = pipeline.run(PipelineOptions(database=db, output=tmp_path / "out", verbosity=0, mapping=False))
+    cams, imgs, version = _rows(db)
+    assert imgs == imgs0 and version == version0 and len(cams) == N  # the user's layout and schema kept
+    params = {p for _, _, p in cams}
+    assert len(params) == 1 and params != {p for _, _, p in cams0}  # one K, written to all six
+    assert report["camera_groups"] == {"1": list(range(1, N + 1))}
+    assert report["cameras"]["5"]["calibrated_with"] == list(range(1, N + 1))
+    assert all(report["cameras"][str(c)]["decision"]["written"] for c in range(1, N + 1))
+
+
+def test_camera_id_writes_that_camera_only(per_image, tmp_path):
+    db = per_image.database_path
+    cams0, _, _ = _rows(db)
+    pipeline.run(PipelineOptions(database=db, output=tmp_path / "out", verbosity=0, mapping=False, camera_id=3))
+    cams, _, _ = _rows(db)
+    changed = [c for (c, _, p), (_, _, p0) in zip(cams, cams0) if p != p0]
+    assert changed == [3]
+
+
+def test_cli_names_the_lens_once(per_image, tmp_path, capsys):
+    db = per_image.database_path
+    rc = main(["--database", str(db), "--output", str(tmp_path / "out"), "--no-mapping"])
+    out = capsys.readouterr()
+    assert rc == 0
+    assert out.out.count("cameras 1-6, identical as stored: one lens") == 1
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["camera_groups"] == {"1": list(range(1, N + 1))}
+    rc = main(["--database", str(db), "--output", str(tmp_path / "out2"), "--no-mapping", "--camera-grouping",
+               "stored"])
+    err = capsys.readouterr().err
+    assert rc != 0 and err.count("\n") == 1 and "single image" in err
