@@ -11,12 +11,16 @@ their images refer to one representative camera (the smallest id), and the K it 
 camera of the group. Cameras with two or more images keep the stored layout, identical or not: that is a
 layout somebody chose (one camera per folder, per lens), and two different lenses of one image size without
 EXIF get identical guesses (tests/test_pipeline.py's two-camera database). The user's database keeps its camera
-layout; the mapping maps the cameras as stored (each refined on its own, as COLMAP's own modes do on that
-database). ``"stored"``: every camera on its own, as stored.
+layout. Where the group's calibration is trusted (the F's of all its images agree on one K), the mapping's
+private copy makes the group one camera (:func:`merge_cameras`), so that bundle adjustment refines one set of
+intrinsics for the lens rather than one per image; an untrusted group is mapped as stored, each camera refined on
+its own, as COLMAP's own modes map that database. ``"calibrate"``: grouped in the calibration only;
+``"stored"``: every camera on its own, as stored.
 
 Functions:
     :func:`lens_groups`: {representative: [camera ids]} for the groups of two or more cameras.
     :func:`merged_copy`: a copy of the database whose images refer to their group's representative.
+    :func:`merge_cameras`: a private mapping copy's groups made one camera each (rigs and frames too).
 """
 
 from __future__ import annotations
@@ -27,11 +31,12 @@ from pathlib import Path
 
 from .errors import ScrewcalError
 
-__all__ = ["CAMERA_GROUPINGS", "lens_groups", "merged_copy", "describe"]
+__all__ = ["CAMERA_GROUPINGS", "lens_groups", "merged_copy", "merge_cameras", "describe"]
 
-#: ``PipelineOptions.camera_grouping`` values: "identical" (cameras with identical stored rows are one lens),
-#: "stored" (every camera on its own).
-CAMERA_GROUPINGS = ("identical", "stored")
+#: ``PipelineOptions.camera_grouping`` values: "identical" (identical single-image cameras are one lens, in the
+#: calibration and, where it is trusted, in the mapping), "calibrate" (one lens in the calibration only: the
+#: mapping refines each camera as stored, as COLMAP's own modes do), "stored" (every camera on its own).
+CAMERA_GROUPINGS = ("identical", "calibrate", "stored")
 
 
 def _connect_ro(path: Path) -> sqlite3.Connection:
@@ -115,3 +120,68 @@ def describe(members: list[int]) -> str:
     """'cameras 1-24' / 'cameras 1, 3, 5-7' / 'camera 4'."""
     ids = sorted(int(m) for m in members)
     return f"camera {ids[0]}" if len(ids) == 1 else f"cameras {_ranges(ids)}"
+
+
+#: COLMAP's sensor type of a camera in the rigs / frame_data tables (4.x schema).
+_CAMERA_SENSOR = 0
+
+
+def merge_cameras(database: str | Path, groups: dict[int, list[int]]) -> dict[int, list[int]]:
+    """Make each group one camera, in place, in a private copy the mapper will read (never the user's file).
+
+    Every image of a group then refers to its representative camera; with the 4.x schema its frame moves to
+    the representative's rig and the members' single-camera rigs and camera rows are deleted, so that the
+    mapper refines one set of intrinsics for the lens. A group whose members are not single-camera rigs of
+    their own (a real multi-sensor rig) is left as stored.
+
+    Args:
+        database: the private copy (SQLite, not open elsewhere).
+        groups: {representative: camera ids}, e.g. :func:`lens_groups`' result.
+    Returns:
+        The groups merged.
+    """
+    path = Path(database)
+    done: dict[int, list[int]] = {}
+    try:
+        con = sqlite3.connect(str(path))
+    except sqlite3.Error as exc:
+        raise ScrewcalError(f"cannot open {path} to merge its cameras ({exc})") from None
+    try:
+        tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        rigs = {"rigs", "frames", "frame_data"} <= tables
+
+        def rig_of(cid: int) -> int | None:
+            row = con.execute("SELECT rig_id FROM rigs WHERE ref_sensor_id = ? AND ref_sensor_type = ?",
+                              (cid, _CAMERA_SENSOR)).fetchone()
+            return None if row is None else int(row[0])
+
+        for rep, members in groups.items():
+            others = [m for m in members if m != rep]
+            if rigs:
+                rep_rig = rig_of(rep)
+                their = {m: rig_of(m) for m in others}
+                every = [rep_rig, *their.values()]
+                if any(r is None for r in every):
+                    continue
+                if "rig_sensors" in tables and any(  # rig_sensors lists a rig's sensors besides its reference
+                        con.execute("SELECT COUNT(*) FROM rig_sensors WHERE rig_id = ?", (r,)).fetchone()[0]
+                        for r in every):
+                    continue
+                for m, r in their.items():
+                    con.execute("UPDATE frames SET rig_id = ? WHERE rig_id = ?", (rep_rig, r))
+                    con.execute("UPDATE frame_data SET sensor_id = ? WHERE sensor_id = ? AND sensor_type = ?",
+                                (rep, m, _CAMERA_SENSOR))
+                    if "pose_priors" in tables:
+                        con.execute("UPDATE pose_priors SET corr_sensor_id = ? WHERE corr_sensor_id = ? "
+                                    "AND corr_sensor_type = ?", (rep, m, _CAMERA_SENSOR))
+                    con.execute("DELETE FROM rigs WHERE rig_id = ?", (r,))
+            for m in others:
+                con.execute("UPDATE images SET camera_id = ? WHERE camera_id = ?", (rep, m))
+                con.execute("DELETE FROM cameras WHERE camera_id = ?", (m,))
+            done[rep] = list(members)
+        con.commit()
+    except sqlite3.Error as exc:
+        raise ScrewcalError(f"cannot merge the cameras of {path} ({exc})") from None
+    finally:
+        con.close()
+    return done

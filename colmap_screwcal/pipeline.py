@@ -60,22 +60,30 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     from . import mapping
 
     total = stages.database_image_count(paths.database)
-    rec, mapper, refine = con.stage("mapping", lambda: stages.map_database(paths, decisions, opts),
+    groups = getattr(cals, "groups", {}) if opts.camera_grouping == "identical" else {}
+    rec, mapper, refine = con.stage("mapping", lambda: stages.map_database(paths, decisions, opts, groups=groups),
                             lambda r: f"{r[1]}: {r[0].num_reg_images()}/{total} images registered, "
                                       f"{r[0].num_points3D()} points, mean reprojection error "
                                       f"{r[0].compute_mean_reprojection_error():.3f} px", long=True)
     report["mapping_refine"] = refine
     report["mapper_run"] = mapper
+    # a lens mapped as one camera: its members' images refer to the representative in the model
+    mapped_as = {m: r for r, ids in groups.items() if r in rec.cameras for m in ids
+                 if m != r and m not in rec.cameras}
+    if mapped_as:
+        report["mapped_as_one_camera"] = {str(r): ids for r, ids in groups.items()
+                                          if any(mapped_as.get(m) == r for m in ids)}
     info = None
     if opts.refine == "auto":
         rec, info = con.stage("fusion", lambda: stages.fuse_intrinsics(rec, cals, opts, mapper),
                               lambda res: [f"camera {cid}: {', '.join(i.get('used', []))} "
                                            f"{'(rejected: ' + ', '.join(i['rejected']) + ')' if i.get('rejected') else ''}"
                                            for cid, i in res[1].items()])
-    add_mapping(report, rec, cals, info, left_out=getattr(cals, "left_out", {}))
+    add_mapping(report, rec, cals, info, left_out=getattr(cals, "left_out", {}), mapped_as=mapped_as)
     for cid in cals:
         if cid in rec.cameras:
-            con.say(f"[mapping] camera {cid}: final {_K_line(mapping.camera_K(rec.cameras[cid]))} "
+            who = camera_groups.describe([cid, *(m for m, r in mapped_as.items() if r == cid)])
+            con.say(f"[mapping] {who}: final {_K_line(mapping.camera_K(rec.cameras[cid]))} "
                     f"(before {_K_line(cals[cid].K)})")
     ply = con.stage("ply", lambda: stages.export_ply(rec, paths.output),
                     lambda p: f"{rec.num_points3D()} coloured points -> {p}")

@@ -34,27 +34,32 @@ def new_report(opts, paths, timings: dict) -> dict[str, Any]:
 
 
 def add_mapping(report: dict, rec: "pycolmap.Reconstruction", calibrations: dict, fusion_info: dict | None,
-                left_out: dict | None = None) -> None:
+                left_out: dict | None = None, mapped_as: dict | None = None) -> None:
     """Per camera (calibrated, or ``left_out`` to COLMAP): K before and after mapping, registered images, the
-    fusion; and the model's summary."""
+    fusion; and the model's summary. ``mapped_as``: {camera id: the camera of the model its images refer to}
+    for the cameras of a lens mapped as one camera (their entries get that camera's K and its fusion)."""
     from . import mapping
 
+    mapped_as = mapped_as or {}
     summ = mapping.reconstruction_summary(rec)
     for cid in [*calibrations, *(left_out or {})]:  # disjoint: a left-out camera has no calibration
         cc = calibrations.get(cid)
         entry = report["cameras"][str(cid)]
+        model_cid = mapped_as.get(cid, cid)
         if cc is not None:
             entry["K_before_mapping"] = cc.K.tolist()
             entry["num_images"] = len(cc.camera.image_ids)
+        if model_cid != cid:
+            entry["mapped_as_camera"] = model_cid
         entry["registered_images"] = sum(1 for im in rec.images.values()
-                                         if int(im.camera_id) == cid and im.has_pose)
-        if cid in rec.cameras:
-            cam = rec.cameras[cid]
+                                         if int(im.camera_id) == model_cid and im.has_pose)
+        if model_cid in rec.cameras:
+            cam = rec.cameras[model_cid]
             entry["K_after_mapping"] = mapping.camera_K(cam).tolist()
             entry["model_after_mapping"] = cam.model.name
             entry["params_after_mapping"] = [float(v) for v in cam.params]
-        if fusion_info is not None and cid in fusion_info:
-            entry["fusion"] = fusion_info[cid]
+        if fusion_info is not None and model_cid in fusion_info:
+            entry["fusion"] = fusion_info[model_cid]
     report["reconstruction"] = {k: v for k, v in summ.items() if k != "cameras"}
     report["registered_images"] = summ["num_registered_images"]
     report["mean_reprojection_error"] = summ["mean_reprojection_error"]

@@ -150,7 +150,7 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> Calibrati
     """
     import dataclasses
 
-    groups = camera_groups.lens_groups(database) if opts.camera_grouping == "identical" else {}
+    groups = camera_groups.lens_groups(database) if opts.camera_grouping != "stored" else {}
     if opts.camera_id is not None:
         groups = {r: ids for r, ids in groups.items() if int(opts.camera_id) in ids}
     if not groups:
@@ -493,9 +493,14 @@ def database_image_count(path: Path) -> int:
 
 
 def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts: PipelineOptions,
-                  mapper: str, *, stored: bool = False) -> None:
+                  mapper: str, *, stored: bool = False, groups: dict[int, list[int]] | None = None) -> None:
     """The private database the mapper reads: an SQLite backup-API copy with the start the decisions ask for
-    (``stored``: the cameras as the database holds them)."""
+    (``stored``: the cameras as the database holds them).
+
+    ``groups`` (cameras calibrated as one lens, :mod:`camera_groups`): a group whose calibration is trusted (the
+    F's of all its images agree on one K) is made one camera in the copy, so that bundle adjustment refines one
+    set of intrinsics for the lens instead of one per image; an untrusted group is mapped as stored, as COLMAP
+    would map it."""
     import sqlite3
 
     src = sqlite3.connect(f"file:{paths.database}?mode=ro", uri=True)
@@ -507,6 +512,11 @@ def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts
         src.close()
     if stored:
         return
+    if groups:
+        trusted = {r: ids for r, ids in groups.items() if all(m in decisions and decisions[m].write for m in ids)}
+        merged = camera_groups.merge_cameras(copy, trusted)
+        gone = {m for r, ids in merged.items() for m in ids if m != r}
+        decisions = {c: d for c, d in decisions.items() if c not in gone}
     untrusted = [cid for cid, d in decisions.items() if not d.write]
     if untrusted and opts.refine == "auto" and opts.untrusted_start == "view_graph":
         _view_graph_start(copy, decisions, opts, focal_only=mapper != "global")
@@ -549,13 +559,16 @@ def mapping_plans(decisions: dict[int, Decision], opts: PipelineOptions, mapper:
 
 
 def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOptions,
-                 mapper: str | None = None) -> tuple["pycolmap.Reconstruction", str, str]:
+                 mapper: str | None = None, groups: dict[int, list[int]] | None = None,
+                 ) -> tuple["pycolmap.Reconstruction", str, str]:
     """pycolmap's mapper with the refinement the decisions ask for, on a private copy of the database; while
     images are left out, the next of :func:`mapping_plans` too, and the model that registers the most images is
     kept (the earlier one on a tie).
 
     pycolmap migrates a database it opens to its own schema (a COLMAP 3.x file would become unreadable to
-    COLMAP 3.x): the mapper reads an SQLite backup-API copy in the output folder, removed afterwards.
+    COLMAP 3.x): the mapper reads an SQLite backup-API copy in the output folder, removed afterwards. ``groups``:
+    the lenses calibrated from several identical cameras (:func:`_mapping_copy`: one camera in the mapping
+    where trusted; the model then holds the group's smallest camera id for all its images).
 
     Returns:
         (the largest model, also written to ``output/sparse/0``; the name of the mapper that made it, with
@@ -574,7 +587,7 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
                 log.info("the %s registered %s of %d images: trying the %s", plans[k - 1].describe(),
                          0 if best is None else best.num_reg_images(), total, plan.describe())
             copy = work / f"database{k}.db"
-            _mapping_copy(paths, copy, decisions, opts, plan.mapper, stored=plan.start == "stored")
+            _mapping_copy(paths, copy, decisions, opts, plan.mapper, stored=plan.start == "stored", groups=groups)
             total = database_image_count(copy) if total is None else total
             try:
                 rec = mapping.run_mapping(copy, paths.images, paths.output if k == 0 else work / f"run{k}",

@@ -134,3 +134,36 @@ def test_cli_names_the_lens_once(per_image, tmp_path, capsys):
                "stored"])
     err = capsys.readouterr().err
     assert rc != 0 and err.count("\n") == 1 and "single image" in err
+
+
+def test_merge_cameras_makes_one_camera_the_mapper_can_read(per_image, tmp_path):
+    import shutil
+
+    import pycolmap
+
+    copy = tmp_path / "mapping.db"
+    shutil.copyfile(per_image.database_path, copy)
+    assert camera_groups.merge_cameras(copy, {1: list(range(1, N + 1))}) == {1: list(range(1, N + 1))}
+    with pycolmap.Database.open(str(copy)) as db:
+        assert [int(c.camera_id) for c in db.read_all_cameras()] == [1]
+        assert {int(im.camera_id) for im in db.read_all_images()} == {1}
+        assert len(db.read_all_rigs()) == 1 and {int(f.rig_id) for f in db.read_all_frames()} == {
+            int(db.read_all_rigs()[0].rig_id)}
+
+
+def test_a_trusted_lens_is_mapped_as_one_camera(per_image, tmp_path):
+    db = per_image.database_path  # an empty image folder: the mapper needs the keypoints only
+    images = tmp_path / "images"
+    images.mkdir()
+    report = pipeline.run(PipelineOptions(database=db, images=images, output=tmp_path / "out", verbosity=0,
+                                          figure=False))
+    assert report["mapped_as_one_camera"] == {"1": list(range(1, N + 1))}
+    assert report["registered_images"] == N
+    assert report["cameras"]["4"]["mapped_as_camera"] == 1
+    assert report["cameras"]["4"]["K_after_mapping"] == report["cameras"]["1"]["K_after_mapping"]
+    K = np.asarray(report["cameras"]["1"]["K_after_mapping"])
+    assert np.all(np.abs([K[0, 0] / TRUE_K[0, 0] - 1, K[1, 1] / TRUE_K[1, 1] - 1]) < 0.01), K
+    assert np.hypot(K[0, 2] - TRUE_K[0, 2], K[1, 2] - TRUE_K[1, 2]) < 0.01 * 640, K
+    kept = pipeline.run(PipelineOptions(database=db, images=images, output=tmp_path / "out2", verbosity=0,
+                                        figure=False, camera_grouping="calibrate"))
+    assert "mapped_as_one_camera" not in kept and kept["registered_images"] == N
