@@ -11,11 +11,11 @@ their images refer to one representative camera (the smallest id), and the K it 
 camera of the group. Cameras with two or more images keep the stored layout, identical or not: that is a
 layout somebody chose (one camera per folder, per lens), and two different lenses of one image size without
 EXIF get identical guesses (tests/test_pipeline.py's two-camera database). The user's database keeps its camera
-layout. Where the group's calibration is trusted (the F's of all its images agree on one K), the mapping's
-private copy makes the group one camera (:func:`merge_cameras`), so that bundle adjustment refines one set of
-intrinsics for the lens rather than one per image; an untrusted group is mapped as stored, each camera refined on
-its own, as COLMAP's own modes map that database. ``"calibrate"``: grouped in the calibration only;
-``"stored"``: every camera on its own, as stored.
+layout. The mapping's private copy makes the group one camera too (:func:`merge_cameras`), so that bundle
+adjustment refines one set of intrinsics for the lens rather than one per image, whether the calibration is
+trusted or not (each image's own principal point and distortion are not determined by its tracks alone).
+``"calibrate"``: grouped in the calibration only, the mapping refines every camera as stored, as COLMAP's own
+modes do on that database; ``"stored"``: every camera on its own, as stored.
 
 Functions:
     :func:`lens_groups`: {representative: [camera ids]} for the groups of two or more cameras.
@@ -34,7 +34,7 @@ from .errors import ScrewcalError
 __all__ = ["CAMERA_GROUPINGS", "lens_groups", "merged_copy", "merge_cameras", "describe"]
 
 #: ``PipelineOptions.camera_grouping`` values: "identical" (identical single-image cameras are one lens, in the
-#: calibration and, where it is trusted, in the mapping), "calibrate" (one lens in the calibration only: the
+#: calibration and in the mapping), "calibrate" (one lens in the calibration only: the
 #: mapping refines each camera as stored, as COLMAP's own modes do), "stored" (every camera on its own).
 CAMERA_GROUPINGS = ("identical", "calibrate", "stored")
 

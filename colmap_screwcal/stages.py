@@ -497,10 +497,12 @@ def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts
     """The private database the mapper reads: an SQLite backup-API copy with the start the decisions ask for
     (``stored``: the cameras as the database holds them).
 
-    ``groups`` (cameras calibrated as one lens, :mod:`camera_groups`): a group whose calibration is trusted (the
-    F's of all its images agree on one K) is made one camera in the copy, so that bundle adjustment refines one
-    set of intrinsics for the lens instead of one per image; an untrusted group is mapped as stored, as COLMAP
-    would map it."""
+    ``groups`` (cameras calibrated as one lens, :mod:`camera_groups`): each group whose cameras all have a
+    decision is made one camera in the copy, so that bundle adjustment refines one set of intrinsics for the
+    lens instead of one per image, trusted or not. Measured with a camera per image (docs/raw/percam_s10.md):
+    mapped as stored from an untrusted calibration, each camera refining its own focal length, principal point
+    and distortion from one image's tracks, dtu-scan37 came out at 1.95-10.3 mm / 0.66-6.3° (2.65× COLMAP's
+    default in rotation) and kitti-seq1 registered 2 of 51 images in two seeds of three."""
     import sqlite3
 
     src = sqlite3.connect(f"file:{paths.database}?mode=ro", uri=True)
@@ -513,8 +515,8 @@ def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts
     if stored:
         return
     if groups:
-        trusted = {r: ids for r, ids in groups.items() if all(m in decisions and decisions[m].write for m in ids)}
-        merged = camera_groups.merge_cameras(copy, trusted)
+        merged = camera_groups.merge_cameras(copy, {r: ids for r, ids in groups.items()
+                                                    if all(m in decisions for m in ids)})
         gone = {m for r, ids in merged.items() for m in ids if m != r}
         decisions = {c: d for c, d in decisions.items() if c not in gone}
     untrusted = [cid for cid, d in decisions.items() if not d.write]

@@ -167,3 +167,24 @@ def test_a_trusted_lens_is_mapped_as_one_camera(per_image, tmp_path):
     kept = pipeline.run(PipelineOptions(database=db, images=images, output=tmp_path / "out2", verbosity=0,
                                         figure=False, camera_grouping="calibrate"))
     assert "mapped_as_one_camera" not in kept and kept["registered_images"] == N
+
+
+def test_an_untrusted_lens_is_one_camera_too_and_one_warning(synthetic_database_factory, tmp_path, capsys):
+    # every optical axis through the scene centre: the F's cannot determine K (orbit), one camera per image
+    from colmap_screwcal.colmap_io import database_fingerprint
+
+    s = synthetic_database_factory(rotation_deg=(0.0, 0.0), num_cameras=8, num_images_per_camera=1, seed=3,
+                                   true_K={c: TRUE_K for c in range(1, 9)})
+    db = s.database_path
+    before = database_fingerprint(db)
+    images = tmp_path / "images"
+    images.mkdir()
+    out = tmp_path / "out"
+    assert main(["--database", str(db), "--images", str(images), "--output", str(out), "-q", "--no-figure"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("warning: cameras 1-8: calibration not trusted"), err
+    assert database_fingerprint(db) == before  # untrusted: nothing written
+    report = json.loads((out / "report.json").read_text())
+    # the stored cameras are identical single-image cameras: one lens in the mapping as well (one set of
+    # intrinsics for bundle adjustment; per-image principal points are not determined by one image's tracks)
+    assert report["mapped_as_one_camera"] == {"1": list(range(1, 9))}
