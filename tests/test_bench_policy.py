@@ -403,3 +403,12 @@ def test_best_baseline_ignores_reconstructions_of_under_half_the_method_s_images
     assert rr["x"]["rot_err_deg"]["best_baseline"] == "colmap_default"  # 2 images are under half of screwcal's 10
     # a method that registers 3 is compared with the baselines of 3 and more (the flag says it registered fewer)
     assert rr["y"]["rot_err_deg"]["best_baseline"] == "colmap_pinhole_all" and rr["y"]["registered"]["flag"]
+
+
+def test_scene_camera_mode(tmp_path):
+    assert bm.scene_camera_mode(tmp_path) == "per_size"  # no camera_mode.txt: one camera per image size
+    (tmp_path / bm.CAMERA_MODE_FILE).write_text("per_image\n")
+    assert bm.scene_camera_mode(tmp_path) == "per_image"
+    (tmp_path / bm.CAMERA_MODE_FILE).write_text("per_folder")
+    with pytest.raises(bm.BenchError, match="unknown camera mode 'per_folder'"):
+        bm.scene_camera_mode(tmp_path)
