@@ -136,10 +136,13 @@ def _run(options: PipelineOptions, console: Console | None) -> dict:
         report["camera_groups"] = {str(r): ids for r, ids in cals.groups.items()}
     for cid in sorted(decisions):
         cc = cals.get(cid)
-        report["cameras"][str(cid)] = {"calibration": cc.summary() if cc is not None else None,
-                                       "decision": decisions[cid].summary()}
-        if len(cals.members(cid)) > 1:
-            report["cameras"][str(cid)]["calibrated_with"] = cals.members(cid)
+        lens = cals.members(cid)
+        # a lens of several cameras: its calibration once, at its smallest camera id (a report of 500 copies of
+        # one calibration helps nobody)
+        summary = (cc.summary() if min(lens) == cid else {"same_as_camera": min(lens)}) if cc is not None else None
+        report["cameras"][str(cid)] = {"calibration": summary, "decision": decisions[cid].summary()}
+        if len(lens) > 1:
+            report["cameras"][str(cid)]["calibrated_with"] = lens
         if cc is None:
             report["cameras"][str(cid)]["not_calibrated"] = cals.left_out[cid]
     _warn_calibrations(con, cals, decisions)

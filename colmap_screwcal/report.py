@@ -59,7 +59,7 @@ def add_mapping(report: dict, rec: "pycolmap.Reconstruction", calibrations: dict
             entry["model_after_mapping"] = cam.model.name
             entry["params_after_mapping"] = [float(v) for v in cam.params]
         if fusion_info is not None and model_cid in fusion_info:
-            entry["fusion"] = fusion_info[model_cid]
+            entry["fusion"] = fusion_info[model_cid] if model_cid == cid else {"same_as_camera": model_cid}
     report["reconstruction"] = {k: v for k, v in summ.items() if k != "cameras"}
     report["registered_images"] = summ["num_registered_images"]
     report["mean_reprojection_error"] = summ["mean_reprojection_error"]

@@ -110,6 +110,8 @@ def test_written_to_every_camera_of_the_lens_layout_kept(per_image, tmp_path):
     assert len(params) == 1 and params != {p for _, _, p in cams0}  # one K, written to all six
     assert report["camera_groups"] == {"1": list(range(1, N + 1))}
     assert report["cameras"]["5"]["calibrated_with"] == list(range(1, N + 1))
+    assert report["cameras"]["5"]["calibration"] == {"same_as_camera": 1}  # the lens's calibration once
+    assert np.asarray(report["cameras"]["1"]["calibration"]["K"]).shape == (3, 3)
     assert all(report["cameras"][str(c)]["decision"]["written"] for c in range(1, N + 1))
 
 
@@ -161,6 +163,7 @@ def test_a_trusted_lens_is_mapped_as_one_camera(per_image, tmp_path):
     assert report["registered_images"] == N
     assert report["cameras"]["4"]["mapped_as_camera"] == 1
     assert report["cameras"]["4"]["K_after_mapping"] == report["cameras"]["1"]["K_after_mapping"]
+    assert report["cameras"]["4"]["fusion"] == {"same_as_camera": 1} and "used" in report["cameras"]["1"]["fusion"]
     K = np.asarray(report["cameras"]["1"]["K_after_mapping"])
     assert np.all(np.abs([K[0, 0] / TRUE_K[0, 0] - 1, K[1, 1] / TRUE_K[1, 1] - 1]) < 0.01), K
     assert np.hypot(K[0, 2] - TRUE_K[0, 2], K[1, 2] - TRUE_K[1, 2]) < 0.01 * 640, K
