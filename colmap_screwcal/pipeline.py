@@ -60,7 +60,7 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     from . import mapping
 
     total = stages.database_image_count(paths.database)
-    groups = getattr(cals, "groups", {}) if opts.camera_grouping == "identical" else {}
+    groups = stages.mapping_groups(cals) if opts.camera_grouping == "identical" else {}
     rec, mapper, refine = con.stage("mapping", lambda: stages.map_database(paths, decisions, opts, groups=groups),
                             lambda r: f"{r[1]}: {r[0].num_reg_images()}/{total} images registered, "
                                       f"{r[0].num_points3D()} points, mean reprojection error "

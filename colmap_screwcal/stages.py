@@ -497,12 +497,9 @@ def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts
     """The private database the mapper reads: an SQLite backup-API copy with the start the decisions ask for
     (``stored``: the cameras as the database holds them).
 
-    ``groups`` (cameras calibrated as one lens, :mod:`camera_groups`): each group whose cameras all have a
+    ``groups`` (lenses to map as one camera, :func:`mapping_groups`): each group whose cameras all have a
     decision is made one camera in the copy, so that bundle adjustment refines one set of intrinsics for the
-    lens instead of one per image, trusted or not. Measured with a camera per image (docs/raw/percam_s10.md):
-    mapped as stored from an untrusted calibration, each camera refining its own focal length, principal point
-    and distortion from one image's tracks, dtu-scan37 came out at 1.95-10.3 mm / 0.66-6.3° (2.65× COLMAP's
-    default in rotation) and kitti-seq1 registered 2 of 51 images in two seeds of three."""
+    lens instead of one per image."""
     import sqlite3
 
     src = sqlite3.connect(f"file:{paths.database}?mode=ro", uri=True)
@@ -524,6 +521,29 @@ def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts
         _view_graph_start(copy, decisions, opts, focal_only=mapper != "global")
     if opts.refine == "auto":
         _start_models(copy, decisions)
+
+
+def mapping_groups(calibrations: Calibrations) -> dict[int, list[int]]:
+    """The lenses calibrated from several identical cameras (``calibrations.groups``) that the mapping makes one
+    camera: those whose calibration is trusted (the F's of all its images agree on one K) or names a critical
+    configuration (the F's cannot tell one K from several, and COLMAP's identical cameras are the evidence left).
+    A group whose calibration is untrusted in general motion (the F's do not agree on one K: it may be a zoom
+    lens without EXIF, whose images COLMAP stores identically) is mapped as stored, one camera per image.
+
+    Measured with a camera per image (docs/raw/percam_s10.md, 3 seeds): mapped as stored after a critical
+    configuration, each camera refining its own focal length, principal point and distortion from one image's
+    tracks, dtu-scan37 came out at 1.95-3.3 mm / 0.71-1.16° (1.96× COLMAP's default in rotation) and kitti-seq1
+    registered 2 of 51 images in two seeds, against 0.669 mm / 0.158° and 51 of 51 as one camera; and fountain-P11
+    zoomed 1/0.85 in 5 of its 11 images (docs/raw/zoom_percam_s10.md), its calibration untrusted (σ_f 17 %), mapped as
+    one camera 0.278 m / 3.85° (43× COLMAP's default), as stored 0.0102 m / 0.159°."""
+    out = {}
+    for rep, ids in getattr(calibrations, "groups", {}).items():
+        cc = calibrations.get(rep)
+        if cc is None:
+            continue
+        if cc.trusted or any(r.startswith("degenerate") for r in cc.trust_reasons):
+            out[rep] = list(ids)
+    return out
 
 
 @dataclass(frozen=True)

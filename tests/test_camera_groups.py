@@ -191,3 +191,19 @@ def test_an_untrusted_lens_is_one_camera_too_and_one_warning(synthetic_database_
     # the stored cameras are identical single-image cameras: one lens in the mapping as well (one set of
     # intrinsics for bundle adjustment; per-image principal points are not determined by one image's tracks)
     assert report["mapped_as_one_camera"] == {"1": list(range(1, 9))}
+
+
+def test_mapping_groups_follow_the_evidence_for_one_lens(per_image):
+    import dataclasses
+
+    db = per_image.database_path
+    cals = stages.calibrate_database(db, PipelineOptions(database=db).check())
+    assert cals[1].trusted and stages.mapping_groups(cals) == {1: list(range(1, N + 1))}
+    # untrusted in general motion (the F's do not agree on one K: a zoom lens without EXIF?): as stored
+    loose = dataclasses.replace(cals[1], trusted=False,
+                                trust_reasons=["focal length not determined to 2 % at 3σ (σ_f = 17 %)"])
+    assert stages.mapping_groups(stages.Calibrations({c: loose for c in cals}, groups=cals.groups)) == {}
+    # a critical configuration: the F's cannot tell, COLMAP's identical cameras decide
+    critical = dataclasses.replace(loose, trust_reasons=["degenerate: near-pure translation: ..."])
+    assert stages.mapping_groups(stages.Calibrations({c: critical for c in cals}, groups=cals.groups)) == {
+        1: list(range(1, N + 1))}
