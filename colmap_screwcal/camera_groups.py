@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import sqlite3
 from collections import defaultdict
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from .errors import ScrewcalError
@@ -88,20 +90,31 @@ def merged_copy(database: str | Path, groups: dict[int, list[int]], destination:
         raise ScrewcalError(f"{dst_path} exists: the merged copy is never written over a file")
     src = _connect_ro(src_path)
     try:
-        dst = sqlite3.connect(str(dst_path))
-        try:
+        with _writing(dst_path, f"copy {src_path} to group its cameras") as dst:
             src.backup(dst)
             for rep, members in groups.items():
                 others = [m for m in members if m != rep]
                 dst.executemany("UPDATE images SET camera_id = ? WHERE camera_id = ?", [(rep, m) for m in others])
-            dst.commit()
-        finally:
-            dst.close()
-    except sqlite3.Error as exc:
-        raise ScrewcalError(f"cannot copy {src_path} to group its cameras ({exc})") from None
     finally:
         src.close()
     return dst_path
+
+
+@contextmanager
+def _writing(path: Path, what: str) -> Iterator[sqlite3.Connection]:
+    """An SQLite connection to ``path``, committed when the block ends normally; errors as one-line
+    ScrewcalErrors ("cannot <what>: …")."""
+    try:
+        con = sqlite3.connect(str(path))
+    except sqlite3.Error as exc:
+        raise ScrewcalError(f"cannot {what}: {path} ({exc})") from None
+    try:
+        yield con
+        con.commit()
+    except sqlite3.Error as exc:
+        raise ScrewcalError(f"cannot {what}: {path} ({exc})") from None
+    finally:
+        con.close()
 
 
 def _ranges(ids: list[int]) -> str:
@@ -142,11 +155,7 @@ def merge_cameras(database: str | Path, groups: dict[int, list[int]]) -> dict[in
     """
     path = Path(database)
     done: dict[int, list[int]] = {}
-    try:
-        con = sqlite3.connect(str(path))
-    except sqlite3.Error as exc:
-        raise ScrewcalError(f"cannot open {path} to merge its cameras ({exc})") from None
-    try:
+    with _writing(path, "merge the cameras") as con:
         tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
         rigs = {"rigs", "frames", "frame_data"} <= tables
 
@@ -179,9 +188,4 @@ def merge_cameras(database: str | Path, groups: dict[int, list[int]]) -> dict[in
                 con.execute("UPDATE images SET camera_id = ? WHERE camera_id = ?", (rep, m))
                 con.execute("DELETE FROM cameras WHERE camera_id = ?", (m,))
             done[rep] = list(members)
-        con.commit()
-    except sqlite3.Error as exc:
-        raise ScrewcalError(f"cannot merge the cameras of {path} ({exc})") from None
-    finally:
-        con.close()
     return done

@@ -207,3 +207,14 @@ def test_mapping_groups_follow_the_evidence_for_one_lens(per_image):
     critical = dataclasses.replace(loose, trust_reasons=["degenerate: near-pure translation: ..."])
     assert stages.mapping_groups(stages.Calibrations({c: critical for c in cals}, groups=cals.groups)) == {
         1: list(range(1, N + 1))}
+
+
+def test_bad_input_is_one_line(tmp_path):
+    junk = tmp_path / "junk.db"
+    junk.write_bytes(b"not a database at all" * 100)
+    with pytest.raises(ScrewcalError, match="not a readable COLMAP database") as e:
+        camera_groups.lens_groups(junk)
+    assert "\n" not in str(e.value)
+    with pytest.raises(ScrewcalError, match="cannot merge the cameras") as e:
+        camera_groups.merge_cameras(junk, {1: [1, 2]})
+    assert "\n" not in str(e.value)
