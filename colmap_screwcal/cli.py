@@ -74,8 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera-id", type=_positive_int, help="calibrate only this camera")
     p.add_argument("--camera-grouping", choices=CAMERA_GROUPINGS, default="identical",
                    help="identical (default): single-image cameras stored with identical model, size and parameters "
-                        "(COLMAP's default extraction: a camera per image) are calibrated and mapped as one lens; "
-                        "calibrate: calibrated as one, each mapped as stored; stored: each camera on its own")
+                        "(COLMAP's default extraction: a camera per image) are calibrated as one lens, and mapped as "
+                        "one camera unless their F's disagree with one K; calibrate: calibrated as one, each mapped "
+                        "as stored; stored: each camera on its own")
     p.add_argument("--max-pairs", type=int, default=DEFAULT_MAX_PAIRS,
                    help="image pairs per camera used by the calibration, 0 for all (default: %(default)s)")
     p.add_argument("--dry-run", action="store_true", help="print K, write nothing")

@@ -70,7 +70,8 @@ class PipelineOptions:
         F with enough off-plane support (:func:`colmap_io.off_plane_support`; True).
     camera_grouping: "identical" (default): single-image cameras whose stored rows are identical (model, size,
         parameters, prior flag; COLMAP's default feature extraction gives every image its own such camera) are
-        calibrated as one lens, each gets the result, and the mapping refines one camera for them; "calibrate": the same calibration, the mapping refines each camera as stored; "stored": every
+        calibrated as one lens, each gets the result, and the mapping refines one camera for them
+        unless their F's disagree with one K (:func:`stages.mapping_groups`); "calibrate": the same calibration, the mapping refines each camera as stored; "stored": every
         camera on its own (:mod:`camera_groups`).
     camera_mode: cameras when creating a database (:data:`features.CAMERA_MODES`, "per_image_size": one camera
         per image size; "single" makes pycolmap skip every image of another size, e.g. a photograph turned to portrait).
