@@ -158,6 +158,8 @@ def merge_cameras(database: str | Path, groups: dict[int, list[int]]) -> dict[in
     with _writing(path, "merge the cameras") as con:
         tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
         rigs = {"rigs", "frames", "frame_data"} <= tables
+        prior_columns = ({r[1] for r in con.execute("PRAGMA table_info(pose_priors)")} if "pose_priors" in tables
+                         else set())
 
         def rig_of(cid: int) -> int | None:
             row = con.execute("SELECT rig_id FROM rigs WHERE ref_sensor_id = ? AND ref_sensor_type = ?",
@@ -180,7 +182,7 @@ def merge_cameras(database: str | Path, groups: dict[int, list[int]]) -> dict[in
                     con.execute("UPDATE frames SET rig_id = ? WHERE rig_id = ?", (rep_rig, r))
                     con.execute("UPDATE frame_data SET sensor_id = ? WHERE sensor_id = ? AND sensor_type = ?",
                                 (rep, m, _CAMERA_SENSOR))
-                    if "pose_priors" in tables:
+                    if "corr_sensor_id" in prior_columns:  # 4.x; COLMAP 3.12's pose priors are per image
                         con.execute("UPDATE pose_priors SET corr_sensor_id = ? WHERE corr_sensor_id = ? "
                                     "AND corr_sensor_type = ?", (rep, m, _CAMERA_SENSOR))
                     con.execute("DELETE FROM rigs WHERE rig_id = ?", (r,))

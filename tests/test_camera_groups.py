@@ -218,3 +218,36 @@ def test_bad_input_is_one_line(tmp_path):
     with pytest.raises(ScrewcalError, match="cannot merge the cameras") as e:
         camera_groups.merge_cameras(junk, {1: [1, 2]})
     assert "\n" not in str(e.value)
+
+
+def _as_colmap312(src, dst):
+    """The same database in COLMAP 3.12's schema (user_version 3900), as COLMAP 3.12's extraction writes it."""
+    from test_database_write import COLMAP_312_SCHEMA
+
+    con = sqlite3.connect(str(dst))
+    con.executescript(COLMAP_312_SCHEMA)
+    con.execute("PRAGMA user_version = 3900")
+    con.execute("ATTACH DATABASE ? AS src", (str(src),))
+    for t in ("rigs", "rig_sensors", "cameras", "frames", "frame_data", "images", "keypoints", "matches"):
+        con.execute(f"INSERT INTO {t} SELECT * FROM src.{t}")
+    con.execute("INSERT INTO descriptors SELECT image_id, rows, cols, data FROM src.descriptors")
+    con.execute("INSERT INTO two_view_geometries SELECT pair_id, rows, cols, data, config, F, E, H, qvec, tvec "
+                "FROM src.two_view_geometries")
+    con.commit()
+    con.execute("DETACH DATABASE src")
+    con.close()
+    return dst
+
+
+def test_a_colmap312_database_with_a_camera_per_image_stays_readable_to_colmap312(per_image, tmp_path):
+    db = _as_colmap312(per_image.database_path, tmp_path / "db312.db")
+    cams0, imgs0, version0 = _rows(db)
+    assert version0 == 3900 and len(cams0) == N
+    images = tmp_path / "images"
+    images.mkdir()
+    report = pipeline.run(PipelineOptions(database=db, images=images, output=tmp_path / "out", verbosity=0,
+                                          figure=False))
+    cams, imgs, version = _rows(db)
+    assert version == 3900 and imgs == imgs0 and len(cams) == N  # not migrated, layout kept
+    assert len({p for _, _, p in cams}) == 1 and cams != cams0  # the lens's K written to all six
+    assert report["mapped_as_one_camera"] == {"1": list(range(1, N + 1))} and report["registered_images"] == N
