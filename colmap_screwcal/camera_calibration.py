@@ -154,6 +154,12 @@ class CameraCalibration:
     forward_motion: bool = False  # near-pure translation named (the pipeline's mapper "auto" may map it globally)
     principal_point_cov_clustered: np.ndarray | None = None  # (2, 2), forward motion only (cluster_groups)
 
+    @property
+    def critical(self) -> bool:
+        """Whether a critical configuration was named (a ``"degenerate: …"`` trust reason): the F's cannot
+        determine K there, so the calibration carries no information on what they leave open."""
+        return any(r.startswith("degenerate") for r in self.trust_reasons)
+
     def principal_point_test_covariance(self) -> np.ndarray:
         """(2, 2) covariance of (cx, cy) to test another estimate against: the stated one S, inflated where the
         clustered one J is larger: the smallest M with M ⪰ S and M ⪰ J of the form S^½ U max(Λ, 1) Uᵀ S^½, where

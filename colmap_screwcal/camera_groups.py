@@ -12,8 +12,9 @@ camera of the group. Cameras with two or more images keep the stored layout, ide
 layout somebody chose (one camera per folder, per lens), and two different lenses of one image size without
 EXIF get identical guesses (tests/test_pipeline.py's two-camera database). The user's database keeps its camera
 layout. The mapping's private copy makes the group one camera too (:func:`merge_cameras`), so that bundle
-adjustment refines one set of intrinsics for the lens rather than one per image, whether the calibration is
-trusted or not (each image's own principal point and distortion are not determined by its tracks alone).
+adjustment refines one set of intrinsics for the lens rather than one per image (each image's own principal
+point and distortion are not determined by its tracks alone), unless the F's disagree with one K
+(stages.mapping_groups: an untrusted calibration in general motion, e.g. a zoom lens without EXIF).
 ``"calibrate"``: grouped in the calibration only, the mapping refines every camera as stored, as COLMAP's own
 modes do on that database; ``"stored"``: every camera on its own, as stored.
 
@@ -36,7 +37,7 @@ from .errors import ScrewcalError
 __all__ = ["CAMERA_GROUPINGS", "lens_groups", "merged_copy", "merge_cameras", "describe"]
 
 #: ``PipelineOptions.camera_grouping`` values: "identical" (identical single-image cameras are one lens, in the
-#: calibration and in the mapping), "calibrate" (one lens in the calibration only: the
+#: calibration and, unless the F's disagree with one K, in the mapping), "calibrate" (one lens in the calibration only: the
 #: mapping refines each camera as stored, as COLMAP's own modes do), "stored" (every camera on its own).
 CAMERA_GROUPINGS = ("identical", "calibrate", "stored")
 

@@ -155,24 +155,20 @@ def calibrate_database(database: str | Path, opts: PipelineOptions) -> Calibrati
         groups = {r: ids for r, ids in groups.items() if int(opts.camera_id) in ids}
     if not groups:
         return _calibrate_cameras(database, opts)
-    rep_of = {m: r for r, ids in groups.items() for m in ids}
     with tempfile.TemporaryDirectory(prefix="screwcal-groups-") as tmp:
         merged = camera_groups.merged_copy(database, groups, Path(tmp) / "database.db")
-        sub = opts if opts.camera_id is None else dataclasses.replace(opts, camera_id=rep_of[int(opts.camera_id)])
+        # with camera_id: groups holds its lens only, calibrated under the lens's representative id
+        sub = opts if opts.camera_id is None else dataclasses.replace(opts, camera_id=next(iter(groups)))
         res = _calibrate_cameras(merged, sub)
-    wanted = (lambda m: True) if opts.camera_id is None else (lambda m: m == int(opts.camera_id))
-    out = Calibrations(groups=groups)
-    for cid, cc in res.items():
-        for m in groups.get(cid, [cid]):
-            if wanted(m):
-                out[m] = cc
-    for cid, why in res.left_out.items():
-        for m in groups.get(cid, [cid]):
-            if wanted(m):
-                out.left_out[m] = why
+
+    def spread(per_rep: dict) -> dict:  # the representative's result for every camera of its group
+        return {m: v for cid, v in per_rep.items() for m in groups.get(cid, [cid])
+                if opts.camera_id is None or m == int(opts.camera_id)}
+
     log.info("calibrated as one lens (identical stored cameras): %s",
              "; ".join(camera_groups.describe(ids) for ids in groups.values()))
-    return Calibrations(sorted(out.items()), left_out=dict(sorted(out.left_out.items())), groups=groups)
+    return Calibrations(sorted(spread(res).items()), left_out=dict(sorted(spread(res.left_out).items())),
+                        groups=groups)
 
 
 def _calibrate_cameras(database: str | Path, opts: PipelineOptions) -> Calibrations:
@@ -541,7 +537,7 @@ def mapping_groups(calibrations: Calibrations) -> dict[int, list[int]]:
         cc = calibrations.get(rep)
         if cc is None:
             continue
-        if cc.trusted or any(r.startswith("degenerate") for r in cc.trust_reasons):
+        if cc.trusted or cc.critical:
             out[rep] = list(ids)
     return out
 
@@ -589,8 +585,8 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
 
     pycolmap migrates a database it opens to its own schema (a COLMAP 3.x file would become unreadable to
     COLMAP 3.x): the mapper reads an SQLite backup-API copy in the output folder, removed afterwards. ``groups``:
-    the lenses calibrated from several identical cameras (:func:`_mapping_copy`: one camera in the mapping
-    where trusted; the model then holds the group's smallest camera id for all its images).
+    the lenses to map as one camera (:func:`mapping_groups`; the model then holds the group's smallest camera id
+    for all its images).
 
     Returns:
         (the largest model, also written to ``output/sparse/0``; the name of the mapper that made it, with
@@ -713,9 +709,8 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     """The fusion of all the evidence on K (refine="auto" only); returns (reconstruction, per-camera info)."""
     screwcal = {}
     for cid, cc in calibrations.items():
-        degenerate = any(r.startswith("degenerate") for r in cc.trust_reasons)
         ok = np.all(np.isfinite(cc.covariance)) and cc.focal_rel_std > 0
-        screwcal[cid] = None if degenerate or not ok else intrinsics_fusion.screwcal_observation(cc.K, cc.covariance)
+        screwcal[cid] = None if cc.critical or not ok else intrinsics_fusion.screwcal_observation(cc.K, cc.covariance)
     # after the global mapper (its final bundle adjustment has a robust loss; pycolmap's default has none) an
     # unchanged K keeps the mapper's reconstruction: measured, re-adjusting raised the median centre error by
     # 19 % on the synthetic street and 13 % on kitti-seq1 (−7 % in a third run); after the incremental mapper,

@@ -349,12 +349,13 @@ def build_database(image_dir: Path, database_path: Path, *, max_image_size: int 
 
         # one camera per image size, as screwcal-colmap builds a database (a turned photograph: its own camera;
         # CameraMode.SINGLE would skip it); one group, the images in one call, where all share one size
-        groups = list(features.image_size_groups(Path(image_dir), features.list_images(image_dir)).values())
         if camera_mode == "per_image":  # COLMAP's default extraction: every image its own camera
             pycolmap.extract_features(tmp, image_dir, camera_mode=pycolmap.CameraMode.AUTO, reader_options=ro,
                                       extraction_options=eo, device=pycolmap.Device.cpu)
             groups = []
-        elif camera_mode != "per_size":
+        elif camera_mode == "per_size":
+            groups = list(features.image_size_groups(Path(image_dir), features.list_images(image_dir)).values())
+        else:
             raise BenchError(f"unknown camera mode {camera_mode!r}")
         for names in groups:
             pycolmap.extract_features(tmp, image_dir, image_names=names if len(groups) > 1 else [],
