@@ -252,3 +252,29 @@ def test_mixed_copy_downscales_every_second_photograph(tmp_path):
     Kn, R, C, size = read_strecha_camera(Path(info["dir"]) / "gt" / "cameras" / f"{n}.camera")
     np.testing.assert_allclose(Kn, scenes.downscale_K(K, 2), atol=1e-3)  # 6 significant digits in the file
     assert cv2.imread(str(Path(info["dir"]) / "images" / n)).shape[:2] == (1024, 1536)
+
+
+def test_exif_copies_carry_the_focal_prior_colmap_reads(tmp_path):
+    import pycolmap
+
+    src = SHARED_DATA / "herzjesu-P8"
+    if not (src / "gt" / "K.txt").is_file():
+        pytest.skip(f"no real photographs at {src}")
+    full, corner = scenes.make_scene("exif", tmp_path, reduced=True, source="herzjesu-P8")
+    K, gt = read_strecha_ground_truth(src)
+    assert full["exif_35mm"] == scenes.exif_35mm_focal(K[0, 0], (3072, 2048)) == 32
+    n = sorted(gt)[0]
+    for info, size in ((full, (3072, 2048)), (corner, (2048, 1536))):
+        bitmap = pycolmap.Bitmap.read(str(Path(info["dir"]) / "images" / n), True)
+        assert (bitmap.width, bitmap.height) == size
+        assert bitmap.exif_focal_length() == pytest.approx(scenes.exif_prior_px(32, size), rel=1e-9)
+    # the full copy's pixels are the original's (the EXIF segment inserted, nothing re-encoded)
+    np.testing.assert_array_equal(cv2.imread(str(Path(full["dir"]) / "images" / n)), cv2.imread(str(src / "images" / n)))
+    assert scenes.exif_prior_px(32, (3072, 2048)) == pytest.approx(K[0, 0], rel=0.011)  # the rounding: 1.0 %
+    assert scenes.exif_prior_px(32, (2048, 1536)) / K[0, 0] == pytest.approx(0.686, abs=0.001)  # the crop: wrong
+    Kc, _, _, size = read_strecha_camera(Path(corner["dir"]) / "gt" / "cameras" / f"{n}.camera")
+    Kn, _, _, _ = read_strecha_camera(src / "gt" / "cameras" / f"{n}.camera")
+    assert size == (2048, 1536)
+    np.testing.assert_allclose(Kc, Kn, atol=1e-3)  # the top-left corner: K unchanged
+    with pytest.raises(scenes.ScrewcalError):
+        scenes.with_exif_focal(b"\x89PNG....", 32)
