@@ -22,6 +22,7 @@ Functions:
     :func:`lens_groups`: {representative: [camera ids]} for the groups of two or more cameras.
     :func:`merged_copy`: a copy of the database whose images refer to their group's representative.
     :func:`merge_cameras`: a private mapping copy's groups made one camera each (rigs and frames too).
+    :func:`focal_clusters`: the lenses among cameras mapped one per image, from their focal lengths after mapping.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from pathlib import Path
 
 from .errors import ScrewcalError
 
-__all__ = ["CAMERA_GROUPINGS", "lens_groups", "merged_copy", "merge_cameras", "describe"]
+__all__ = ["CAMERA_GROUPINGS", "lens_groups", "merged_copy", "merge_cameras", "describe", "focal_clusters"]
 
 #: ``PipelineOptions.camera_grouping`` values: "identical" (identical single-image cameras are one lens, in the
 #: calibration and, unless the F's disagree with one K, in the mapping), "calibrate" (one lens in the calibration only: the
@@ -192,3 +193,43 @@ def merge_cameras(database: str | Path, groups: dict[int, list[int]]) -> dict[in
                 con.execute("DELETE FROM cameras WHERE camera_id = ?", (m,))
             done[rep] = list(members)
     return done
+
+
+def focal_clusters(focal, sigma, alpha: float = 0.01) -> list[list[int]]:
+    """The lenses among cameras each mapped on its own: groups of cameras whose focal lengths agree with one.
+
+    A group is consistent with one focal length when χ² = Σ (f_i − f̄)² / σ_i² about the information-weighted
+    mean f̄ is within the χ²(n − 1) quantile 1 − α. The lenses are contiguous in the sorted focal lengths
+    (two lenses' values do not interleave where each agrees with its own): a group that fails is split at its
+    largest gap in units of the two neighbours' combined σ, and each part tested again.
+
+    Args:
+        focal: (n,) focal lengths in pixels (bundle adjustment's, one per camera).
+        sigma: (n,) their standard deviations, positive.
+        alpha: significance level of the test (default 0.01).
+    Returns:
+        Lists of indices into ``focal``, each sorted, ordered by focal length; every index in exactly one.
+    """
+    import numpy as np
+    from scipy.special import chdtri
+
+    f = np.asarray(focal, float).reshape(-1)
+    s = np.asarray(sigma, float).reshape(-1)
+    if f.shape != s.shape or not (np.all(np.isfinite(f)) and np.all(np.isfinite(s)) and np.all(s > 0)):
+        raise ScrewcalError("focal_clusters needs finite focal lengths and positive finite σ's of one length")
+    if not 0 < alpha < 1:
+        raise ScrewcalError(f"focal_clusters: alpha must lie in (0, 1), got {alpha}")
+    order = [int(i) for i in np.argsort(f, kind="stable")]
+
+    def split(idx: list[int]) -> list[list[int]]:
+        if len(idx) < 2:
+            return [idx]
+        w = 1.0 / s[idx] ** 2
+        mean = float(np.sum(w * f[idx]) / np.sum(w))
+        if float(np.sum(w * (f[idx] - mean) ** 2)) <= float(chdtri(len(idx) - 1, alpha)):
+            return [idx]
+        gaps = np.diff(f[idx]) / np.hypot(s[idx][:-1], s[idx][1:])
+        k = int(np.argmax(gaps)) + 1
+        return split(idx[:k]) + split(idx[k:])
+
+    return [sorted(c) for c in split(order)]

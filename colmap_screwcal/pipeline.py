@@ -61,10 +61,40 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
 
     total = stages.database_image_count(paths.database)
     groups = stages.mapping_groups(cals) if opts.camera_grouping == "identical" else {}
-    rec, mapper, refine = con.stage("mapping", lambda: stages.map_database(paths, decisions, opts, groups=groups),
-                            lambda r: f"{r[1]}: {r[0].num_reg_images()}/{total} images registered, "
-                                      f"{r[0].num_points3D()} points, mean reprojection error "
-                                      f"{r[0].compute_mean_reprojection_error():.3f} px", long=True)
+
+    def map_and_fuse(groups: dict, suffix: str = ""):
+        rec, mapper, refine = con.stage(
+            "mapping" + suffix, lambda: stages.map_database(paths, decisions, opts, groups=groups),
+            lambda r: f"{r[1]}: {r[0].num_reg_images()}/{total} images registered, {r[0].num_points3D()} points, "
+                      f"mean reprojection error {r[0].compute_mean_reprojection_error():.3f} px", long=True)
+        info = None
+        if opts.refine == "auto":
+            rec, info = con.stage("fusion" + suffix, lambda: stages.fuse_intrinsics(rec, cals, opts, mapper),
+                                  lambda res: [f"camera {cid}: {', '.join(i.get('used', []))} "
+                                               f"{'(rejected: ' + ', '.join(i['rejected']) + ')' if i.get('rejected') else ''}"
+                                               for cid, i in res[1].items()])
+        return rec, mapper, refine, info
+
+    rec, mapper, refine, info = map_and_fuse(groups)
+    # a lens group mapped one camera per image (its F's did not agree on one K): the lenses its images show after
+    # mapping (cameras that share a focal length), mapped again with each lens one camera; that model is kept
+    # unless it registers fewer images
+    clusters = (stages.lens_clusters(rec, info, cals, groups, opts.calibration.fusion.alpha)
+                if info is not None and opts.camera_grouping == "identical" else {})
+    if clusters:
+        report["lens_clusters"] = {str(r): ids for r, ids in clusters.items()}
+        con.say("[mapping] " + "; ".join(camera_groups.describe(ids) for ids in clusters.values())
+                + ": one focal length after mapping each (cameras mapped one per image): mapped again as "
+                + ("one lens" if len(clusters) == 1 else f"{len(clusters)} lenses"))
+        again = map_and_fuse({**groups, **clusters}, "_lenses")
+        kept = again[0].num_reg_images() >= rec.num_reg_images()
+        report["lens_clusters_kept"] = bool(kept)
+        if kept:
+            rec, mapper, refine, info = again
+            groups = {**groups, **clusters}
+        else:
+            con.say(f"[mapping] as lenses {again[0].num_reg_images()}/{total} images registered, fewer than one "
+                    "camera per image: that model is kept")
     report["mapping_refine"] = refine
     report["mapper_run"] = mapper
     # a lens mapped as one camera: its members' images refer to the representative in the model
@@ -73,12 +103,6 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     if mapped_as:
         report["mapped_as_one_camera"] = {str(r): ids for r, ids in groups.items()
                                           if any(mapped_as.get(m) == r for m in ids)}
-    info = None
-    if opts.refine == "auto":
-        rec, info = con.stage("fusion", lambda: stages.fuse_intrinsics(rec, cals, opts, mapper),
-                              lambda res: [f"camera {cid}: {', '.join(i.get('used', []))} "
-                                           f"{'(rejected: ' + ', '.join(i['rejected']) + ')' if i.get('rejected') else ''}"
-                                           for cid, i in res[1].items()])
     add_mapping(report, rec, cals, info, left_out=getattr(cals, "left_out", {}), mapped_as=mapped_as)
     for cid in cals:
         if cid in rec.cameras:

@@ -542,6 +542,42 @@ def mapping_groups(calibrations: Calibrations) -> dict[int, list[int]]:
     return out
 
 
+def lens_clusters(rec: "pycolmap.Reconstruction", fusion: dict, calibrations: Calibrations,
+                  mapped_groups: dict[int, list[int]], alpha: float = 0.01) -> dict[int, list[int]]:
+    """The lenses among the cameras of a calibration group that the mapping kept one per image (not in
+    ``mapped_groups``: its calibration untrusted in general motion), from bundle adjustment's focal lengths:
+    :func:`camera_groups.focal_clusters` on each registered camera's (fx + fy)/2 with σ = ½√(σ_fx² + σ_fy²) from
+    the fusion's information bundle adjustment (the smaller side of its range for correlated fx, fy: one lens is
+    rather split, mapped as stored, than two lenses made one).
+
+    The F's of a zoom lens's images cannot agree on one K, but after mapping each image's focal length is
+    determined by its own tracks (measured on fountain-P11 zoomed 1/0.85 in 5 of its 11 images: 2751-2761 px,
+    σ 9-10, and 3237-3247, σ 12-14, for the true 2759.5 and 3246.5), so the lenses show.
+
+    Returns:
+        {smallest camera id: camera ids} for every cluster of two or more cameras; {} when none.
+    """
+    registered = {int(rec.image(i).camera_id) for i in rec.reg_image_ids()}
+    out: dict[int, list[int]] = {}
+    for rep, ids in getattr(calibrations, "groups", {}).items():
+        if rep in mapped_groups:
+            continue
+        cams = [c for c in ids if c in registered and "std_bundle_adjustment" in (fusion.get(c) or {})]
+        if len(cams) < 2:
+            continue
+        K = [fusion[c]["K_bundle_adjustment"] for c in cams]
+        sd = [fusion[c]["std_bundle_adjustment"] for c in cams]
+        f = [0.5 * (k["fx"] + k["fy"]) for k in K]
+        sf = [0.5 * float(np.hypot(d["fx"], d["fy"])) for d in sd]
+        if not all(np.isfinite(v) and v > 0 for v in sf):
+            continue
+        for cl in camera_groups.focal_clusters(f, sf, alpha):
+            if len(cl) >= 2:
+                members = sorted(cams[i] for i in cl)
+                out[members[0]] = members
+    return out
+
+
 @dataclass(frozen=True)
 class MappingPlan:
     """One mapping to try: the mapper, the refinement, and whether the cameras start as the decisions ask

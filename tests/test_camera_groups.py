@@ -251,3 +251,68 @@ def test_a_colmap312_database_with_a_camera_per_image_stays_readable_to_colmap31
     assert version == 3900 and imgs == imgs0 and len(cams) == N  # not migrated, layout kept
     assert len({p for _, _, p in cams}) == 1 and cams != cams0  # the lens's K written to all six
     assert report["mapped_as_one_camera"] == {"1": list(range(1, N + 1))} and report["registered_images"] == N
+
+
+def test_focal_clusters_find_the_zoom_steps_and_keep_one_lens_whole():
+    rng = np.random.default_rng(0)
+    sigma = np.full(11, 10.0)
+    one = 2760.0 + rng.normal(0, 10.0, 11)
+    assert camera_groups.focal_clusters(one, sigma) == [list(range(11))]
+    two = one.copy()
+    two[6:] *= 1 / 0.85  # five images zoomed (the benchmark's fountain-P11-zoom-percam)
+    assert camera_groups.focal_clusters(two, sigma) == [list(range(6)), list(range(6, 11))]
+    three = np.array([1000.0, 1300.0, 1001.0, 1600.0, 1299.0])
+    assert camera_groups.focal_clusters(three, np.ones(5)) == [[0, 2], [1, 4], [3]]
+    assert camera_groups.focal_clusters([5.0], [1.0]) == [[0]]
+
+
+@pytest.mark.parametrize("focal, sigma, alpha", [([1.0, 2.0], [1.0], 0.01), ([1.0, 2.0], [1.0, 0.0], 0.01),
+                                                 ([1.0, np.nan], [1.0, 1.0], 0.01), ([1.0, 2.0], [1.0, 1.0], 1.0)])
+def test_focal_clusters_refuse_bad_input(focal, sigma, alpha):
+    with pytest.raises(ScrewcalError):
+        camera_groups.focal_clusters(focal, sigma, alpha)
+
+
+def _add_keypoint_noise(database, sigma_px: float, seed: int) -> None:
+    import pycolmap
+
+    rng = np.random.default_rng(seed)
+    with pycolmap.Database.open(str(database)) as db:
+        with pycolmap.DatabaseTransaction(db):
+            for im in db.read_all_images():
+                kp = np.array(db.read_keypoints(im.image_id))
+                kp[:, :2] += rng.normal(0.0, sigma_px, (len(kp), 2))
+                db.update_keypoints(im.image_id, kp.astype(np.float32))
+
+
+def test_a_zoom_lens_without_exif_is_mapped_again_as_its_lenses(synthetic_database_factory, tmp_path):
+    # a camera per image, all stored identically (no EXIF), four images at one focal length and four zoomed 1.2x:
+    # the F's cannot agree on one K (untrusted, general motion: mapped one camera per image), bundle adjustment's
+    # focal lengths then show the lenses, and each lens is mapped again as one camera; never two lenses as one
+    zoom = TRUE_K.copy()
+    zoom[:2, :2] *= 1.2
+    true = {c: (TRUE_K if c <= 4 else zoom) for c in range(1, 9)}
+    s = synthetic_database_factory(num_cameras=8, num_images_per_camera=1, num_points3D=300, seed=1, true_K=true)
+    _add_keypoint_noise(s.database_path, 0.5, seed=1)
+    images = tmp_path / "images"
+    images.mkdir()
+    report = pipeline.run(PipelineOptions(database=s.database_path, images=images, output=tmp_path / "out",
+                                          verbosity=0, figure=False))
+    assert report["cameras"]["1"]["calibration"]["trusted"] is False
+    clusters = {int(r): ids for r, ids in report["lens_clusters"].items()}
+    assert clusters and report["lens_clusters_kept"] and report["registered_images"] == 8
+    for ids in clusters.values():
+        assert len(ids) >= 2 and (max(ids) <= 4 or min(ids) >= 5), clusters  # one lens each
+    assert report["mapped_as_one_camera"] == report["lens_clusters"]
+    for rep, ids in clusters.items():
+        K = np.asarray(report["cameras"][str(rep)]["K_after_mapping"])
+        np.testing.assert_allclose([K[0, 0], K[1, 1]], [true[rep][0, 0], true[rep][1, 1]], rtol=0.01)
+        assert all(report["cameras"][str(m)]["mapped_as_camera"] == rep for m in ids if m != rep)
+
+
+def test_one_lens_mapped_as_one_camera_is_not_clustered_again(per_image, tmp_path):
+    images = tmp_path / "images"
+    images.mkdir()
+    report = pipeline.run(PipelineOptions(database=per_image.database_path, images=images, output=tmp_path / "out",
+                                          verbosity=0, figure=False))
+    assert "lens_clusters" not in report and "mapping_lenses" not in report["timings"]
