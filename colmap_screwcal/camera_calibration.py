@@ -52,6 +52,13 @@ class CameraCalibrationOptions:
     trust_max_focal_error, trust_sigmas: trusted when trust_sigmas·σ_f/f ≤ trust_max_focal_error (3, 0.02).
     exif_focal_sigma: relative σ of a focal prior stored in the database (0.05: EXIF focal lengths and
         sensor sizes are typically good to a few %).
+    exif_contradiction_sigmas: the focal prior is contradicted, and the camera calibrated again without it, where
+        the calibration with it lands more than this many of the prior's σ from it (3): the F's pulled the
+        focal length where the prior says it cannot be (a crop keeps its uncropped photograph's EXIF, and COLMAP
+        reads a focal about 2/3 of the true one from it: tests/test_camera_calibration.py). Not where the
+        calibration without the prior names a critical configuration: those F's hold no focal length to
+        contradict it with (measured on dtu-scan37's corner crop with its EXIF: 13σ from the prior, and 77 %
+        from the true focal length without it).
     min_rotation_deg: the motion counts as pure translation when the median rotation angle of the used pairs
         is below this (1°; the screw constraint on K vanishes as θ → 0), under the calibrated K or under
         COLMAP's own guess (f = 1.2·max(w, h), centred principal point): a focal the F's do not determine
@@ -88,6 +95,7 @@ class CameraCalibrationOptions:
     trust_max_focal_error: float = 0.02
     trust_sigmas: float = 3.0
     exif_focal_sigma: float = 0.05
+    exif_contradiction_sigmas: float = 3.0
     min_rotation_deg: float = 1.0
     max_axis_spread_deg: float = 5.0
     planar_fraction: float = 0.5
@@ -102,7 +110,7 @@ class CameraCalibrationOptions:
         if int(self.min_pairs) < 2:
             raise ScrewcalError(f"min_pairs must be at least 2, got {self.min_pairs}")
         for name in ("model_selection_sigmas", "trust_max_focal_error", "trust_sigmas", "exif_focal_sigma",
-                     "min_rotation_deg", "max_axis_spread_deg", "planar_fraction", "axes_meet_fraction"):
+                     "exif_contradiction_sigmas", "min_rotation_deg", "max_axis_spread_deg", "planar_fraction", "axes_meet_fraction"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ScrewcalError(f"CameraCalibrationOptions.{name} must be a positive number, got {v}")
@@ -359,30 +367,48 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
     ids = [(p.image_id1, p.image_id2) for p in pairs]
     wts = np.array([p.num_inliers for p in pairs], float) if opt.weights == "inliers" else None
     size = camera.image_size
-    base = [FocalLength(focal_prior, opt.exif_focal_sigma * focal_prior)] if focal_prior else []
     blocks = image_blocks(ids, int(opt.cluster_groups))
-    full = _run(Fs, size, ids, wts, base, opt.seed, groups=blocks)
-    square = _select_model(full, opt.model_selection_sigmas)
-    constraints = [k for k, v in square.items() if v]
-    cal = full
-    if constraints:
-        extra = ([ZeroSkew()] if square["zero_skew"] else []) + ([UnitAspect()] if square["unit_aspect"] else [])
-        cal = _run(Fs, size, ids, wts, base + extra, opt.seed, start_K=full.K, groups=blocks)
-        cal.diagnostics.update({k: full.diagnostics[k] for k in
-                                ("levels", "votes", "region_half_width", "K_voting", "voting_pairs")})
-        cal.diagnostics["voting_of"] = "the five-parameter calibration (skew and aspect free)"
+
+    def fit(base: list):  # the five-parameter calibration, then the model its σ's select
+        full = _run(Fs, size, ids, wts, base, opt.seed, groups=blocks)
+        square = _select_model(full, opt.model_selection_sigmas)
+        constraints = [k for k, v in square.items() if v]
+        cal = full
+        if constraints:
+            extra = ([ZeroSkew()] if square["zero_skew"] else []) + ([UnitAspect()] if square["unit_aspect"] else [])
+            cal = _run(Fs, size, ids, wts, base + extra, opt.seed, start_K=full.K, groups=blocks)
+            cal.diagnostics.update({k: full.diagnostics[k] for k in
+                                    ("levels", "votes", "region_half_width", "K_voting", "voting_pairs")})
+            cal.diagnostics["voting_of"] = "the five-parameter calibration (skew and aspect free)"
+        return full, constraints, cal
+
+    def degeneracies_of(cal):  # the named degeneracies of a calibration, its K, covariance and centre-prior source
+        K, cov, pp_source = _with_centre_prior(cal, size, opt)
+        found = []
+        if getattr(cal, "degenerate", False):
+            found.append(str(getattr(cal, "degeneracy", None) or "a direction of K is not determined"))
+        motion = _motion_degeneracies(cal, K, opt, Fs, size, camera.median_rotation_deg)
+        return found + motion + _axes_meet(Fs, K, size, opt), motion, K, cov, pp_source
+
+    sigma_prior = opt.exif_focal_sigma * focal_prior if focal_prior else None
+    full, constraints, cal = fit([FocalLength(focal_prior, sigma_prior)] if focal_prior else [])
+    prior_off = abs(float(cal.K[0, 0]) - focal_prior) / sigma_prior if focal_prior else 0.0
+    contradicted = bool(prior_off > opt.exif_contradiction_sigmas)
+    checked = None
+    if contradicted:  # unless the F's name a critical configuration: then they hold no focal length to contradict
+        refit = fit([])
+        checked = degeneracies_of(refit[2])
+        if checked[0]:
+            contradicted, checked = False, None
+        else:
+            full, constraints, cal = refit
+    degeneracies, motion, K, cov, pp_source = checked or degeneracies_of(cal)
     msgs = list(dict.fromkeys(cal.warnings))  # the final calibration's (the five-parameter one's repeat them)
-    K, cov, pp_source = _with_centre_prior(cal, size, opt)
     std = np.sqrt(np.clip(np.diag(cov), 0, None))
     K_std = np.zeros((3, 3))
     K_std[0, 0], K_std[1, 1], K_std[0, 1], K_std[0, 2], K_std[1, 2] = std
     f_rel = float(std[0] / K[0, 0]) if np.isfinite(std[0]) else float("inf")
 
-    degeneracies = []
-    if getattr(cal, "degenerate", False):
-        degeneracies.append(str(getattr(cal, "degeneracy", None) or "a direction of K is not determined"))
-    motion = _motion_degeneracies(cal, K, opt, Fs, size, camera.median_rotation_deg)
-    degeneracies += motion + _axes_meet(Fs, K, size, opt)
     named = list(degeneracies)
     forward = any(d.startswith(_PURE_TRANSLATION) for d in motion)
     if named:  # a critical configuration: the Jacobian's curvature is noise, not information on the focal
@@ -396,11 +422,20 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
                        f"{opt.trust_sigmas:.0f}σ (σ_f = {100 * f_rel:.2g} %)")
     prior_info = None
     if focal_prior:
-        sigma_prior = opt.exif_focal_sigma * focal_prior
-        rests = bool(std[0] >= 0.5 * sigma_prior)
+        pulled = bool(prior_off > opt.exif_contradiction_sigmas)  # and not contradicted: a critical configuration
+        rests = bool(not pulled and std[0] >= 0.5 * sigma_prior)
         prior_info = {"focal_px": float(focal_prior), "sigma_px": float(sigma_prior),
-                      "posterior_sigma_px": float(std[0]), "rests_on_prior": rests}
-        if rests:
+                      "posterior_sigma_px": float(std[0]), "rests_on_prior": rests,
+                      "contradicted": contradicted, "prior_sigmas_off": float(prior_off)}
+        if contradicted:
+            msgs.append(f"the database's focal prior ({focal_prior:.1f} px) is contradicted by the fundamental "
+                        f"matrices (calibrated with it, the focal length lands {prior_off:.1f} of its σ away): "
+                        "calibrated without it (a crop keeps its photograph's EXIF)")
+        elif pulled:
+            msgs.append(f"the fundamental matrices pull the focal length {prior_off:.1f} of the database's focal "
+                        f"prior's σ from it ({focal_prior:.1f} px) in a critical configuration, which leaves the "
+                        "focal length open: neither is trusted")
+        elif rests:
             msgs.append(f"the focal length rests on the database's focal prior ({focal_prior:.1f} px): "
                         "the fundamental matrices leave it open")
     for k in constraints:

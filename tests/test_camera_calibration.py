@@ -217,3 +217,21 @@ def test_forward_motion_is_named_whatever_the_calibrated_focal():
     cc = calibrate_camera(_pairs(scene.R, scene.t), camera)
     assert cc.forward_motion and not cc.trusted
     assert any("under COLMAP's focal guess" in d for d in cc.degeneracies), cc.degeneracies
+
+
+def test_a_focal_prior_the_fundamental_matrices_contradict_is_not_used():
+    # a crop keeps its photograph's EXIF: COLMAP's prior is ~2/3 of the true focal length; general motion
+    # determines the focal, so the prior is contradicted and the camera calibrated without it
+    scene = random_scene(np.random.default_rng(0), 200, 8, image_size=SIZE, K=K_TRUE)
+    pairs = _pairs(scene.R, scene.t)
+    free = calibrate_camera(pairs, _camera())
+    wrong = calibrate_camera(pairs, _camera(), focal_prior=0.68 * K_TRUE[0, 0])
+    assert wrong.focal_prior["contradicted"] and wrong.focal_prior["prior_sigmas_off"] > 3
+    assert not wrong.focal_prior["rests_on_prior"]
+    np.testing.assert_allclose(wrong.K, free.K, rtol=1e-9)
+    assert wrong.trusted and any("contradicted" in w for w in wrong.warnings)
+    right = calibrate_camera(pairs, _camera(), focal_prior=1.01 * K_TRUE[0, 0])
+    assert not right.focal_prior["contradicted"] and right.focal_prior["prior_sigmas_off"] < 1
+    assert abs(right.K[0, 0] / K_TRUE[0, 0] - 1) < 1e-3
+    with pytest.raises(ScrewcalError, match="exif_contradiction_sigmas"):
+        CameraCalibrationOptions(exif_contradiction_sigmas=0).check()
