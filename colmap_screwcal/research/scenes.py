@@ -1080,6 +1080,17 @@ def _new_photo_copy(src: Path, out: Path, readme: str) -> Path:
     return out
 
 
+def _photo_source(source: str, source_root, max_images: int | None):
+    """(folder, K, ground truth, the first ``max_images`` image names) of a ground-truth photo folder."""
+    from .evaluation import read_strecha_ground_truth
+
+    src = (Path(source_root) if source_root is not None else _shared_data()) / source
+    if not (src / "gt" / "K.txt").is_file():
+        raise ScrewcalError(f"no ground-truth photo folder at {src}")
+    K, gt = read_strecha_ground_truth(src)
+    return src, K, gt, sorted(gt)[: None if max_images is None else int(max_images)]
+
+
 def _copy_photo(src: Path, out: Path, name: str) -> None:
     """Photograph ``name`` and its .camera file copied byte for byte from ``src`` to ``out``."""
     shutil.copyfile(src / "images" / name, out / "images" / name)
@@ -1097,13 +1108,9 @@ def portrait_photo(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "
     (:func:`rotate_camera_90`). ``image_index``: which photograph (default: the middle one). Writes
     ``SOURCE-portrait``.
     """
-    from .evaluation import read_strecha_camera, read_strecha_ground_truth
+    from .evaluation import read_strecha_camera
 
-    src = (Path(source_root) if source_root is not None else _shared_data()) / source
-    if not (src / "gt" / "K.txt").is_file():
-        raise ScrewcalError(f"no ground-truth photo folder at {src}")
-    K, gt = read_strecha_ground_truth(src)
-    names = sorted(gt)[: None if max_images is None else int(max_images)]
+    src, K, gt, names = _photo_source(source, source_root, max_images)
     turned = names[len(names) // 2 if image_index is None else int(image_index)]
     out = _new_photo_copy(src, Path(out_root) / f"{source}-portrait",
         f"{_PHOTO_SOURCES.get(source, source)}, {len(names)} images; {turned} turned 90 degrees clockwise "
@@ -1141,15 +1148,11 @@ def mixed_sizes_photo(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str 
     full-size photographs are copied byte for byte; the downscaled ones are re-encoded (JPEG quality 95) and
     their ``.camera`` files carry K scaled by :func:`downscale_K`. Writes ``SOURCE-mixed``.
     """
-    from .evaluation import read_strecha_camera, read_strecha_ground_truth
+    from .evaluation import read_strecha_camera
 
-    src = (Path(source_root) if source_root is not None else _shared_data()) / source
-    if not (src / "gt" / "K.txt").is_file():
-        raise ScrewcalError(f"no ground-truth photo folder at {src}")
     if int(every) != every or every < 2:
         raise ScrewcalError(f"every must be an integer of at least 2, got {every!r}")
-    K, gt = read_strecha_ground_truth(src)
-    names = sorted(gt)[: None if max_images is None else int(max_images)]
+    src, K, gt, names = _photo_source(source, source_root, max_images)
     small = set(names[1::int(every)])
     out = _new_photo_copy(src, Path(out_root) / f"{source}-mixed",
         f"{_PHOTO_SOURCES.get(source, source)}, {len(names)} images; {len(small)} of them ({', '.join(sorted(small))}) "
@@ -1225,13 +1228,9 @@ def exif_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "fou
     rounding to a whole millimetre; the benchmark's dtu-scan37-exif was written with 65, a prior 3.9 % high, as
     a camera's approximate 35 mm equivalent is).
     """
-    from .evaluation import crop_window, read_strecha_camera, read_strecha_ground_truth
+    from .evaluation import crop_window, read_strecha_camera
 
-    src = (Path(source_root) if source_root is not None else _shared_data()) / source
-    if not (src / "gt" / "K.txt").is_file():
-        raise ScrewcalError(f"no ground-truth photo folder at {src}")
-    K, gt = read_strecha_ground_truth(src)
-    names = sorted(gt)[: None if max_images is None else int(max_images)]
+    src, K, gt, names = _photo_source(source, source_root, max_images)
     if any(Path(n).suffix.lower() not in (".jpg", ".jpeg") for n in names):
         raise ScrewcalError(f"{source}: EXIF copies need JPEG photographs")
     size = tuple(gt[names[0]][2])
