@@ -73,6 +73,11 @@ class PipelineOptions:
         calibrated as one lens, each gets the result, and the mapping refines one camera for them
         unless their F's disagree with one K (:func:`stages.mapping_groups`); "calibrate": the same calibration, the mapping refines each camera as stored; "stored": every
         camera on its own (:mod:`camera_groups`).
+    lens_rounds: with "identical" and refine "auto", where the F's of such a group disagreed with one K (a zoom
+        lens without EXIF) and its cameras were mapped one per image, at most this many re-mappings with the
+        lenses bundle adjustment's focal lengths show made one camera each (:func:`stages.lens_clusters`; 3:
+        measured on fountain-P11-mixed-percam, one lens at each of two sizes, the first round found it in one
+        seed of three, the others after a second round; 0: none).
     camera_mode: cameras when creating a database (:data:`features.CAMERA_MODES`, "per_image_size": one camera
         per image size; "single" makes pycolmap skip every image of another size, e.g. a photograph turned to portrait).
     min_inliers: fewest inlier matches of a usable pair (30). max_num_features / max_image_size: SIFT settings
@@ -101,6 +106,7 @@ class PipelineOptions:
     max_pairs: int = DEFAULT_MAX_PAIRS
     planar_pairs: bool = True
     camera_grouping: str = "identical"
+    lens_rounds: int = 3
     camera_mode: str = "per_image_size"
     min_inliers: int = 30
     max_num_features: int = 8192
@@ -126,6 +132,8 @@ class PipelineOptions:
         for name in ("min_inliers", "max_num_features", "max_image_size"):
             if int(getattr(self, name)) < 1:
                 raise ScrewcalError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        if isinstance(self.lens_rounds, bool) or not isinstance(self.lens_rounds, int) or self.lens_rounds < 0:
+            raise ScrewcalError(f"lens_rounds must be a whole number >= 0, got {self.lens_rounds!r}")
         if int(self.max_pairs) < 0:
             raise ScrewcalError(f"max_pairs must be 0 (all) or a positive integer, got {self.max_pairs}")
         if int(self.num_threads) == 0 or int(self.num_threads) < -1:

@@ -77,24 +77,27 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
 
     rec, mapper, refine, info = map_and_fuse(groups)
     # a lens group mapped one camera per image (its F's did not agree on one K): the lenses its images show after
-    # mapping (cameras that share a focal length), mapped again with each lens one camera; that model is kept
-    # unless it registers fewer images
-    clusters = (stages.lens_clusters(rec, info, cals, groups, opts.calibration.fusion.alpha)
-                if info is not None and opts.camera_grouping == "identical" else {})
+    # mapping (cameras that share a focal length), mapped again with each lens one camera, round after round while
+    # lenses merge (at most opts.lens_rounds re-mappings); a round's model is kept unless it registers fewer images
+    clusters: dict = {}
+    for _ in range(int(opts.lens_rounds) if info is not None and opts.camera_grouping == "identical" else 0):
+        new = stages.lens_clusters(rec, info, cals, groups, opts.calibration.fusion.alpha, found=clusters)
+        if new == clusters:
+            break
+        con.say("[mapping] " + "; ".join(camera_groups.describe(ids) for ids in new.values())
+                + ": one focal length after mapping each: mapped again with "
+                + ("it" if len(new) == 1 else "each") + " one camera")
+        again = map_and_fuse({**groups, **new}, "_lenses")
+        if again[0].num_reg_images() < rec.num_reg_images():
+            con.say(f"[mapping] with those lenses {again[0].num_reg_images()}/{total} images registered, fewer: the "
+                    "previous model is kept")
+            report["lens_clusters_rejected"] = {str(r): ids for r, ids in new.items()}
+            break
+        rec, mapper, refine, info = again
+        clusters = new
     if clusters:
         report["lens_clusters"] = {str(r): ids for r, ids in clusters.items()}
-        con.say("[mapping] " + "; ".join(camera_groups.describe(ids) for ids in clusters.values())
-                + ": one focal length after mapping each (cameras mapped one per image): mapped again as "
-                + ("one lens" if len(clusters) == 1 else f"{len(clusters)} lenses"))
-        again = map_and_fuse({**groups, **clusters}, "_lenses")
-        kept = again[0].num_reg_images() >= rec.num_reg_images()
-        report["lens_clusters_kept"] = bool(kept)
-        if kept:
-            rec, mapper, refine, info = again
-            groups = {**groups, **clusters}
-        else:
-            con.say(f"[mapping] as lenses {again[0].num_reg_images()}/{total} images registered, fewer than one "
-                    "camera per image: that model is kept")
+        groups = {**groups, **clusters}
     report["mapping_refine"] = refine
     report["mapper_run"] = mapper
     # a lens mapped as one camera: its members' images refer to the representative in the model

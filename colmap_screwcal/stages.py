@@ -543,7 +543,8 @@ def mapping_groups(calibrations: Calibrations) -> dict[int, list[int]]:
 
 
 def lens_clusters(rec: "pycolmap.Reconstruction", fusion: dict, calibrations: Calibrations,
-                  mapped_groups: dict[int, list[int]], alpha: float = 0.01) -> dict[int, list[int]]:
+                  mapped_groups: dict[int, list[int]], alpha: float = 0.01,
+                  found: dict[int, list[int]] | None = None) -> dict[int, list[int]]:
     """The lenses among the cameras of a calibration group that the mapping kept one per image (not in
     ``mapped_groups``: its calibration untrusted in general motion), from bundle adjustment's focal lengths:
     :func:`camera_groups.focal_clusters` on each registered camera's (fx + fy)/2 with σ = ½√(σ_fx² + σ_fy²) from
@@ -552,28 +553,33 @@ def lens_clusters(rec: "pycolmap.Reconstruction", fusion: dict, calibrations: Ca
 
     The F's of a zoom lens's images cannot agree on one K, but after mapping each image's focal length is
     determined by its own tracks (measured on fountain-P11 zoomed 1/0.85 in 5 of its 11 images: 2751-2761 px,
-    σ 9-10, and 3237-3247, σ 12-14, for the true 2759.5 and 3246.5), so the lenses show.
+    σ 9-10, and 3237-3247, σ 12-14, for the true 2759.5 and 3246.5), so the lenses show. A mapping with a camera
+    per image can be far off, though, and its σ's do not say so (fountain-P11-mixed-percam, one lens: 2261-2408 px
+    for the true 2759.5, σ 5-6 px): the lenses found are then parts of one, and mapped with those parts the next
+    round's estimates join them. ``found``: the lenses of the previous round ({representative in ``rec``: camera
+    ids}); its lenses are clustered as units and only merge.
 
     Returns:
-        {smallest camera id: camera ids} for every cluster of two or more cameras; {} when none.
+        {smallest camera id: camera ids} for every lens of two or more cameras (``found``'s included); {} when none.
     """
     registered = {int(rec.image(i).camera_id) for i in rec.reg_image_ids()}
+    found = found or {}
     out: dict[int, list[int]] = {}
     for rep, ids in getattr(calibrations, "groups", {}).items():
         if rep in mapped_groups:
             continue
-        cams = [c for c in ids if c in registered and "std_bundle_adjustment" in (fusion.get(c) or {})]
-        if len(cams) < 2:
-            continue
-        K = [fusion[c]["K_bundle_adjustment"] for c in cams]
-        sd = [fusion[c]["std_bundle_adjustment"] for c in cams]
+        units = {r: m for r, m in found.items() if set(m) <= set(ids)}
+        units.update({c: [c] for c in ids if not any(c in m for m in units.values())})
+        reps = [r for r in sorted(units) if r in registered and "std_bundle_adjustment" in (fusion.get(r) or {})]
+        K = [fusion[r]["K_bundle_adjustment"] for r in reps]
+        sd = [fusion[r]["std_bundle_adjustment"] for r in reps]
         f = [0.5 * (k["fx"] + k["fy"]) for k in K]
         sf = [0.5 * float(np.hypot(d["fx"], d["fy"])) for d in sd]
-        if not all(np.isfinite(v) and v > 0 for v in sf):
-            continue
-        for cl in camera_groups.focal_clusters(f, sf, alpha):
-            if len(cl) >= 2:
-                members = sorted(cams[i] for i in cl)
+        clusters = ([[i] for i in range(len(reps))] if len(reps) < 2 or not all(np.isfinite(v) and v > 0 for v in sf)
+                    else camera_groups.focal_clusters(f, sf, alpha))
+        for cl in clusters:
+            members = sorted(m for i in cl for m in units[reps[i]])
+            if len(members) >= 2:
                 out[members[0]] = members
     return out
 

@@ -98,6 +98,8 @@ def test_calibrated_as_one_lens(per_image):
         stages.calibrate_database(db, PipelineOptions(database=db, camera_grouping="stored").check())
     with pytest.raises(ScrewcalError, match="camera grouping"):
         PipelineOptions(database=db, camera_grouping="exif").check()
+    with pytest.raises(ScrewcalError, match="lens_rounds"):
+        PipelineOptions(database=db, lens_rounds=-1).check()
 
 
 def test_written_to_every_camera_of_the_lens_layout_kept(per_image, tmp_path):
@@ -300,7 +302,7 @@ def test_a_zoom_lens_without_exif_is_mapped_again_as_its_lenses(synthetic_databa
                                           verbosity=0, figure=False))
     assert report["cameras"]["1"]["calibration"]["trusted"] is False
     clusters = {int(r): ids for r, ids in report["lens_clusters"].items()}
-    assert clusters and report["lens_clusters_kept"] and report["registered_images"] == 8
+    assert clusters and "lens_clusters_rejected" not in report and report["registered_images"] == 8
     for ids in clusters.values():
         assert len(ids) >= 2 and (max(ids) <= 4 or min(ids) >= 5), clusters  # one lens each
     assert report["mapped_as_one_camera"] == report["lens_clusters"]
