@@ -415,6 +415,17 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
         std[:2] = np.inf
         K_std[0, 0] = K_std[1, 1] = np.inf
         f_rel = float("inf")
+        if focal_prior:  # ... and the database's focal prior is what there is on it: K's focal length is the prior's
+            K, cov = K.copy(), np.array(cov, float)
+            aspect = float(K[1, 1] / K[0, 0])
+            K[0, 0], K[1, 1] = focal_prior, focal_prior * aspect
+            g = np.array([1.0, aspect])
+            cov[:2, :] = 0.0
+            cov[:, :2] = 0.0
+            cov[:2, :2] = sigma_prior ** 2 * np.outer(g, g)
+            std[:2] = sigma_prior * g
+            K_std[0, 0], K_std[1, 1] = std[0], std[1]
+            f_rel = float(opt.exif_focal_sigma)
     degeneracies += _planar(skipped or {}, len(pairs), opt)
     reasons = [f"degenerate: {d}" for d in named]
     if not named and not (opt.trust_sigmas * f_rel <= opt.trust_max_focal_error):
@@ -422,19 +433,20 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
                        f"{opt.trust_sigmas:.0f}σ (σ_f = {100 * f_rel:.2g} %)")
     prior_info = None
     if focal_prior:
-        pulled = bool(prior_off > opt.exif_contradiction_sigmas)  # and not contradicted: a critical configuration
-        rests = bool(not pulled and std[0] >= 0.5 * sigma_prior)
+        rests = bool(named or std[0] >= 0.5 * sigma_prior)
         prior_info = {"focal_px": float(focal_prior), "sigma_px": float(sigma_prior),
                       "posterior_sigma_px": float(std[0]), "rests_on_prior": rests,
-                      "contradicted": contradicted, "prior_sigmas_off": float(prior_off)}
+                      "contradicted": contradicted, "prior_sigmas_off": float(prior_off),
+                      "focal_is_prior": bool(named)}
         if contradicted:
             msgs.append(f"the database's focal prior ({focal_prior:.1f} px) is contradicted by the fundamental "
                         f"matrices (calibrated with it, the focal length lands {prior_off:.1f} of its σ away): "
                         "calibrated without it (a crop keeps its photograph's EXIF)")
-        elif pulled:
-            msgs.append(f"the fundamental matrices pull the focal length {prior_off:.1f} of the database's focal "
-                        f"prior's σ from it ({focal_prior:.1f} px) in a critical configuration, which leaves the "
-                        "focal length open: neither is trusted")
+        elif named:
+            msgs.append(f"the focal length is the database's focal prior ({focal_prior:.1f} px): the fundamental "
+                        "matrices name a critical configuration and hold no focal length"
+                        + (f" (fitted with the prior they pull it {prior_off:.1f} of its σ away: the bias of a "
+                           "near-critical configuration)" if prior_off > opt.exif_contradiction_sigmas else ""))
         elif rests:
             msgs.append(f"the focal length rests on the database's focal prior ({focal_prior:.1f} px): "
                         "the fundamental matrices leave it open")
