@@ -415,7 +415,8 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
         std[:2] = np.inf
         K_std[0, 0] = K_std[1, 1] = np.inf
         f_rel = float("inf")
-        if focal_prior:  # ... and the database's focal prior is what there is on it: K's focal length is the prior's
+        if focal_prior:  # ... and the database's focal prior is what there is on it: K's focal length is the prior's,
+            # its σ still unstated: nothing here checks the prior (a crop's EXIF is 1/3 short: dtu-scan37-exif-corner)
             K, cov = K.copy(), np.array(cov, float)
             aspect = float(K[1, 1] / K[0, 0])
             K[0, 0], K[1, 1] = focal_prior, focal_prior * aspect
@@ -423,9 +424,6 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
             cov[:2, :] = 0.0
             cov[:, :2] = 0.0
             cov[:2, :2] = sigma_prior ** 2 * np.outer(g, g)
-            std[:2] = sigma_prior * g
-            K_std[0, 0], K_std[1, 1] = std[0], std[1]
-            f_rel = float(opt.exif_focal_sigma)
     degeneracies += _planar(skipped or {}, len(pairs), opt)
     reasons = [f"degenerate: {d}" for d in named]
     if not named and not (opt.trust_sigmas * f_rel <= opt.trust_max_focal_error):
@@ -443,8 +441,8 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
                         f"matrices (calibrated with it, the focal length lands {prior_off:.1f} of its σ away): "
                         "calibrated without it (a crop keeps its photograph's EXIF)")
         elif named:
-            msgs.append(f"the focal length is the database's focal prior ({focal_prior:.1f} px): the fundamental "
-                        "matrices name a critical configuration and hold no focal length"
+            msgs.append(f"the focal length is the database's focal prior ({focal_prior:.1f} px), unchecked: the "
+                        "fundamental matrices name a critical configuration and hold no focal length"
                         + (f" (fitted with the prior they pull it {prior_off:.1f} of its σ away: the bias of a "
                            "near-critical configuration)" if prior_off > opt.exif_contradiction_sigmas else ""))
         elif rests:

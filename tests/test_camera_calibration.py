@@ -131,10 +131,10 @@ def test_focal_prior_constrains_what_the_orbit_leaves_open():
     prior = 0.5 * (K_TRUE[0, 0] + K_TRUE[1, 1])
     cc = calibrate_camera(_pairs(np.array(R), np.array(t)), _camera(), focal_prior=prior)
     assert cc.focal_prior is not None and cc.focal_prior["focal_px"] == prior
-    # a critical configuration: the F's hold no focal length, the prior's is K's, with the prior's σ
+    # a critical configuration: the F's hold no focal length, the prior's is K's, its σ unstated (nothing checks it)
     assert not cc.trusted and cc.critical and cc.focal_prior["focal_is_prior"] and cc.focal_prior["rests_on_prior"]
-    assert cc.K[0, 0] == prior and cc.K_std[0, 0] == pytest.approx(0.05 * prior)
-    assert cc.focal_rel_std == pytest.approx(0.05)
+    assert cc.K[0, 0] == prior and cc.K_std[0, 0] == np.inf and cc.focal_rel_std == np.inf
+    assert any("focal prior" in w and "unchecked" in w for w in cc.warnings)
 
 
 def test_too_few_pairs_and_bad_options():
