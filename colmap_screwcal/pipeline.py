@@ -63,8 +63,9 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     groups = stages.mapping_groups(cals) if opts.camera_grouping == "identical" else {}
 
     def map_and_fuse(groups: dict, suffix: str = ""):
+        starts: dict = {}  # the cameras the kept model's mapping started from
         rec, mapper, refine = con.stage(
-            "mapping" + suffix, lambda: stages.map_database(paths, decisions, opts, groups=groups),
+            "mapping" + suffix, lambda: stages.map_database(paths, decisions, opts, groups=groups, starts=starts),
             lambda r: f"{r[1]}: {r[0].num_reg_images()}/{total} images registered, {r[0].num_points3D()} points, "
                       f"mean reprojection error {r[0].compute_mean_reprojection_error():.3f} px", long=True)
         info = None
@@ -73,9 +74,9 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
                                   lambda res: [f"camera {cid}: {', '.join(i.get('used', []))} "
                                                f"{'(rejected: ' + ', '.join(i['rejected']) + ')' if i.get('rejected') else ''}"
                                                for cid, i in res[1].items()])
-        return rec, mapper, refine, info
+        return rec, mapper, refine, info, starts
 
-    rec, mapper, refine, info = map_and_fuse(groups)
+    rec, mapper, refine, info, starts = map_and_fuse(groups)
     # a lens group mapped one camera per image (its F's did not agree on one K): the lenses its images show after
     # mapping (cameras that share a focal length), mapped again with each lens one camera, round after round while
     # lenses merge (at most opts.lens_rounds re-mappings); a round's model is kept unless it registers fewer images
@@ -93,7 +94,7 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
                     "previous model is kept")
             report["lens_clusters_rejected"] = {str(r): ids for r, ids in new.items()}
             break
-        rec, mapper, refine, info = again
+        rec, mapper, refine, info, starts = again
         clusters = new
     if clusters:
         report["lens_clusters"] = {str(r): ids for r, ids in clusters.items()}
@@ -106,7 +107,7 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     if mapped_as:
         report["mapped_as_one_camera"] = {str(r): ids for r, ids in groups.items()
                                           if any(mapped_as.get(m) == r for m in ids)}
-    add_mapping(report, rec, cals, info, left_out=getattr(cals, "left_out", {}), mapped_as=mapped_as)
+    add_mapping(report, rec, cals, info, left_out=getattr(cals, "left_out", {}), mapped_as=mapped_as, starts=starts)
     for cid in cals:
         if cid in rec.cameras:
             who = camera_groups.describe([cid, *(m for m, r in mapped_as.items() if r == cid)])

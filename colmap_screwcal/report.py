@@ -34,10 +34,12 @@ def new_report(opts, paths, timings: dict) -> dict[str, Any]:
 
 
 def add_mapping(report: dict, rec: "pycolmap.Reconstruction", calibrations: dict, fusion_info: dict | None,
-                left_out: dict | None = None, mapped_as: dict | None = None) -> None:
-    """Per camera (calibrated, or ``left_out`` to COLMAP): K before and after mapping, registered images, the
-    fusion; and the model's summary. ``mapped_as``: {camera id: the camera of the model its images refer to}
-    for the cameras of a lens mapped as one camera (their entries get that camera's K and its fusion)."""
+                left_out: dict | None = None, mapped_as: dict | None = None, starts: dict | None = None) -> None:
+    """Per camera (calibrated, or ``left_out`` to COLMAP): K before mapping (the calibration's), the camera the
+    mapping started from (``starts``: {camera id: {"model", "params"}}, stages.map_database; for an untrusted
+    camera COLMAP's or the view graph's, not the calibration's), K after mapping, registered images, the fusion;
+    and the model's summary. ``mapped_as``: {camera id: the camera of the model its images refer to} for the
+    cameras of a lens mapped as one camera (their entries get that camera's K and its fusion)."""
     from . import mapping
 
     mapped_as = mapped_as or {}
@@ -51,6 +53,8 @@ def add_mapping(report: dict, rec: "pycolmap.Reconstruction", calibrations: dict
             entry["num_images"] = len(cc.camera.image_ids)
         if model_cid != cid:
             entry["mapped_as_camera"] = model_cid
+        if starts and model_cid in starts:
+            entry["mapping_start_camera"] = starts[model_cid]
         entry["registered_images"] = sum(1 for im in rec.images.values()
                                          if int(im.camera_id) == model_cid and im.has_pose)
         if model_cid in rec.cameras:

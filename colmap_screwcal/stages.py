@@ -620,7 +620,7 @@ def mapping_plans(decisions: dict[int, Decision], opts: PipelineOptions, mapper:
 
 def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOptions,
                  mapper: str | None = None, groups: dict[int, list[int]] | None = None,
-                 ) -> tuple["pycolmap.Reconstruction", str, str]:
+                 starts: dict | None = None) -> tuple["pycolmap.Reconstruction", str, str]:
     """pycolmap's mapper with the refinement the decisions ask for, on a private copy of the database; while
     images are left out, the next of :func:`mapping_plans` too, and the model that registers the most images is
     kept (the earlier one on a tie).
@@ -628,7 +628,8 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
     pycolmap migrates a database it opens to its own schema (a COLMAP 3.x file would become unreadable to
     COLMAP 3.x): the mapper reads an SQLite backup-API copy in the output folder, removed afterwards. ``groups``:
     the lenses to map as one camera (:func:`mapping_groups`; the model then holds the group's smallest camera id
-    for all its images).
+    for all its images). ``starts``: filled with {camera id: {"model", "params"}} of the cameras the kept model's
+    mapping started from (screwcal's K, the view-graph focal, the distortion found, or the camera as stored).
 
     Returns:
         (the largest model, also written to ``output/sparse/0``; the name of the mapper that made it, with
@@ -648,6 +649,7 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
                          0 if best is None else best.num_reg_images(), total, plan.describe())
             copy = work / f"database{k}.db"
             _mapping_copy(paths, copy, decisions, opts, plan.mapper, stored=plan.start == "stored", groups=groups)
+            start = database_write.read_cameras(copy) if starts is not None else {}
             total = database_image_count(copy) if total is None else total
             try:
                 rec = mapping.run_mapping(copy, paths.images, paths.output if k == 0 else work / f"run{k}",
@@ -661,6 +663,10 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
                 if k:
                     mapping.write_sparse(rec, paths.output)
                 best, best_plan = rec, plan
+                if starts is not None:
+                    starts.clear()
+                    starts.update({int(c): {"model": v[0], "params": [float(x) for x in v[1]]}
+                                   for c, v in start.items()})
             if best is not None and best.num_reg_images() >= total:
                 break
         name = best_plan.mapper + ("" if best_plan.start == "policy" else " (COLMAP default)")

@@ -166,6 +166,10 @@ def test_a_trusted_lens_is_mapped_as_one_camera(per_image, tmp_path):
     assert report["cameras"]["4"]["mapped_as_camera"] == 1
     assert report["cameras"]["4"]["K_after_mapping"] == report["cameras"]["1"]["K_after_mapping"]
     assert report["cameras"]["4"]["fusion"] == {"same_as_camera": 1} and "used" in report["cameras"]["1"]["fusion"]
+    # trusted: the mapping started from the calibration's K, written to the mapping's copy
+    start = report["cameras"]["1"]["mapping_start_camera"]
+    assert start == report["cameras"]["4"]["mapping_start_camera"]
+    assert start["params"][0] == pytest.approx(report["cameras"]["1"]["K_before_mapping"][0][0], rel=1e-9)
     K = np.asarray(report["cameras"]["1"]["K_after_mapping"])
     assert np.all(np.abs([K[0, 0] / TRUE_K[0, 0] - 1, K[1, 1] / TRUE_K[1, 1] - 1]) < 0.01), K
     assert np.hypot(K[0, 2] - TRUE_K[0, 2], K[1, 2] - TRUE_K[1, 2]) < 0.01 * 640, K
@@ -193,6 +197,9 @@ def test_an_untrusted_lens_is_one_camera_too_and_one_warning(synthetic_database_
     # the stored cameras are identical single-image cameras: one lens in the mapping as well (one set of
     # intrinsics for bundle adjustment; per-image principal points are not determined by one image's tracks)
     assert report["mapped_as_one_camera"] == {"1": list(range(1, 9))}
+    # untrusted: the calibration's K is reported, but the mapping started from another camera (the view graph's)
+    start = report["cameras"]["1"]["mapping_start_camera"]
+    assert start["params"][0] != pytest.approx(report["cameras"]["1"]["K_before_mapping"][0][0], rel=1e-6)
 
 
 def test_mapping_groups_follow_the_evidence_for_one_lens(per_image):
