@@ -81,14 +81,14 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     # mapping (cameras that share a focal length), mapped again with each lens one camera, round after round while
     # lenses merge (at most opts.lens_rounds re-mappings); a round's model is kept unless it registers fewer images
     clusters: dict = {}
-    for _ in range(int(opts.lens_rounds) if info is not None and opts.camera_grouping == "identical" else 0):
+    for round_ in range(int(opts.lens_rounds) if info is not None and opts.camera_grouping == "identical" else 0):
         new = stages.lens_clusters(rec, info, cals, groups, opts.calibration.fusion.alpha, found=clusters)
         if new == clusters:
             break
         con.say("[mapping] " + "; ".join(camera_groups.describe(ids) for ids in new.values())
                 + ": one focal length after mapping each: mapped again with "
                 + ("it" if len(new) == 1 else "each") + " one camera")
-        again = map_and_fuse({**groups, **new}, "_lenses")
+        again = map_and_fuse({**groups, **new}, f"_lenses{round_ + 1}")  # timings: mapping_lenses1, fusion_lenses1, ...
         if again[0].num_reg_images() < rec.num_reg_images():
             con.say(f"[mapping] with those lenses {again[0].num_reg_images()}/{total} images registered, fewer: the "
                     "previous model is kept")

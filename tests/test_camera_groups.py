@@ -310,6 +310,7 @@ def test_a_zoom_lens_without_exif_is_mapped_again_as_its_lenses(synthetic_databa
     assert report["cameras"]["1"]["calibration"]["trusted"] is False
     clusters = {int(r): ids for r, ids in report["lens_clusters"].items()}
     assert clusters and "lens_clusters_rejected" not in report and report["registered_images"] == 8
+    assert "mapping_lenses1" in report["timings"] and "fusion_lenses1" in report["timings"]
     for ids in clusters.values():
         assert len(ids) >= 2 and (max(ids) <= 4 or min(ids) >= 5), clusters  # one lens each
     assert report["mapped_as_one_camera"] == report["lens_clusters"]
@@ -324,4 +325,4 @@ def test_one_lens_mapped_as_one_camera_is_not_clustered_again(per_image, tmp_pat
     images.mkdir()
     report = pipeline.run(PipelineOptions(database=per_image.database_path, images=images, output=tmp_path / "out",
                                           verbosity=0, figure=False))
-    assert "lens_clusters" not in report and "mapping_lenses" not in report["timings"]
+    assert "lens_clusters" not in report and not any(k.startswith("mapping_lenses") for k in report["timings"])
