@@ -1227,7 +1227,9 @@ def exif_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "fou
     leaves it: COLMAP's prior is then about 2/3 of the true focal length (the crop's diagonal is shorter), a
     wrong prior. ``focal_35mm``: the tag's value (default :func:`exif_35mm_focal` of the true focal, off by the
     rounding to a whole millimetre; the benchmark's dtu-scan37-exif was written with 65, a prior 3.9 % high, as
-    a camera's approximate 35 mm equivalent is).
+    a camera's approximate 35 mm equivalent is). The source may be a distorted copy (``source_root`` the
+    benchmark's scene folder, e.g. fountain-P11-barrel): its gt/distortion.txt is copied, and a crop maps the
+    distortion along with K.
     """
     from .evaluation import crop_window, read_strecha_camera
 
@@ -1235,6 +1237,7 @@ def exif_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "fou
     if any(Path(n).suffix.lower() not in (".jpg", ".jpeg") for n in names):
         raise ScrewcalError(f"{source}: EXIF copies need JPEG photographs")
     size = tuple(gt[names[0]][2])
+    dist = (src / "gt" / "distortion.txt").read_text().strip() if (src / "gt" / "distortion.txt").is_file() else "NONE"
     mm = int(focal_35mm) if focal_35mm is not None else exif_35mm_focal(K[0, 0], size)
     infos = []
     out = _new_photo_copy(src, Path(out_root) / f"{source}-exif", source,
@@ -1245,7 +1248,7 @@ def exif_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "fou
         (out / "images" / n).write_bytes(with_exif_focal((src / "images" / n).read_bytes(), mm))
         shutil.copyfile(src / "gt" / "cameras" / f"{n}.camera", out / "gt" / "cameras" / f"{n}.camera")
     infos.append({"name": out.name, "dir": str(out), "images": len(names), "size": size,
-                  "fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "distortion": "NONE",
+                  "fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "distortion": dist,
                   "exif_35mm": mm})
     if corner:
         x0, y0, w, h, _ = crop_window("corner", size)
@@ -1270,7 +1273,7 @@ def exif_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "fou
                 print(f"  {source}/{n} cropped", flush=True)
         Kc = T @ K
         infos.append({"name": out.name, "dir": str(out), "images": len(names), "size": (w, h),
-                      "fx": Kc[0, 0], "fy": Kc[1, 1], "cx": Kc[0, 2], "cy": Kc[1, 2], "distortion": "NONE",
+                      "fx": Kc[0, 0], "fy": Kc[1, 1], "cx": Kc[0, 2], "cy": Kc[1, 2], "distortion": dist,
                       "exif_35mm": mm})
     return infos
 
