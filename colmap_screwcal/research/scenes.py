@@ -1278,6 +1278,58 @@ def exif_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "fou
     return infos
 
 
+def zoom_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "fountain-P11",
+                source_root: str | os.PathLike | None = None, zoomed: Tuple[int, int] = (6, 11),
+                magnification: float = 1 / 0.85, max_images: int | None = None, verbose: bool = False) -> List[dict]:
+    """A zoom lens without EXIF: a copy of a photo folder in which the photographs ``names[zoomed[0]:zoomed[1]]``
+    are magnified by ``magnification`` (bilinear, JPEG quality 95), written as ``SOURCE-zoom-percam`` with
+    ``camera_mode.txt`` = per_image (the benchmark builds its database as COLMAP's default extraction does: a
+    camera per image, all stored identically, as a zoom lens without EXIF gets).
+
+    The magnification is about the image centre ((w − 1)/2, (h − 1)/2; K′ = S K), or, where the source has lens
+    distortion, about each photograph's principal point, so that the distortion's coefficients on
+    focal-normalised coordinates stay the source's. The benchmark's fountain-P11-zoom-percam (10th session) was
+    written ad hoc with this geometry: its .camera files hold this function's K to 6 significant digits, its images
+    differ from this function's by 0.6 of 255 on average (interpolation and JPEG).
+    """
+    from .evaluation import read_strecha_camera
+
+    if not (np.isfinite(magnification) and magnification > 0):
+        raise ScrewcalError(f"magnification must be a positive number, got {magnification!r}")
+    src, K, gt, names = _photo_source(source, source_root, max_images)
+    dist_file = src / "gt" / "distortion.txt"
+    dist = dist_file.read_text().strip() if dist_file.is_file() else "NONE"
+    distorted = dist.split()[0].upper() not in ("NONE", "") and any(float(v) != 0 for v in dist.split()[1:])
+    chosen = names[int(zoomed[0]):int(zoomed[1])]
+    out = _new_photo_copy(src, Path(out_root) / f"{source}-zoom-percam", source,
+        f"{len(names)} images; {', '.join(chosen)} magnified {magnification:.4g}x about the "
+        f"{'principal point' if distorted else 'image centre'} (focal x{magnification:.4g}; their .camera files "
+        "hold that K, gt/K.txt the others'), a camera per image as COLMAP's default extraction makes it (all "
+        "stored identically: camera_mode.txt)", "a zoom lens without EXIF", "zoom_photos")
+    (out / "camera_mode.txt").write_text("per_image\n")
+    for n in names:
+        if n not in chosen:
+            _copy_photo(src, out, n)
+            continue
+        img = cv2.imread(str(src / "images" / n), cv2.IMREAD_COLOR)
+        if img is None:
+            raise ScrewcalError(f"cannot read {src / 'images' / n}")
+        Kn, R, C, (w, h) = read_strecha_camera(src / "gt" / "cameras" / f"{n}.camera")
+        c = np.array([Kn[0, 2], Kn[1, 2]]) if distorted else np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+        S = np.array([[magnification, 0.0, (1 - magnification) * c[0]],
+                      [0.0, magnification, (1 - magnification) * c[1]], [0.0, 0.0, 1.0]])
+        zoomed_img = cv2.warpAffine(img, S[:2], (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        if not cv2.imwrite(str(out / "images" / n), zoomed_img, [cv2.IMWRITE_JPEG_QUALITY, 95]):
+            raise ScrewcalError(f"cannot write {out / 'images' / n}")
+        k = [float(v) for v in dist.split()[1:3]] if distorted else None
+        (out / "gt" / "cameras" / f"{n}.camera").write_text(
+            _camera_text(S @ Kn, R, C, (w, h), (k[0], k[1] if len(k) > 1 else 0.0) if k else None))
+        if verbose:
+            print(f"  {source}/{n} magnified", flush=True)
+    return [{"name": out.name, "dir": str(out), "images": len(names), "size": tuple(gt[names[0]][2]),
+             "fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "distortion": dist}]
+
+
 # ---------------------------------------------------------------------------------------------
 # Registry
 # ---------------------------------------------------------------------------------------------
@@ -1292,6 +1344,7 @@ _REDUCED: Dict[str, dict] = {
     "portrait": dict(max_images=3),
     "mixed": dict(max_images=4),
     "exif": dict(max_images=3),
+    "zoom": dict(max_images=3, zoomed=(2, 3)),
 }
 
 
@@ -1315,6 +1368,7 @@ FAMILIES: Dict[str, Callable[..., List[dict]]] = {
     "portrait": portrait_photo,  # SOURCE-portrait: one photograph of a real capture turned (its own camera)
     "mixed": mixed_sizes_photo,  # SOURCE-mixed: every second photograph downscaled 2x (a second camera)
     "exif": exif_photos,  # SOURCE-exif (a focal prior from EXIF) and SOURCE-exif-corner (a crop keeping it)
+    "zoom": zoom_photos,  # SOURCE-zoom-percam: five photographs magnified, a camera per image (a zoom lens without EXIF)
 }
 """Family name -> generator; the photo families write NAME-barrel, NAME-pincushion, NAME-barrel-strong."""
 
