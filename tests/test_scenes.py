@@ -278,3 +278,40 @@ def test_exif_copies_carry_the_focal_prior_colmap_reads(tmp_path):
     np.testing.assert_allclose(Kc, Kn, atol=1e-3)  # the top-left corner: K unchanged
     with pytest.raises(scenes.ScrewcalError):
         scenes.with_exif_focal(b"\x89PNG....", 32)
+
+
+def test_zoom_copy_magnifies_some_photographs_about_the_centre(tmp_path):
+    src = SHARED_DATA / "fountain-P11"
+    if not (src / "gt" / "K.txt").is_file():
+        pytest.skip(f"no real photographs at {src}")
+    (info,) = scenes.make_scene("zoom", tmp_path, reduced=True, source="fountain-P11")
+    d = Path(info["dir"])
+    assert (d / "camera_mode.txt").read_text().strip() == "per_image"
+    names = sorted(p.name for p in (d / "images").iterdir())
+    assert len(names) == 3
+    m = 1 / 0.85
+    for i, n in enumerate(names):
+        Kz, _, _, size = read_strecha_camera(d / "gt" / "cameras" / f"{n}.camera")
+        Kn, _, _, _ = read_strecha_camera(src / "gt" / "cameras" / f"{n}.camera")
+        if i != 2:  # reduced: the third photograph only is magnified
+            assert (d / "images" / n).read_bytes() == (src / "images" / n).read_bytes()
+            np.testing.assert_allclose(Kz, Kn, atol=1e-6)
+            continue
+        c = np.array([(size[0] - 1) / 2, (size[1] - 1) / 2])
+        np.testing.assert_allclose(Kz[:2, :2], m * Kn[:2, :2], rtol=1e-6)
+        np.testing.assert_allclose(Kz[:2, 2], c + m * (Kn[:2, 2] - c), atol=1e-3)
+        # the image at x' is the source at c + (x' - c) / m: a 96 px window, resampled so, correlates; unzoomed not
+        a = cv2.imread(str(d / "images" / n), cv2.IMREAD_GRAYSCALE).astype(np.float32)
+        b = cv2.imread(str(src / "images" / n), cv2.IMREAD_GRAYSCALE).astype(np.float32)
+        gx, gy = np.meshgrid(np.arange(1650, 1746, dtype=np.float32), np.arange(1150, 1246, dtype=np.float32))
+
+        def ncc(scale):
+            ref = cv2.remap(b, (c[0] + (gx - c[0]) / scale).astype(np.float32),
+                            (c[1] + (gy - c[1]) / scale).astype(np.float32), cv2.INTER_LINEAR)
+            win = a[1150:1246, 1650:1746]
+            u, v = win - win.mean(), ref - ref.mean()
+            return float((u * v).sum() / np.sqrt((u * u).sum() * (v * v).sum()))
+
+        assert ncc(m) > 0.95 and ncc(1.0) < 0.8, (ncc(m), ncc(1.0))
+    with pytest.raises(scenes.ScrewcalError):
+        scenes.make_scene("zoom", tmp_path, reduced=True, source="fountain-P11", magnification=0)
