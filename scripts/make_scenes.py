@@ -5,8 +5,9 @@ Each scene folder holds images/, gt/K.txt, gt/cameras/*.camera, gt/distortion.tx
 colmap_screwcal.research.evaluation.read_strecha_ground_truth. Families: orbit (also orbit-barrel), orbit-long,
 facade (also facade-crop, facade-barrel, facade-barrel-crop), forward (also forward-barrel), courtyard (also courtyard-crop), and distorted copies of the real photographs
 fountain-P11, herzjesu-P8, dtu-scan37, kitti-seq1 (NAME-barrel, NAME-pincushion, NAME-barrel-strong; skipped when
-../shared/data is absent); portrait, mixed and exif (NAME-exif: the focal length in EXIF, a focal prior for COLMAP, and
-NAME-exif-corner: a crop keeping the uncropped EXIF, a wrong prior) take a photo folder (default in the family). The output root must lie outside the repository (the photographs must not be committed).
+../shared/data is absent); portrait, mixed, exif (NAME-exif: the focal length in EXIF, a focal prior for COLMAP, and
+NAME-exif-corner: a crop keeping the uncropped EXIF, a wrong prior) and zoom (NAME-zoom-percam: five photographs
+magnified, a camera per image: a zoom lens without EXIF) take a photo folder (default in the family). The output root must lie outside the repository (the photographs must not be committed).
 
 Examples:
   python scripts/make_scenes.py --out /work/bench_scenes --all
