@@ -1100,6 +1100,16 @@ def _copy_photo(src: Path, out: Path, name: str) -> None:
     shutil.copyfile(src / "gt" / "cameras" / f"{name}.camera", out / "gt" / "cameras" / f"{name}.camera")
 
 
+def _read_photo(src: Path, name: str):
+    """(BGR image, K, R_world_from_cam, C, (w, h)) of photograph ``name`` of the photo folder ``src``."""
+    from .evaluation import read_strecha_camera
+
+    img = cv2.imread(str(src / "images" / name), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ScrewcalError(f"cannot read {src / 'images' / name}")
+    return (img, *read_strecha_camera(src / "gt" / "cameras" / f"{name}.camera"))
+
+
 def portrait_photo(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "herzjesu-P8",
                    source_root: str | os.PathLike | None = None, image_index: int | None = None,
                    max_images: int | None = None, verbose: bool = False) -> List[dict]:
@@ -1111,7 +1121,6 @@ def portrait_photo(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "
     (:func:`rotate_camera_90`). ``image_index``: which photograph (default: the middle one). Writes
     ``SOURCE-portrait``.
     """
-    from .evaluation import read_strecha_camera
 
     src, K, gt, names = _photo_source(source, source_root, max_images)
     turned = names[len(names) // 2 if image_index is None else int(image_index)]
@@ -1120,14 +1129,10 @@ def portrait_photo(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "
         "and rotation; K.txt is the upright camera's",
         "a camera with no pairs of its own (COLMAP makes a camera per image size)", "portrait_photo")
     for n in names:
-        camera_file = src / "gt" / "cameras" / f"{n}.camera"
         if n != turned:
             _copy_photo(src, out, n)
             continue
-        img = cv2.imread(str(src / "images" / n), cv2.IMREAD_COLOR)
-        if img is None:
-            raise ScrewcalError(f"cannot read {src / 'images' / n}")
-        Kn, R, C, size = read_strecha_camera(camera_file)
+        img, Kn, R, C, size = _read_photo(src, n)
         Kr, Rr, size_r = rotate_camera_90(Kn, R, size)
         if not cv2.imwrite(str(out / "images" / n), cv2.rotate(img, cv2.ROTATE_90_CLOCKWISE),
                            [cv2.IMWRITE_JPEG_QUALITY, 95]):
@@ -1150,7 +1155,6 @@ def mixed_sizes_photo(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str 
     full-size photographs are copied byte for byte; the downscaled ones are re-encoded (JPEG quality 95) and
     their ``.camera`` files carry K scaled by :func:`downscale_K`. Writes ``SOURCE-mixed``.
     """
-    from .evaluation import read_strecha_camera
 
     if int(every) != every or every < 2:
         raise ScrewcalError(f"every must be an integer of at least 2, got {every!r}")
@@ -1161,14 +1165,10 @@ def mixed_sizes_photo(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str 
         f"camera, its .camera files with K scaled as x' = (x + 0.5)/{factor} - 0.5); K.txt is the full-size camera's",
         "two cameras in one database", "mixed_sizes_photo")
     for n in names:
-        camera_file = src / "gt" / "cameras" / f"{n}.camera"
         if n not in small:
             _copy_photo(src, out, n)
             continue
-        img = cv2.imread(str(src / "images" / n), cv2.IMREAD_COLOR)
-        if img is None:
-            raise ScrewcalError(f"cannot read {src / 'images' / n}")
-        Kn, R, C, (w, h) = read_strecha_camera(camera_file)
+        img, Kn, R, C, (w, h) = _read_photo(src, n)
         if w % factor or h % factor:
             raise ScrewcalError(f"{n}: {w}x{h} is not a multiple of {factor}")
         size_s = (w // factor, h // factor)
@@ -1231,7 +1231,7 @@ def exif_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "fou
     benchmark's scene folder, e.g. fountain-P11-barrel): its gt/distortion.txt is copied, and a crop maps the
     distortion along with K.
     """
-    from .evaluation import crop_window, read_strecha_camera
+    from .evaluation import crop_window
 
     src, K, gt, names = _photo_source(source, source_root, max_images)
     if any(Path(n).suffix.lower() not in (".jpg", ".jpeg") for n in names):
@@ -1260,14 +1260,11 @@ def exif_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "fou
         T = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
         (out / "gt" / "K.txt").write_text("\n".join(" ".join(_fmt(v) for v in row) for row in T @ K) + "\n")
         for n in names:
-            img = cv2.imread(str(src / "images" / n), cv2.IMREAD_COLOR)
-            if img is None:
-                raise ScrewcalError(f"cannot read {src / 'images' / n}")
+            img, Kn, R, C, _ = _read_photo(src, n)
             ok, buf = cv2.imencode(".jpg", img[y0:y0 + h, x0:x0 + w], [cv2.IMWRITE_JPEG_QUALITY, 95])
             if not ok:
                 raise ScrewcalError(f"cannot encode the crop of {n}")
             (out / "images" / n).write_bytes(with_exif_focal(buf.tobytes(), mm))
-            Kn, R, C, _ = read_strecha_camera(src / "gt" / "cameras" / f"{n}.camera")
             (out / "gt" / "cameras" / f"{n}.camera").write_text(_camera_text(T @ Kn, R, C, (w, h), None))
             if verbose:
                 print(f"  {source}/{n} cropped", flush=True)
@@ -1292,7 +1289,6 @@ def zoom_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "fou
     written ad hoc with this geometry: its .camera files hold this function's K to 6 significant digits, its images
     differ from this function's by 0.6 of 255 on average (interpolation and JPEG).
     """
-    from .evaluation import read_strecha_camera
 
     if not (np.isfinite(magnification) and magnification > 0):
         raise ScrewcalError(f"magnification must be a positive number, got {magnification!r}")
@@ -1311,10 +1307,7 @@ def zoom_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "fou
         if n not in chosen:
             _copy_photo(src, out, n)
             continue
-        img = cv2.imread(str(src / "images" / n), cv2.IMREAD_COLOR)
-        if img is None:
-            raise ScrewcalError(f"cannot read {src / 'images' / n}")
-        Kn, R, C, (w, h) = read_strecha_camera(src / "gt" / "cameras" / f"{n}.camera")
+        img, Kn, R, C, (w, h) = _read_photo(src, n)
         c = np.array([Kn[0, 2], Kn[1, 2]]) if distorted else np.array([(w - 1) / 2.0, (h - 1) / 2.0])
         S = np.array([[magnification, 0.0, (1 - magnification) * c[0]],
                       [0.0, magnification, (1 - magnification) * c[1]], [0.0, 0.0, 1.0]])
