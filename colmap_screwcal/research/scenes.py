@@ -1100,6 +1100,16 @@ def _copy_photo(src: Path, out: Path, name: str) -> None:
     shutil.copyfile(src / "gt" / "cameras" / f"{name}.camera", out / "gt" / "cameras" / f"{name}.camera")
 
 
+def _source_distortion(src: Path) -> Tuple[str, Optional[List[float]]]:
+    """(gt/distortion.txt's text, "NONE" without the file; its coefficients, None where there are none or all
+    are zero: :func:`bench_methods.parse_distortion`) of the photo folder ``src``."""
+    from .bench_methods import parse_distortion
+
+    f = src / "gt" / "distortion.txt"
+    text = f.read_text().strip() if f.is_file() else "NONE"
+    return text, parse_distortion(text)[1]
+
+
 def _read_photo(src: Path, name: str):
     """(BGR image, K, R_world_from_cam, C, (w, h)) of photograph ``name`` of the photo folder ``src``."""
     from .evaluation import read_strecha_camera
@@ -1237,7 +1247,7 @@ def exif_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "fou
     if any(Path(n).suffix.lower() not in (".jpg", ".jpeg") for n in names):
         raise ScrewcalError(f"{source}: EXIF copies need JPEG photographs")
     size = tuple(gt[names[0]][2])
-    dist = (src / "gt" / "distortion.txt").read_text().strip() if (src / "gt" / "distortion.txt").is_file() else "NONE"
+    dist, _ = _source_distortion(src)
     mm = int(focal_35mm) if focal_35mm is not None else exif_35mm_focal(K[0, 0], size)
     infos = []
     out = _new_photo_copy(src, Path(out_root) / f"{source}-exif", source,
@@ -1293,16 +1303,17 @@ def zoom_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "fou
     if not (np.isfinite(magnification) and magnification > 0):
         raise ScrewcalError(f"magnification must be a positive number, got {magnification!r}")
     src, K, gt, names = _photo_source(source, source_root, max_images)
-    dist_file = src / "gt" / "distortion.txt"
-    dist = dist_file.read_text().strip() if dist_file.is_file() else "NONE"
-    distorted = dist.split()[0].upper() not in ("NONE", "") and any(float(v) != 0 for v in dist.split()[1:])
+    from .bench_methods import CAMERA_MODE_FILE
+
+    dist, k = _source_distortion(src)
+    distorted = k is not None
     chosen = names[int(zoomed[0]):int(zoomed[1])]
     out = _new_photo_copy(src, Path(out_root) / f"{source}-zoom-percam", source,
         f"{len(names)} images; {', '.join(chosen)} magnified {magnification:.4g}x about the "
         f"{'principal point' if distorted else 'image centre'} (focal x{magnification:.4g}; their .camera files "
         "hold that K, gt/K.txt the others'), a camera per image as COLMAP's default extraction makes it (all "
         "stored identically: camera_mode.txt)", "a zoom lens without EXIF", "zoom_photos")
-    (out / "camera_mode.txt").write_text("per_image\n")
+    (out / CAMERA_MODE_FILE).write_text("per_image\n")
     for n in names:
         if n not in chosen:
             _copy_photo(src, out, n)
@@ -1314,9 +1325,8 @@ def zoom_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str = "fou
         zoomed_img = cv2.warpAffine(img, S[:2], (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
         if not cv2.imwrite(str(out / "images" / n), zoomed_img, [cv2.IMWRITE_JPEG_QUALITY, 95]):
             raise ScrewcalError(f"cannot write {out / 'images' / n}")
-        k = [float(v) for v in dist.split()[1:3]] if distorted else None
         (out / "gt" / "cameras" / f"{n}.camera").write_text(
-            _camera_text(S @ Kn, R, C, (w, h), (k[0], k[1] if len(k) > 1 else 0.0) if k else None))
+            _camera_text(S @ Kn, R, C, (w, h), (k[0], k[1] if len(k) > 1 else 0.0) if distorted else None))
         if verbose:
             print(f"  {source}/{n} magnified", flush=True)
     return [{"name": out.name, "dir": str(out), "images": len(names), "size": tuple(gt[names[0]][2]),
