@@ -417,13 +417,8 @@ def calibrate_camera(pairs: Sequence[PairGeometry], camera: CameraInfo, *, skipp
         f_rel = float("inf")
         if focal_prior:  # ... and the database's focal prior is what there is on it: K's focal length is the prior's,
             # its σ still unstated: nothing here checks the prior (a crop's EXIF is 1/3 short: dtu-scan37-exif-corner)
-            K, cov = K.copy(), np.array(cov, float)
-            aspect = float(K[1, 1] / K[0, 0])
-            K[0, 0], K[1, 1] = focal_prior, focal_prior * aspect
-            g = np.array([1.0, aspect])
-            cov[:2, :] = 0.0
-            cov[:, :2] = 0.0
-            cov[:2, :2] = sigma_prior ** 2 * np.outer(g, g)
+            K = K.copy()
+            K[0, 0], K[1, 1] = focal_prior, focal_prior * float(K[1, 1] / K[0, 0])
     degeneracies += _planar(skipped or {}, len(pairs), opt)
     reasons = [f"degenerate: {d}" for d in named]
     if not named and not (opt.trust_sigmas * f_rel <= opt.trust_max_focal_error):
