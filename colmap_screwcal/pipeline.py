@@ -23,9 +23,9 @@ from .report import add_mapping, new_report, write_report
 __all__ = ["run", "run_demo"]
 
 
-def _warn_calibrations(con: Console, cals: dict, decisions: dict) -> None:
+def _warn_calibrations(con: Console, cals: "stages.Calibrations", decisions: dict) -> None:
     """The calibrations' warnings, once per calibrated lens (a group of identical cameras is named as one)."""
-    for ids, cc in _unique(cals):
+    for ids, cc in cals.unique():
         who = camera_groups.describe(ids)
         for msg in cc.warnings:
             con.warn(f"{who}: {msg}")
@@ -36,19 +36,11 @@ def _warn_calibrations(con: Console, cals: dict, decisions: dict) -> None:
         con.say(f"[calibrate] {who}: std fx={S[0, 0]:.2f} fy={S[1, 1]:.2f} cx={S[0, 2]:.2f} "
                 f"cy={S[1, 2]:.2f}; stored before: {cc.camera.model_name}; degeneracies: "
                 f"{'; '.join(cc.degeneracies) or 'none'}", level=2)
-    left_out = getattr(cals, "left_out", {})
     by_reason: dict[tuple, list[int]] = {}
-    for cid, why in left_out.items():
+    for cid, why in cals.left_out.items():
         by_reason.setdefault((why, decisions[cid].action), []).append(cid)
     for (why, action), ids in by_reason.items():
         con.warn(f"{camera_groups.describe(ids)}: not calibrated ({why}); {action}", always=True)
-
-
-def _unique(cals: dict) -> list:
-    """(camera ids, calibration) once per calibrated lens (stages.Calibrations.unique; a plain dict: each its own)."""
-    if hasattr(cals, "unique"):
-        return cals.unique()
-    return [([cid], cc) for cid, cc in cals.items()]
 
 
 def _K_line(K) -> str:
@@ -107,7 +99,7 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     if mapped_as:
         report["mapped_as_one_camera"] = {str(r): ids for r, ids in groups.items()
                                           if any(mapped_as.get(m) == r for m in ids)}
-    add_mapping(report, rec, cals, info, left_out=getattr(cals, "left_out", {}), mapped_as=mapped_as, starts=starts)
+    add_mapping(report, rec, cals, info, left_out=cals.left_out, mapped_as=mapped_as, starts=starts)
     for cid in cals:
         if cid in rec.cameras:
             who = camera_groups.describe([cid, *(m for m, r in mapped_as.items() if r == cid)])
@@ -158,7 +150,7 @@ def _run(options: PipelineOptions, console: Console | None) -> dict:
         report["database_created"] = True
     cals = con.stage("calibrate", lambda: stages.calibrate_database(paths.database, opts),
                      lambda res: [c.line() + (f" ({camera_groups.describe(ids)}, identical as stored: one lens)"
-                                              if len(ids) > 1 else "") for ids, c in _unique(res)])
+                                              if len(ids) > 1 else "") for ids, c in res.unique()])
     decisions = stages.decide(cals, opts)
     if cals.groups:
         report["camera_groups"] = {str(r): ids for r, ids in cals.groups.items()}
@@ -214,11 +206,11 @@ def _run(options: PipelineOptions, console: Console | None) -> dict:
     return report
 
 
-def _figures(cals: dict, output: Path) -> list[str]:
+def _figures(cals: "stages.Calibrations", output: Path) -> list[str]:
     from .figures import plot_calibration
 
     paths = []
-    for i, (_, cc) in enumerate(_unique(cals)):
+    for i, (_, cc) in enumerate(cals.unique()):
         name = "calibration.png" if i == 0 else f"calibration_camera{cc.camera_id}.png"
         paths.append(str(plot_calibration(cc.calibration, cc.fundamentals, cc.image_size, output / name)))
     return paths

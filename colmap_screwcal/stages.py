@@ -533,7 +533,7 @@ def mapping_groups(calibrations: Calibrations) -> dict[int, list[int]]:
     zoomed 1/0.85 in 5 of its 11 images (docs/raw/zoom_percam_s10.md), its calibration untrusted (σ_f 17 %), mapped as
     one camera 0.278 m / 3.85° (43× COLMAP's default), as stored 0.0102 m / 0.159°."""
     out = {}
-    for rep, ids in getattr(calibrations, "groups", {}).items():
+    for rep, ids in calibrations.groups.items():
         cc = calibrations.get(rep)
         if cc is None:
             continue
@@ -565,7 +565,7 @@ def lens_clusters(rec: "pycolmap.Reconstruction", fusion: dict, calibrations: Ca
     registered = {int(rec.image(i).camera_id) for i in rec.reg_image_ids()}
     found = found or {}
     out: dict[int, list[int]] = {}
-    for rep, ids in getattr(calibrations, "groups", {}).items():
+    for rep, ids in calibrations.groups.items():
         if rep in mapped_groups:
             continue
         units = {r: m for r, m in found.items() if set(m) <= set(ids)}
