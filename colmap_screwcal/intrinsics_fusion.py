@@ -17,6 +17,11 @@ innovation against bundle adjustment passes a χ² test at level ``FusionOptions
 contradict is left out and the report says so). The fused K is the information-weighted mean (the MAP
 estimate under the linearised model); a last bundle adjustment then holds it fixed (distortion still free).
 Where nothing joins, bundle adjustment's own K stands.
+
+A camera mapped with one focal length (SIMPLE_PINHOLE) is then tested for an aspect ratio
+(:func:`aspect_test`): bundle adjustment with fx and fy apart (PINHOLE) against the model as mapped, a likelihood
+ratio on one degree of freedom per camera at level ``FusionOptions.alpha``; where the data ask for it, that
+bundle adjustment's reconstruction is the result (``FusionOptions.test_aspect``).
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from scipy.special import chdtri  # chdtri(k, α): the χ²(k) (1 − α) quanti
 from .errors import ScrewcalError
 
 __all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "information_bundle_adjustment",
-           "consistency_test", "principal_point_test", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
+           "consistency_test", "principal_point_test", "aspect_test", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
 
 _X_NAMES = ("fx", "fy", "cx", "cy")
 
@@ -57,6 +62,11 @@ class FusionOptions:
         measured on the synthetic orbit, whose principal point is 9 px off-centre, it moved cy 1 px the wrong way
         and doubled the rotation error, 0.040° → 0.093°; before mapping it still draws a principal point the F's
         leave open towards the centre).
+    test_aspect: whether a camera mapped with one focal length (SIMPLE_PINHOLE) is tested for fx ≠ fy after the
+        fusion (:func:`aspect_test`, default True). The F's cannot tell an aspect of 1.002 from 1 (their σ is
+        ~1 % on the Strecha scenes), bundle adjustment can: measured on herzjesu-P8-four (4 photographs, true
+        fy/fx 1.0017), holding fx = fy tripled the rotation error against COLMAP's PINHOLE refine-all
+        (0.056° against 0.0185°); with the aspect freed 0.0185°.
     """
 
     alpha: float = 0.01
@@ -65,6 +75,7 @@ class FusionOptions:
     min_change_sigma: float = 0.05
     stop_within_sigma: float = 0.1
     centre_prior_after_mapping: bool = False
+    test_aspect: bool = True
 
     def check(self) -> "FusionOptions":
         if not 0 < self.alpha < 1:
@@ -208,14 +219,15 @@ def _ba_config(rec: "pycolmap.Reconstruction") -> "pycolmap.BundleAdjustmentConf
 
 def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_principal_point: bool,
                   refine_extra: bool, num_threads: int = 2, covariance: bool = False,
-                  stop_within_sigma: float = 0.0):
+                  stop_within_sigma: float = 0.0, stats: dict | None = None):
     """One global bundle adjustment of ``rec`` in place (pycolmap's Ceres adjuster, COLMAP's defaults; with
     ``stop_within_sigma`` t > 0, Ceres' function tolerance t²/dof: see FusionOptions.stop_within_sigma).
 
     Returns:
         (sigma2, covariances): the residual variance per coordinate, px², and with ``covariance`` the
         {camera_id: (cov, variable_indices)} of each camera's variable parameters, scaled by sigma2
-        (empty when pycolmap cannot estimate it).
+        (empty when pycolmap cannot estimate it). ``stats``, when given, receives the final "cost" (½Σr²) and
+        the "dof" (residuals − effective parameters).
     """
     opts = pycolmap.BundleAdjustmentOptions()
     opts.refine_focal_length = bool(refine_focal)
@@ -234,6 +246,8 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
     cs = summary.ceres_summary
     dof = max(int(cs.num_residuals) - int(cs.num_effective_parameters), 1)
     sigma2 = 2.0 * float(cs.final_cost) / dof
+    if stats is not None:
+        stats.update(cost=float(cs.final_cost), dof=dof)
     covs: dict[int, tuple[np.ndarray, list[int]]] = {}
     if covariance:
         ba_cov = pycolmap.estimate_ba_covariance(pycolmap.BACovarianceOptions(), rec, adjuster)
@@ -255,15 +269,17 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
 
 
 def information_bundle_adjustment(rec: "pycolmap.Reconstruction", *, num_threads: int = 2,
-                                  stop_within_sigma: float = 0.0):
+                                  stop_within_sigma: float = 0.0, stats: dict | None = None):
     """Bundle adjustment of a copy of ``rec`` with focal length(s), principal point and distortion free.
 
     Returns:
-        (adjusted copy, sigma2, {camera_id: GaussianObservation of its pinhole part}).
+        (adjusted copy, sigma2, {camera_id: GaussianObservation of its pinhole part}); ``stats`` as
+        :func:`bundle_adjust`'s.
     """
     work = pycolmap.Reconstruction(rec)
     sigma2, covs = bundle_adjust(work, refine_focal=True, refine_principal_point=True, refine_extra=True,
-                                 num_threads=num_threads, covariance=True, stop_within_sigma=stop_within_sigma)
+                                 num_threads=num_threads, covariance=True, stop_within_sigma=stop_within_sigma,
+                                 stats=stats)
     obs = {}
     for cid, (cov, var) in covs.items():
         cam = work.cameras[cid]
@@ -304,7 +320,7 @@ def with_pinhole(camera: "pycolmap.Camera", x) -> np.ndarray:
 
 def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,
                         num_threads: int = 2, keep_unchanged: bool = False,
-                        principal_point_checks: dict | None = None):
+                        principal_point_checks: dict | None = None, aspect_cameras=None):
     """All the evidence on each camera's K, after mapping.
 
     Args:
@@ -319,17 +335,20 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             point to test bundle adjustment's, and the principal point ``rec`` holds, against
             (:func:`principal_point_test`; the result goes to the camera's info as "principal_point_test"; it does
             not change the fusion).
+        aspect_cameras: the cameras :func:`aspect_test` may free (None: all; with
+            ``FusionOptions.test_aspect`` False, none); the result goes to their info as "aspect_test".
 
     Returns:
         (final reconstruction, {camera_id: dict with the bundle-adjustment K, the tests, the sources used and
         rejected and the fused K}). Where the fusion changes nothing, the information bundle adjustment's
         result (intrinsics free), or with ``keep_unchanged`` a copy of ``rec``; else a last bundle adjustment of the
         information bundle adjustment's result with the fused pinhole parameters held fixed and the distortion
-        free.
+        free; where :func:`aspect_test` frees fx ≠ fy, its bundle adjustment's reconstruction instead.
     """
     opt = (options or FusionOptions()).check()
+    same: dict = {}
     adjusted, sigma2, ba_obs = information_bundle_adjustment(rec, num_threads=num_threads,
-                                                             stop_within_sigma=opt.stop_within_sigma)
+                                                             stop_within_sigma=opt.stop_within_sigma, stats=same)
     info: dict[int, dict] = {}
     new_params: dict[int, np.ndarray] = {}
     for cid, cam in adjusted.cameras.items():
@@ -360,14 +379,69 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         if float(change.max()) > opt.min_change_sigma:
             new_params[cid] = with_pinhole(cam, res.x)
     if not new_params:
-        return (pycolmap.Reconstruction(rec) if keep_unchanged else adjusted), info
-    final = pycolmap.Reconstruction(adjusted)
-    for cid, params in new_params.items():
-        final.cameras[cid].params = params
-        info[cid]["held_fixed"] = True
-    bundle_adjust(final, refine_focal=False, refine_principal_point=False, refine_extra=True,
-                  num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma)
-    return final, info
+        final = pycolmap.Reconstruction(rec) if keep_unchanged else adjusted
+    else:
+        final = pycolmap.Reconstruction(adjusted)
+        for cid, params in new_params.items():
+            final.cameras[cid].params = params
+            info[cid]["held_fixed"] = True
+        bundle_adjust(final, refine_focal=False, refine_principal_point=False, refine_extra=True,
+                      num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma)
+    ids = [] if not opt.test_aspect else list(adjusted.cameras) if aspect_cameras is None else list(aspect_cameras)
+    free, test = aspect_test(adjusted, same, ids, alpha=opt.alpha, num_threads=num_threads,
+                             stop_within_sigma=opt.stop_within_sigma)
+    for cid in (test or {}).get("cameras", []):
+        info.setdefault(cid, {})["aspect_test"] = test
+        if free is not None:
+            info[cid]["held_fixed"] = False
+            info[cid]["status"] = (f"fx and fy freed: bundle adjustment asks for fy/fx = "
+                                   f"{test['fy_over_fx'][cid]:.5f} (chi2 = {test['chi2']:.3g} > "
+                                   f"{test['threshold']:.3g}, {test['dof']} dof); its reconstruction is the result")
+    return (final if free is None else free), info
+
+
+def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, alpha: float,
+                num_threads: int = 2, stop_within_sigma: float = 0.0):
+    """Whether bundle adjustment asks for fx ≠ fy in cameras mapped with one focal length (SIMPLE_PINHOLE).
+
+    A likelihood ratio: the cost of ``adjusted`` (bundle-adjusted with every intrinsic free; ``same`` its
+    :func:`bundle_adjust` stats) against that of a bundle adjustment with those cameras as PINHOLE (fx, fy
+    apart, started at fx = fy): 2 ΔC / σ̂² on one degree of freedom per camera against the χ² (1 − alpha)
+    quantile, σ̂² the freer model's residual variance. COLMAP has no radial model with two focal lengths but
+    OPENCV, which adds tangential terms too, so a camera with distortion is not tested (measured, converting
+    SIMPLE_RADIAL / RADIAL to OPENCV where the test fired: dtu-scan37's rotation error 0.157° → 0.249°,
+    kitti-seq1's 0.037° → 0.055°).
+
+    Args:
+        adjusted: the information bundle adjustment's reconstruction (not modified).
+        same: its :func:`bundle_adjust` stats ({"cost", "dof"}).
+        camera_ids: the cameras that may be tested; those not SIMPLE_PINHOLE are skipped.
+        alpha: the test's level. num_threads, stop_within_sigma: as :func:`bundle_adjust`'s.
+
+    Returns:
+        (the PINHOLE reconstruction where the test frees the aspect, else None; the test as {"cameras",
+        "chi2", "threshold", "dof", "freed", "fy_over_fx": {camera_id: ratio}}, or None where no camera is
+        tested).
+    """
+    ids = sorted(int(c) for c in camera_ids if int(c) in adjusted.cameras
+                 and adjusted.cameras[int(c)].model.name == "SIMPLE_PINHOLE")
+    if not ids or "cost" not in same:
+        return None, None
+    free = pycolmap.Reconstruction(adjusted)
+    for cid in ids:
+        cam = free.cameras[cid]
+        f, cx, cy = (float(v) for v in cam.params)
+        free.cameras[cid] = pycolmap.Camera(camera_id=cid, model="PINHOLE", width=cam.width, height=cam.height,
+                                            params=[f, f, cx, cy])
+    stats: dict = {}
+    sigma2, _ = bundle_adjust(free, refine_focal=True, refine_principal_point=True, refine_extra=True,
+                              num_threads=num_threads, stop_within_sigma=stop_within_sigma, stats=stats)
+    stat = 2.0 * (same["cost"] - stats["cost"]) / max(sigma2, 1e-300)
+    threshold = float(chdtri(len(ids), alpha))
+    ratios = {cid: float(free.cameras[cid].params[1] / free.cameras[cid].params[0]) for cid in ids}
+    test = {"cameras": ids, "chi2": float(stat), "threshold": threshold, "dof": len(ids),
+            "freed": bool(stat > threshold), "fy_over_fx": ratios}
+    return (free if test["freed"] else None), test
 
 
 def consistency_test(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.ndarray, alpha: float) -> dict:

@@ -43,6 +43,14 @@ def _warn_calibrations(con: Console, cals: "stages.Calibrations", decisions: dic
         con.warn(f"{camera_groups.describe(ids)}: not calibrated ({why}); {action}", always=True)
 
 
+def _aspect_note(test: dict | None, cid: int) -> str:
+    """The fusion line's note on intrinsics_fusion.aspect_test, where a camera was tested."""
+    if not test:
+        return ""
+    verdict = (f"fx, fy freed (fy/fx {test['fy_over_fx'][cid]:.5f})" if test["freed"] else "fx = fy kept")
+    return f"; aspect test chi2 {test['chi2']:.3g} ({test['dof']} dof, threshold {test['threshold']:.3g}): {verdict}"
+
+
 def _K_line(K) -> str:
     K = np.asarray(K, float)
     return f"fx={K[0, 0]:.2f} fy={K[1, 1]:.2f} cx={K[0, 2]:.2f} cy={K[1, 2]:.2f}"
@@ -63,8 +71,9 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
         info = None
         if opts.refine == "auto":
             rec, info = con.stage("fusion" + suffix, lambda: stages.fuse_intrinsics(rec, cals, opts, mapper),
-                                  lambda res: [f"camera {cid}: {', '.join(i.get('used', []))} "
-                                               f"{'(rejected: ' + ', '.join(i['rejected']) + ')' if i.get('rejected') else ''}"
+                                  lambda res: [(f"camera {cid}: {', '.join(i.get('used', []))} "
+                                                f"{'(rejected: ' + ', '.join(i['rejected']) + ')' if i.get('rejected') else ''}"
+                                                ).rstrip() + _aspect_note(i.get("aspect_test"), cid)
                                                for cid, i in res[1].items()])
         return rec, mapper, refine, info, starts
 

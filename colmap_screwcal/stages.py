@@ -763,7 +763,10 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     # unchanged K keeps the mapper's reconstruction: measured, re-adjusting raised the median centre error by
     # 19 % on the synthetic street and 13 % on kitti-seq1 (−7 % in a third run); after the incremental mapper,
     # whose own bundle adjustment it is, the re-adjusted one stays (on dtu-scan37 the two are identical); and
-    # under forward motion it is the information bundle adjustment that frees the principal point the mapping held
+    # under forward motion it is the information bundle adjustment that frees the principal point the mapping held;
+    # nor is fx ≠ fy tested there (intrinsics_fusion.aspect_test): in near-pure translation the aspect is nearly
+    # a free direction of bundle adjustment (measured on kitti-seq1-corner: fy/fx 0.965 for the true 1.000 at a
+    # likelihood ratio of 3.1, below the test's 6.6 but not by much)
     forward = any(cc.forward_motion for cc in calibrations.values())
     # forward motion: bundle adjustment's principal point (freed after a mapping that held it) is tested
     # against the F's; where they contradict each other the mapping's reconstruction stands, for every camera
@@ -782,7 +785,8 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     final, info = intrinsics_fusion.fuse_reconstruction(rec, screwcal, options=opts.calibration.fusion,
                                                         num_threads=opts.num_threads,
                                                         keep_unchanged=mapper == "global" and not forward,
-                                                        principal_point_checks=checks)
+                                                        principal_point_checks=checks,
+                                                        aspect_cameras=[] if forward else None)
     # Where the principal point moves, it moves to the information-weighted mean of bundle adjustment's and the
     # F's (principal_point_test's "fused"), held there while focal length and distortion are re-adjusted: both
     # are independent estimates, and either alone throws the other's information away. Measured (6 drives, 3

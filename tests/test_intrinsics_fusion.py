@@ -158,3 +158,55 @@ def test_the_broad_regulariser_does_not_move_a_weakly_observed_reference():
     res = fz.fuse(ref, [], scale=640.0)
     np.testing.assert_allclose(res.x, [3200.0, 3200.0, 332.0, 231.0], atol=1e-6)
     assert res.used == ["bundle_adjustment"]
+
+
+def _single_focal_copy(s, noise_px: float, seed: int):
+    """s.reconstruction with its camera as SIMPLE_PINHOLE (f the mean of the true fx, fy) and Gaussian noise on
+    every keypoint."""
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    cid = s.camera_ids[0]
+    rng = np.random.default_rng(seed)
+    for image_id in rec.reg_image_ids():
+        for p in rec.image(image_id).points2D:
+            p.xy = np.asarray(p.xy) + rng.normal(0.0, noise_px, 2)
+    cam = rec.cameras[cid]
+    fx, fy, cx, cy = (float(v) for v in cam.params)
+    rec.cameras[cid] = pycolmap.Camera(camera_id=cid, model="SIMPLE_PINHOLE", width=cam.width, height=cam.height,
+                                       params=[0.5 * (fx + fy), cx, cy])
+    return rec, cid
+
+
+def test_the_aspect_test_frees_fx_fy_where_the_data_ask_and_only_there(synthetic_database_factory):
+    # true fy/fx = 870/900: bundle adjustment with one focal length cannot fit it, the test frees it and the
+    # PINHOLE reconstruction recovers both focal lengths
+    s = synthetic_database_factory(seed=1)
+    rec, cid = _single_focal_copy(s, 0.5, 3)
+    final, info = fz.fuse_reconstruction(rec, {cid: None})
+    test = info[cid]["aspect_test"]
+    assert test["freed"] and test["chi2"] > test["threshold"] and test["dof"] == 1
+    assert final.cameras[cid].model.name == "PINHOLE"
+    fx, fy = (float(v) for v in final.cameras[cid].params[:2])
+    assert abs(fx / 900.0 - 1) < 0.005 and abs(fy / 870.0 - 1) < 0.005, (fx, fy)
+    assert "freed" in info[cid]["status"]
+    # true fx = fy: the test keeps the model as mapped
+    K = np.array([[900.0, 0.0, 331.0], [0.0, 900.0, 236.0], [0.0, 0.0, 1.0]])
+    s1 = synthetic_database_factory(seed=1, true_K={1: K})
+    rec1, cid1 = _single_focal_copy(s1, 0.5, 3)
+    final1, info1 = fz.fuse_reconstruction(rec1, {cid1: None})
+    assert not info1[cid1]["aspect_test"]["freed"] and final1.cameras[cid1].model.name == "SIMPLE_PINHOLE"
+    # switched off, or the camera not among those that may be tested: no test, the model as mapped
+    for kwargs in ({"options": fz.FusionOptions(test_aspect=False)}, {"aspect_cameras": []}):
+        final2, info2 = fz.fuse_reconstruction(rec, {cid: None}, **kwargs)
+        assert "aspect_test" not in info2[cid] and final2.cameras[cid].model.name == "SIMPLE_PINHOLE"
+
+
+def test_the_aspect_test_skips_cameras_with_distortion(synthetic_database):
+    s = synthetic_database
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    cid = s.camera_ids[0]
+    cam = rec.cameras[cid]
+    fx, fy, cx, cy = (float(v) for v in cam.params)
+    rec.cameras[cid] = pycolmap.Camera(camera_id=cid, model="SIMPLE_RADIAL", width=cam.width, height=cam.height,
+                                       params=[0.5 * (fx + fy), cx, cy, 0.0])
+    final, info = fz.fuse_reconstruction(rec, {cid: None})
+    assert "aspect_test" not in info[cid] and final.cameras[cid].model.name == "SIMPLE_RADIAL"
