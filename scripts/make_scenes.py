@@ -7,7 +7,8 @@ facade (also facade-crop, facade-barrel, facade-barrel-crop), forward (also forw
 fountain-P11, herzjesu-P8, dtu-scan37, kitti-seq1 (NAME-barrel, NAME-pincushion, NAME-barrel-strong; skipped when
 ../shared/data is absent); portrait, mixed, exif (NAME-exif: the focal length in EXIF, a focal prior for COLMAP, and
 NAME-exif-corner: a crop keeping the uncropped EXIF, a wrong prior) and zoom (NAME-zoom-percam: five photographs
-magnified, a camera per image: a zoom lens without EXIF) take a photo folder (default in the family). The output root must lie outside the repository (the photographs must not be committed).
+magnified, a camera per image: a zoom lens without EXIF) take a photo folder (default in the family); lens-range writes
+NAME-barrel-mild (k1 -0.02) and NAME-barrel-wide (k1 -0.25, k2 +0.06) of the two Strecha scenes. The output root must lie outside the repository (the photographs must not be committed).
 
 Examples:
   python scripts/make_scenes.py --out /work/bench_scenes --all

@@ -315,3 +315,15 @@ def test_zoom_copy_magnifies_some_photographs_about_the_centre(tmp_path):
         assert ncc(m) > 0.95 and ncc(1.0) < 0.8, (ncc(m), ncc(1.0))
     with pytest.raises(scenes.ScrewcalError):
         scenes.make_scene("zoom", tmp_path, reduced=True, source="fountain-P11", magnification=0)
+
+
+def test_lens_range_copies_are_the_distorted_copies_with_their_own_lenses(tmp_path):
+    src = SHARED_DATA / "herzjesu-P8"
+    if not (src / "gt" / "K.txt").is_file():
+        pytest.skip(f"no real photographs at {src}")
+    infos = scenes.make_scene("lens-range", tmp_path, reduced=True, sources=("herzjesu-P8",))
+    assert {d["name"] for d in infos} == {"herzjesu-P8-barrel-mild", "herzjesu-P8-barrel-wide"}
+    for d in infos:
+        k1, k2 = (float(v) for v in (Path(d["dir"]) / "gt" / "distortion.txt").read_text().split()[1:])
+        assert (k1, k2) == scenes.LENS_RANGE_VARIANTS[d["name"][len("herzjesu-P8-"):]]
+        assert len(read_strecha_ground_truth(d["dir"])[1]) == 2

@@ -22,7 +22,8 @@ Families (one function each, parameters as keyword arguments):
   gentle turn); a copy through a lens with barrel distortion.
 - :func:`courtyard` (``courtyard``, ``courtyard-crop``): four walls seen from inside with general motion.
 - :func:`distorted_photos` (``NAME-barrel``, ``NAME-pincushion``, ``NAME-barrel-strong``): real photographs
-  (Strecha, DTU) re-rendered with radial distortion.
+  (Strecha, DTU) re-rendered with radial distortion; :func:`lens_range_photos` (``NAME-barrel-mild``,
+  ``NAME-barrel-wide``): the same beyond that range, a barely visible lens and a wide angle.
 
 Rendering (:func:`render_view`) is exact pinhole projection of textured planar rectangles: each rectangle is
 warped into the (supersampled) image with its own homography ``K [R u, R v, R o + t]``, a per-pixel depth test
@@ -943,6 +944,14 @@ DISTORTION_VARIANTS: Dict[str, Tuple[float, float]] = {
     "barrel-strong": (-0.15, 0.02),
 }
 
+#: Lenses outside DISTORTION_VARIANTS' ordinary range, written by the "lens-range" family
+#: (:func:`lens_range_photos`): a mild barrel (k1 −0.02, ~4 px at a 1536×1024 corner: the lens nobody thinks of)
+#: and a wide angle (k1 −0.25, k2 +0.06, ~10 % radial displacement at the corner).
+LENS_RANGE_VARIANTS: Dict[str, Tuple[float, float]] = {
+    "barrel-mild": (-0.02, 0.0),
+    "barrel-wide": (-0.25, 0.06),
+}
+
 _PHOTO_SOURCES = {
     "fountain-P11": "Strecha's fountain-P11 (11 photographs of a fountain and a building wall, EPFL 2008)",
     "herzjesu-P8": "Strecha's herzjesu-P8 (8 photographs of the Herz-Jesu church facade, EPFL 2008)",
@@ -1029,6 +1038,16 @@ def distorted_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str =
         d = wr.info()
         d["seconds"] = total
         infos.append(d)
+    return infos
+
+
+def lens_range_photos(out_root: str | os.PathLike = DEFAULT_OUT, *,
+                      sources: Sequence[str] = ("fountain-P11", "herzjesu-P8"), **kw) -> List[dict]:
+    """:func:`distorted_photos` of each source with :data:`LENS_RANGE_VARIANTS` (``SOURCE-barrel-mild``,
+    ``SOURCE-barrel-wide``); other keyword arguments go to it."""
+    infos: List[dict] = []
+    for source in sources:
+        infos += distorted_photos(out_root, source=source, variants=LENS_RANGE_VARIANTS, **kw)
     return infos
 
 
@@ -1348,6 +1367,7 @@ _REDUCED: Dict[str, dict] = {
     "mixed": dict(max_images=4),
     "exif": dict(max_images=3),
     "zoom": dict(max_images=3, zoomed=(2, 3)),
+    "lens-range": dict(max_images=2, downscale_to=(384, 256)),
 }
 
 
@@ -1372,6 +1392,7 @@ FAMILIES: Dict[str, Callable[..., List[dict]]] = {
     "mixed": mixed_sizes_photo,  # SOURCE-mixed: every second photograph downscaled 2x (a second camera)
     "exif": exif_photos,  # SOURCE-exif (a focal prior from EXIF) and SOURCE-exif-corner (a crop keeping it)
     "zoom": zoom_photos,  # SOURCE-zoom-percam: five photographs magnified, a camera per image (a zoom lens without EXIF)
+    "lens-range": lens_range_photos,  # SOURCE-barrel-mild, SOURCE-barrel-wide of the two Strecha scenes
 }
 """Family name -> generator; the photo families write NAME-barrel, NAME-pincushion, NAME-barrel-strong."""
 
@@ -1407,8 +1428,10 @@ def make_all(out_dir: str | os.PathLike = DEFAULT_OUT, families: Iterable[str] |
     """Write every family (or ``families``) under ``out_dir``; returns the info dicts of all scene folders."""
     infos = []
     for fam in (list(FAMILIES) if families is None else list(families)):
-        if fam in _PHOTO_SOURCES and skip_missing_photos and not (_shared_data() / fam / "gt" / "K.txt").is_file():
-            print(f"skipping {fam}: no photographs at {_shared_data() / fam}")
+        needs = [fam] if fam in _PHOTO_SOURCES else ["fountain-P11", "herzjesu-P8"] if fam == "lens-range" else []
+        missing = [n for n in needs if not (_shared_data() / n / "gt" / "K.txt").is_file()]
+        if missing and skip_missing_photos:
+            print(f"skipping {fam}: no photographs at {_shared_data() / missing[0]}")
             continue
         kw = {"verbose": verbose}
         infos += make_scene(fam, out_dir, reduced=reduced, **kw)
