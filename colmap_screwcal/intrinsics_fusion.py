@@ -378,26 +378,26 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             info[cid]["principal_point_test"] = principal_point_test(ref, pp, pp_cov, opt.alpha, held=held)
         if float(change.max()) > opt.min_change_sigma:
             new_params[cid] = with_pinhole(cam, res.x)
-    if not new_params:
-        final = pycolmap.Reconstruction(rec) if keep_unchanged else adjusted
-    else:
-        final = pycolmap.Reconstruction(adjusted)
-        for cid, params in new_params.items():
-            final.cameras[cid].params = params
-            info[cid]["held_fixed"] = True
-        bundle_adjust(final, refine_focal=False, refine_principal_point=False, refine_extra=True,
-                      num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma)
     ids = [] if not opt.test_aspect else list(adjusted.cameras) if aspect_cameras is None else list(aspect_cameras)
     free, test = aspect_test(adjusted, same, ids, alpha=opt.alpha, num_threads=num_threads,
                              stop_within_sigma=opt.stop_within_sigma)
     for cid in (test or {}).get("cameras", []):
         info.setdefault(cid, {})["aspect_test"] = test
         if free is not None:
-            info[cid]["held_fixed"] = False
             info[cid]["status"] = (f"fx and fy freed: bundle adjustment asks for fy/fx = "
                                    f"{test['fy_over_fx'][cid]:.5f} (chi2 = {test['chi2']:.3g} > "
                                    f"{test['threshold']:.3g}, {test['dof']} dof); its reconstruction is the result")
-    return (final if free is None else free), info
+    if free is not None:
+        return free, info
+    if not new_params:
+        return (pycolmap.Reconstruction(rec) if keep_unchanged else adjusted), info
+    final = pycolmap.Reconstruction(adjusted)
+    for cid, params in new_params.items():
+        final.cameras[cid].params = params
+        info[cid]["held_fixed"] = True
+    bundle_adjust(final, refine_focal=False, refine_principal_point=False, refine_extra=True,
+                  num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma)
+    return final, info
 
 
 def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, alpha: float,
