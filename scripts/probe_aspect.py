@@ -5,10 +5,13 @@ bundle-adjust the final model twice from where it is: every intrinsic free in it
 apart (SIMPLE_PINHOLE -> PINHOLE; SIMPLE_RADIAL, RADIAL -> OPENCV, whose tangential terms are then free too).
 Prints one JSON line per run (likelihood ratio 2(C_same - C_free)/sigma2_free on the added dof, pose errors of
 the final model, of the re-adjusted one and of the freed one against the run's ground truth) and, with
---analyse, the medians over seeds as ratios to the best COLMAP mode of a policy-benchmark report.
+--analyse, the medians over seeds as ratios to the best COLMAP mode of a policy-benchmark report. With
+--without-distortion, cameras with distortion (SIMPLE_RADIAL, RADIAL) are re-adjusted instead as the model as
+mapped, PINHOLE and SIMPLE_PINHOLE (the distortion dropped; PINHOLE has as many parameters as SIMPLE_RADIAL).
 
   python scripts/probe_aspect.py --out rows.jsonl fountain-P11 herzjesu-P8-four ...
   python scripts/probe_aspect.py --analyse rows.jsonl --report docs/policy_bench.json
+  python scripts/probe_aspect.py --without-distortion --out rows.jsonl dtu-scan37-corner ...
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ def _ba(rec) -> tuple[float, float]:
     return stats["cost"], sigma2
 
 
-def probe(cache: Path, scenes: list[str], out: Path) -> None:
+def probe(cache: Path, scenes: list[str], out: Path, without_distortion: bool = False) -> None:
     import pycolmap
     from colmap_screwcal.console import quiet_pycolmap
     from colmap_screwcal.research.evaluation import pose_errors
@@ -54,6 +57,10 @@ def probe(cache: Path, scenes: list[str], out: Path) -> None:
                 if len(rec.cameras) != 1:
                     continue
                 cid, cam = next(iter(rec.cameras.items()))
+                if without_distortion:
+                    if cam.model.name in ("SIMPLE_RADIAL", "RADIAL"):
+                        _probe_without_distortion(rec, cid, cam, gt, name, seed, fh)
+                    continue
                 if cam.model.name not in CONVERT:
                     continue
                 to, params, ddof = CONVERT[cam.model.name]
@@ -72,6 +79,28 @@ def probe(cache: Path, scenes: list[str], out: Path) -> None:
                 fh.write(json.dumps(row) + "\n")
                 fh.flush()
                 print(name, seed, cam.model.name, f"lr={row['lr']:.1f}", row["final"], row["free"], flush=True)
+
+
+def _probe_without_distortion(rec, cid, cam, gt, name, seed, fh) -> None:
+    import pycolmap
+    from colmap_screwcal.research.evaluation import pose_errors
+
+    p = [float(v) for v in cam.params]
+    row = {"scene": name, "seed": seed, "model": cam.model.name}
+    for label, model, params in (("same", cam.model.name, p), ("PINHOLE", "PINHOLE", [p[0], p[0], p[1], p[2]]),
+                                 ("SIMPLE_PINHOLE", "SIMPLE_PINHOLE", p[:3])):
+        r = pycolmap.Reconstruction(rec)
+        r.cameras[cid] = pycolmap.Camera(camera_id=cid, model=model, width=cam.width, height=cam.height, params=params)
+        cost, s2 = _ba(r)
+        e = pose_errors(r, gt)
+        row[label] = {"cost": cost, "s2": s2, "err": [e["median_center_error"], e["median_rotation_error_deg"]],
+                      "params": [float(v) for v in r.cameras[cid].params]}
+    fh.write(json.dumps(row) + "\n")
+    fh.flush()
+    s2 = row["same"]["s2"]
+    print(name, seed, cam.model.name, " ".join(
+        f"{k}: 2dC/s2 {2 * (row[k]['cost'] - row['same']['cost']) / s2:.1f} rot {row[k]['err'][1]:.4f}"
+        for k in ("same", "PINHOLE", "SIMPLE_PINHOLE")), flush=True)
 
 
 def analyse(rows_path: Path, report: Path) -> None:
@@ -106,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=Path("/work/bench_cache"))
     ap.add_argument("--out", type=Path, help="JSON lines to append to")
     ap.add_argument("--analyse", type=Path, help="JSON lines of an earlier probe")
+    ap.add_argument("--without-distortion", action="store_true",
+                    help="re-adjust cameras with distortion without it (PINHOLE, SIMPLE_PINHOLE) instead")
     ap.add_argument("--report", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "policy_bench.json")
     args = ap.parse_args(argv)
     if args.analyse:
@@ -113,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not args.out or not args.scenes:
         ap.error("give --out and scenes, or --analyse")
-    probe(args.cache, args.scenes, args.out)
+    probe(args.cache, args.scenes, args.out, without_distortion=args.without_distortion)
     return 0
 
 
