@@ -44,7 +44,9 @@ def synthetic() -> str:
 
 BASELINES = ("colmap_default", "colmap_pinhole_all", "viewgraph_global")
 DISTORTED = ("herzjesu-P8-barrel", "herzjesu-P8-barrel-strong", "herzjesu-P8-pincushion", "fountain-P11-barrel",
-             "fountain-P11-barrel-strong", "fountain-P11-pincushion", "facade-barrel")
+             "fountain-P11-barrel-strong", "fountain-P11-pincushion", "facade-barrel",
+             "herzjesu-P8-barrel-mild", "fountain-P11-barrel-mild", "herzjesu-P8-barrel-wide", "fountain-P11-barrel-wide")
+LENS_SUFFIXES = ("-barrel-strong", "-barrel-mild", "-barrel-wide", "-barrel", "-pincushion")
 
 
 def distortion_after_mapping() -> str:
@@ -69,7 +71,7 @@ def distortion_after_mapping() -> str:
             continue
         bc = min(x for x in (med(scene, b, "center_err") for b in BASELINES) if x is not None)
         bt = min(x for x in (med(scene, b, "rot_err_deg") for b in BASELINES) if x is not None)
-        base = scene.rsplit("-", 2)[0] if scene.endswith("-barrel-strong") else scene.rsplit("-", 1)[0]
+        base = next(scene[: -len(x)] for x in LENS_SUFFIXES if scene.endswith(x))
         cc, ct = med(base + "-plain", "screwcal", "center_err"), med(base + "-plain", "screwcal", "rot_err_deg")
         control = f"{c / cc:.2f} / {t / ct:.2f}" if cc and ct else "–"
         k1e = [abs(r["k1_err"]) for r in runs[(scene, "screwcal")] if r.get("k1_err") is not None]
