@@ -3,7 +3,7 @@
 
 Each scene folder holds images/, gt/K.txt, gt/cameras/*.camera, gt/distortion.txt and gt/README.txt, and is read by
 colmap_screwcal.research.evaluation.read_strecha_ground_truth. Families: orbit (also orbit-barrel), orbit-long,
-facade (also facade-crop, facade-barrel, facade-barrel-crop), forward (also forward-barrel), courtyard (also courtyard-crop), and distorted copies of the real photographs
+facade (also facade-crop, facade-barrel, facade-barrel-crop), forward (also forward-barrel), forward-straight (the street without its turn), courtyard (also courtyard-crop), and distorted copies of the real photographs
 fountain-P11, herzjesu-P8, dtu-scan37, kitti-seq1 (NAME-barrel, NAME-pincushion, NAME-barrel-strong; skipped when
 ../shared/data is absent); portrait, mixed, exif (NAME-exif: the focal length in EXIF, a focal prior for COLMAP, and
 NAME-exif-corner: a crop keeping the uncropped EXIF, a wrong prior) and zoom (NAME-zoom-percam: five photographs

@@ -1361,6 +1361,7 @@ _REDUCED: Dict[str, dict] = {
     "orbit-long": dict(n_views=4, image_size=(160, 120), supersample=2),
     "facade": dict(n_views=3, image_size=(384, 256), supersample=1),
     "forward": dict(n_frames=4, image_size=(306, 92), supersample=2, turn_frames=(1, 3)),
+    "forward-straight": dict(n_frames=4, image_size=(306, 92), supersample=2),
     "courtyard": dict(n_views=3, image_size=(200, 150), supersample=1),
     "photos": dict(max_images=2, downscale_to=None),
     "portrait": dict(max_images=3),
@@ -1378,11 +1379,19 @@ def _orbit_long(out_root=DEFAULT_OUT, **kw):
     return orbit(out_root, **kw)
 
 
+def _forward_straight(out_root=DEFAULT_OUT, **kw):
+    kw.setdefault("name", "forward-straight")
+    kw.setdefault("turn_deg", 0.0)  # no turn: the drive's rotation is its jitter alone (pure translation, nearly)
+    kw.setdefault("barrel_k1", None)
+    return forward(out_root, **kw)
+
+
 FAMILIES: Dict[str, Callable[..., List[dict]]] = {
     "orbit": orbit,  # also orbit-barrel
     "orbit-long": _orbit_long,
     "facade": facade,  # also facade-crop, facade-barrel, facade-barrel-crop
     "forward": forward,  # also forward-barrel
+    "forward-straight": _forward_straight,  # the same street without the turn
     "courtyard": courtyard,  # also courtyard-crop
     "fountain-P11": lambda out_root=DEFAULT_OUT, **kw: distorted_photos(out_root, source="fountain-P11", **kw),
     "herzjesu-P8": lambda out_root=DEFAULT_OUT, **kw: distorted_photos(out_root, source="herzjesu-P8", **kw),
