@@ -13,7 +13,7 @@ from colmap_screwcal.research.evaluation import read_strecha_camera, read_strech
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
-SYNTHETIC = ["orbit", "orbit-long", "facade", "forward", "courtyard"]
+SYNTHETIC = ["orbit", "orbit-long", "facade", "forward", "forward-straight", "courtyard"]
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +45,7 @@ def _axes_spread(scene_dir: Path) -> float:
 
 def test_reduced_families_are_read_by_the_gt_reader(reduced):
     expected = {"orbit", "orbit-barrel", "orbit-long", "facade", "facade-crop", "facade-barrel", "facade-barrel-crop", "forward", "forward-barrel",
-                "courtyard", "courtyard-crop"}
+                "forward-straight", "courtyard", "courtyard-crop"}
     assert expected <= set(reduced)
     for name, d in reduced.items():
         scene = Path(d["dir"])
@@ -70,6 +70,18 @@ def test_reduced_families_are_read_by_the_gt_reader(reduced):
     for fam in ("orbit", "facade", "courtyard"):
         assert reduced[fam]["background_fraction_max"] < 1e-3
     assert reduced["forward"]["background_fraction_max"] < 0.1  # some sky at the end of the street
+
+
+def _max_heading_change_deg(scene_dir: Path) -> float:
+    """The largest angle between the first camera's optical axis and any other's (from the written gt)."""
+    _, gt = read_strecha_ground_truth(scene_dir)
+    axes = [R_wc[:, 2] / np.linalg.norm(R_wc[:, 2]) for R_wc, _, _ in (gt[n] for n in sorted(gt))]
+    return max(float(np.degrees(np.arccos(np.clip(axes[0] @ a, -1, 1)))) for a in axes)
+
+
+def test_the_straight_drive_has_no_turn_and_the_street_has_one(reduced):
+    assert _max_heading_change_deg(Path(reduced["forward-straight"]["dir"])) < 1.5  # the jitter only
+    assert _max_heading_change_deg(Path(reduced["forward"]["dir"])) > 8.0  # the 12° turn
 
 
 @pytest.mark.parametrize("full_name, crop_name", [("facade", "facade-crop"), ("facade-barrel", "facade-barrel-crop")])
