@@ -192,17 +192,10 @@ def image_rms_errors(reconstruction: "pycolmap.Reconstruction") -> dict[int, tup
     return out
 
 
-#: An image whose RMS reprojection error is below this (px) is never called misregistered: a wrong pose cannot fit
-#: its observations at sub-pixel level (and on noise-free synthetic keypoints every RMS is ~1e-6 px, so a ratio
-#: to the median alone would name images at random).
-MISREGISTRATION_MIN_RMS_PX = 0.5
-
-
 def misregistered_images(reconstruction: "pycolmap.Reconstruction", rms_factor: float) -> list[int]:
     """The registered images whose RMS reprojection error exceeds ``rms_factor`` times the model's median image
-    RMS and :data:`MISREGISTRATION_MIN_RMS_PX`: a pose the mapper accepted from a few of its matches, which keeps
-    only the observations within the mapper's error filter (4 px) and so fits them at the filter's scale rather
-    than at the keypoint noise.
+    RMS: a pose the mapper accepted from a few of its matches, which keeps only the observations within the
+    mapper's error filter (4 px) and so fits them at the filter's scale rather than at the keypoint noise.
     Measured (PipelineOptions.misregistration_rms_factor): on the synthetic straight drive, image 0000 placed 45
     frame steps behind the drive, 517 observations at 3.6× the median RMS (its correct pose: 3541 at 1.2×); over the
     189 cached final models of the benchmark's other 62 scenes no image above 1.28×."""
@@ -211,8 +204,7 @@ def misregistered_images(reconstruction: "pycolmap.Reconstruction", rms_factor: 
     if values.size < 3 or not np.any(np.isfinite(values)):
         return []
     median = float(np.nanmedian(values))
-    limit = max(rms_factor * median, MISREGISTRATION_MIN_RMS_PX)
-    return sorted(i for i, (_, r) in rms.items() if np.isfinite(r) and r > limit)
+    return sorted(i for i, (_, r) in rms.items() if np.isfinite(r) and r > rms_factor * median)
 
 
 def write_sparse(reconstruction: "pycolmap.Reconstruction", output_dir: str | os.PathLike) -> Path:
