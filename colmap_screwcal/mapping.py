@@ -174,39 +174,6 @@ def run_mapping(
     return best
 
 
-def image_rms_errors(reconstruction: "pycolmap.Reconstruction") -> dict[int, tuple[int, float]]:
-    """{image id: (observations, RMS reprojection error in px)} of every registered image of a model."""
-    out: dict[int, tuple[int, float]] = {}
-    for image_id in reconstruction.reg_image_ids():
-        image = reconstruction.image(image_id)
-        obs = [p for p in image.points2D if p.has_point3D()]
-        if not obs:
-            out[int(image_id)] = (0, float("nan"))
-            continue
-        xy = np.array([p.xy for p in obs], float)
-        X = np.array([reconstruction.points3D[p.point3D_id].xyz for p in obs], float)
-        pose = image.cam_from_world()
-        Xc = X @ np.asarray(pose.rotation.matrix(), float).T + np.asarray(pose.translation, float)
-        proj = np.asarray(reconstruction.cameras[image.camera_id].img_from_cam(Xc), float)
-        out[int(image_id)] = (len(obs), float(np.sqrt(np.mean(np.sum((proj - xy) ** 2, axis=1)))))
-    return out
-
-
-def misregistered_images(reconstruction: "pycolmap.Reconstruction", rms_factor: float) -> list[int]:
-    """The registered images whose RMS reprojection error exceeds ``rms_factor`` times the model's median image
-    RMS: a pose the mapper accepted from a few of its matches, which keeps only the observations within the
-    mapper's error filter (4 px) and so fits them at the filter's scale rather than at the keypoint noise.
-    Measured (PipelineOptions.misregistration_rms_factor): on the synthetic straight drive, image 0000 placed 45
-    frame steps behind the drive, 517 observations at 3.6× the median RMS (its correct pose: 3541 at 1.2×); over the
-    189 cached final models of the benchmark's other 62 scenes no image above 1.28×."""
-    rms = image_rms_errors(reconstruction)
-    values = np.array([r for _, r in rms.values()], float)
-    if values.size < 3 or not np.any(np.isfinite(values)):
-        return []
-    median = float(np.nanmedian(values))
-    return sorted(i for i, (_, r) in rms.items() if np.isfinite(r) and r > rms_factor * median)
-
-
 def write_sparse(reconstruction: "pycolmap.Reconstruction", output_dir: str | os.PathLike) -> Path:
     """Write a reconstruction as ``output_dir/sparse/0`` (COLMAP's binary model), replacing what was there."""
     sparse = Path(output_dir) / "sparse" / "0"

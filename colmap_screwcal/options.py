@@ -4,7 +4,6 @@ modes in :mod:`features`)."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -79,12 +78,6 @@ class PipelineOptions:
         lenses bundle adjustment's focal lengths show made one camera each (:func:`stages.lens_clusters`; 3:
         measured on fountain-P11-mixed-percam, one lens at each of two sizes, the first round found it in one
         seed of three, the others after a second round; 0: none).
-    misregistration_rms_factor: a registered image whose RMS reprojection error is beyond this many times the
-        model's median image RMS counts as not registered when the mapping plans are compared
-        (:func:`mapping.misregistered_images`, :func:`stages.map_database`; 2.0: twice the noise level of the
-        model's images. Measured: a misregistered image of the synthetic straight drive at 3.6×, no correctly
-        registered image of the 189 cached final models of the other benchmark scenes above 1.28×; 0 switches the
-        check off).
     camera_mode: cameras when creating a database (:data:`features.CAMERA_MODES`, "per_image_size": one camera
         per image size; "single" makes pycolmap skip every image of another size, e.g. a photograph turned to portrait).
     min_inliers: fewest inlier matches of a usable pair (30). max_num_features / max_image_size: SIFT settings
@@ -114,7 +107,6 @@ class PipelineOptions:
     planar_pairs: bool = True
     camera_grouping: str = "identical"
     lens_rounds: int = 3
-    misregistration_rms_factor: float = 2.0
     camera_mode: str = "per_image_size"
     min_inliers: int = 30
     max_num_features: int = 8192
@@ -142,9 +134,6 @@ class PipelineOptions:
                 raise ScrewcalError(f"{name} must be a positive integer, got {getattr(self, name)}")
         if isinstance(self.lens_rounds, bool) or not isinstance(self.lens_rounds, int) or self.lens_rounds < 0:
             raise ScrewcalError(f"lens_rounds must be a whole number >= 0, got {self.lens_rounds!r}")
-        v = self.misregistration_rms_factor
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v == 0 or (math.isfinite(v) and v > 1)):
-            raise ScrewcalError(f"misregistration_rms_factor must be 0 (off) or a number above 1, got {v!r}")
         if int(self.max_pairs) < 0:
             raise ScrewcalError(f"max_pairs must be 0 (all) or a positive integer, got {self.max_pairs}")
         if int(self.num_threads) == 0 or int(self.num_threads) < -1:

@@ -623,9 +623,7 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
                  starts: dict | None = None) -> tuple["pycolmap.Reconstruction", str, str]:
     """pycolmap's mapper with the refinement the decisions ask for, on a private copy of the database; while
     images are left out, the next of :func:`mapping_plans` too, and the model that registers the most images is
-    kept (the earlier one on a tie). An image a model places with an RMS reprojection error beyond
-    ``opts.misregistration_rms_factor`` times its median image's counts as left out
-    (:func:`mapping.misregistered_images`).
+    kept (the earlier one on a tie).
 
     pycolmap migrates a database it opens to its own schema (a COLMAP 3.x file would become unreadable to
     COLMAP 3.x): the mapper reads an SQLite backup-API copy in the output folder, removed afterwards. ``groups``:
@@ -643,7 +641,7 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
     plans = mapping_plans(decisions, opts, mapper)
-    best, best_plan, total, best_good = None, plans[0], None, 0
+    best, best_plan, total = None, plans[0], None
     try:
         for k, plan in enumerate(plans):
             if k:
@@ -661,16 +659,15 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
                 if k == len(plans) - 1 and best is None:
                     raise
                 rec = None
-            good = None if rec is None else _consistently_registered(rec, opts, plan)
-            if rec is not None and (best is None or good > best_good):
+            if rec is not None and (best is None or rec.num_reg_images() > best.num_reg_images()):
                 if k:
                     mapping.write_sparse(rec, paths.output)
-                best, best_plan, best_good = rec, plan, good
+                best, best_plan = rec, plan
                 if starts is not None:
                     starts.clear()
                     starts.update({int(c): {"model": v[0], "params": [float(x) for x in v[1]]}
                                    for c, v in start.items()})
-            if best is not None and best_good >= total:
+            if best is not None and best.num_reg_images() >= total:
                 break
         name = best_plan.mapper + ("" if best_plan.start == "policy" else " (COLMAP default)")
         return best, name, best_plan.refine
@@ -678,21 +675,6 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
         raise ScrewcalError(f"cannot copy {paths.database} for mapping: {exc}") from None
     finally:
         shutil.rmtree(work, ignore_errors=True)
-
-
-def _consistently_registered(rec: "pycolmap.Reconstruction", opts: PipelineOptions, plan: "MappingPlan") -> int:
-    """The registered images of a plan's model less those :func:`mapping.misregistered_images` names (with
-    ``opts.misregistration_rms_factor``; 0: every registered image counts): a model that registers every image
-    but places one wrongly is not complete, and the next plan runs."""
-    n = rec.num_reg_images()
-    if not opts.misregistration_rms_factor:
-        return n
-    bad = mapping.misregistered_images(rec, float(opts.misregistration_rms_factor))
-    if bad:
-        log.info("the %s placed %d image(s) at more than %g× the median image RMS reprojection error (%s): counted "
-                 "as not registered", plan.describe(), len(bad), opts.misregistration_rms_factor,
-                 ", ".join(rec.image(i).name for i in bad))
-    return n - len(bad)
 
 
 def _view_graph_start(copy: Path, decisions: dict[int, Decision], opts: PipelineOptions, *,

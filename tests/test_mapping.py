@@ -361,36 +361,3 @@ def test_run_mapping_hierarchical_synthetic(tmp_path):
     assert rec.num_reg_images() == 8
     (cam,) = rec.cameras.values()
     np.testing.assert_allclose(cam.params, K_TRUE)
-
-
-def test_an_image_placed_wrongly_is_named_misregistered(synthetic_database):
-    """mapping.misregistered_images: none in a correct model; the one image moved away from its pose is named."""
-    import pycolmap
-
-    from colmap_screwcal.mapping import image_rms_errors, misregistered_images
-
-    rec = pycolmap.Reconstruction(synthetic_database.reconstruction)
-    rng = np.random.default_rng(5)
-    for image_id in rec.reg_image_ids():
-        for p in rec.image(image_id).points2D:
-            p.xy = np.asarray(p.xy) + rng.normal(0.0, 0.5, 2)
-    assert misregistered_images(rec, 2.0) == []
-    rms = image_rms_errors(rec)
-    assert all(n > 0 and 0.3 < r < 1.0 for n, r in rms.values())  # the keypoint noise, 0.5 px a coordinate
-    moved = sorted(rec.reg_image_ids())[2]
-    frame = rec.frames[rec.image(moved).frame_id]
-    pose = frame.rig_from_world
-    frame.rig_from_world = pycolmap.Rigid3d(pose.rotation, np.asarray(pose.translation) + [0.05, 0.0, 0.0])
-    assert misregistered_images(rec, 2.0) == [moved]
-    assert image_rms_errors(rec)[moved][1] > 2 * np.median([r for _, r in rms.values()])
-
-
-def test_the_misregistration_factor_is_checked():
-    from colmap_screwcal.errors import ScrewcalError
-    from colmap_screwcal.options import PipelineOptions
-
-    for ok in (0, 2.0):  # 0: off
-        PipelineOptions(database="db.db", misregistration_rms_factor=ok).check()
-    for bad in (1.0, -2.0, float("nan"), True):
-        with pytest.raises(ScrewcalError, match="misregistration_rms_factor"):
-            PipelineOptions(database="db.db", misregistration_rms_factor=bad).check()
