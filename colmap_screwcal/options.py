@@ -78,6 +78,11 @@ class PipelineOptions:
         lenses bundle adjustment's focal lengths show made one camera each (:func:`stages.lens_clusters`; 3:
         measured on fountain-P11-mixed-percam, one lens at each of two sizes, the first round found it in one
         seed of three, the others after a second round; 0: none).
+    misplaced_share_factor: a registered image whose model explains less than this fraction of the model's median
+        share of matched keypoints counts as not registered when the mapping plans are compared, so that the next
+        plan runs (:func:`mapping.misplaced_images`, :func:`stages.map_database`; 1/3. Measured on the cached models
+        of the 63 benchmark scenes: a frame of the synthetic straight drive placed 45 steps behind the drive at
+        0.13×, courtyard's worst-placed image at 0.18×, every other image at 0.42× or more; 0 switches it off).
     camera_mode: cameras when creating a database (:data:`features.CAMERA_MODES`, "per_image_size": one camera
         per image size; "single" makes pycolmap skip every image of another size, e.g. a photograph turned to portrait).
     min_inliers: fewest inlier matches of a usable pair (30). max_num_features / max_image_size: SIFT settings
@@ -107,6 +112,7 @@ class PipelineOptions:
     planar_pairs: bool = True
     camera_grouping: str = "identical"
     lens_rounds: int = 3
+    misplaced_share_factor: float = 1.0 / 3.0
     camera_mode: str = "per_image_size"
     min_inliers: int = 30
     max_num_features: int = 8192
@@ -134,6 +140,9 @@ class PipelineOptions:
                 raise ScrewcalError(f"{name} must be a positive integer, got {getattr(self, name)}")
         if isinstance(self.lens_rounds, bool) or not isinstance(self.lens_rounds, int) or self.lens_rounds < 0:
             raise ScrewcalError(f"lens_rounds must be a whole number >= 0, got {self.lens_rounds!r}")
+        v = self.misplaced_share_factor
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
+            raise ScrewcalError(f"misplaced_share_factor must lie in [0, 1) (0: off), got {v!r}")
         if int(self.max_pairs) < 0:
             raise ScrewcalError(f"max_pairs must be 0 (all) or a positive integer, got {self.max_pairs}")
         if int(self.num_threads) == 0 or int(self.num_threads) < -1:

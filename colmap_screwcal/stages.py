@@ -623,7 +623,8 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
                  starts: dict | None = None) -> tuple["pycolmap.Reconstruction", str, str]:
     """pycolmap's mapper with the refinement the decisions ask for, on a private copy of the database; while
     images are left out, the next of :func:`mapping_plans` too, and the model that registers the most images is
-    kept (the earlier one on a tie).
+    kept (the earlier one on a tie). An image a model places against most of its matches counts as left out
+    (:func:`mapping.misplaced_images`, ``opts.misplaced_share_factor``).
 
     pycolmap migrates a database it opens to its own schema (a COLMAP 3.x file would become unreadable to
     COLMAP 3.x): the mapper reads an SQLite backup-API copy in the output folder, removed afterwards. ``groups``:
@@ -641,7 +642,7 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
     plans = mapping_plans(decisions, opts, mapper)
-    best, best_plan, total = None, plans[0], None
+    best, best_plan, total, best_good = None, plans[0], None, 0
     try:
         for k, plan in enumerate(plans):
             if k:
@@ -659,15 +660,16 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
                 if k == len(plans) - 1 and best is None:
                     raise
                 rec = None
-            if rec is not None and (best is None or rec.num_reg_images() > best.num_reg_images()):
+            good = None if rec is None else _placed_images(rec, copy, opts, plan)
+            if rec is not None and (best is None or good > best_good):
                 if k:
                     mapping.write_sparse(rec, paths.output)
-                best, best_plan = rec, plan
+                best, best_plan, best_good = rec, plan, good
                 if starts is not None:
                     starts.clear()
                     starts.update({int(c): {"model": v[0], "params": [float(x) for x in v[1]]}
                                    for c, v in start.items()})
-            if best is not None and best.num_reg_images() >= total:
+            if best is not None and best_good >= total:
                 break
         name = best_plan.mapper + ("" if best_plan.start == "policy" else " (COLMAP default)")
         return best, name, best_plan.refine
@@ -675,6 +677,21 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
         raise ScrewcalError(f"cannot copy {paths.database} for mapping: {exc}") from None
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def _placed_images(rec: "pycolmap.Reconstruction", copy: Path, opts: PipelineOptions, plan: "MappingPlan") -> int:
+    """The registered images of a plan's model less those :func:`mapping.misplaced_images` names (``copy``: the
+    database it was mapped from): a model that registers every image but places one against its matches is not
+    complete, and the next plan runs (measured on the synthetic straight drive: its first frame 45 steps behind
+    the drive in two incremental mappings of three, the model's centre error 2.46 m against 0.0019 m)."""
+    n = rec.num_reg_images()
+    if not opts.misplaced_share_factor:
+        return n
+    bad = mapping.misplaced_images(rec, copy, float(opts.misplaced_share_factor))
+    if bad:
+        log.info("the %s placed %d image(s) against most of their matches (%s): counted as not registered",
+                 plan.describe(), len(bad), ", ".join(rec.image(i).name for i in bad))
+    return n - len(bad)
 
 
 def _view_graph_start(copy: Path, decisions: dict[int, Decision], opts: PipelineOptions, *,
