@@ -361,3 +361,35 @@ def test_run_mapping_hierarchical_synthetic(tmp_path):
     assert rec.num_reg_images() == 8
     (cam,) = rec.cameras.values()
     np.testing.assert_allclose(cam.params, K_TRUE)
+
+
+def test_an_image_placed_against_its_matches_is_named_misplaced(synthetic_database):
+    """mapping.misplaced_images: none where every image explains its matches; an image left with a tenth of its
+    observations (what a pose accepted from a few of its matches keeps) is named."""
+    import pycolmap
+
+    from colmap_screwcal.mapping import image_match_shares, misplaced_images
+
+    s = synthetic_database
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    shares = image_match_shares(rec, s.database_path)
+    assert set(shares) == set(int(i) for i in rec.reg_image_ids())
+    assert all(matched > 0 and 0.9 <= share <= 1.0 for _, matched, share in shares.values())
+    assert misplaced_images(rec, s.database_path, 1 / 3) == []
+    victim = sorted(rec.reg_image_ids())[1]
+    observed = [k for k, p in enumerate(rec.image(victim).points2D) if p.has_point3D()]
+    for k in observed[: int(0.9 * len(observed))]:
+        rec.delete_observation(victim, k)
+    assert misplaced_images(rec, s.database_path, 1 / 3) == [victim]
+    assert misplaced_images(rec, s.database_path, 0.05) == []  # a looser factor keeps it
+
+
+def test_the_misplaced_share_factor_is_checked():
+    from colmap_screwcal.errors import ScrewcalError
+    from colmap_screwcal.options import PipelineOptions
+
+    for ok in (0, 1 / 3, 0.5):  # 0: off
+        PipelineOptions(database="db.db", misplaced_share_factor=ok).check()
+    for bad in (1.0, -0.1, float("nan"), True):
+        with pytest.raises(ScrewcalError, match="misplaced_share_factor"):
+            PipelineOptions(database="db.db", misplaced_share_factor=bad).check()
