@@ -378,7 +378,7 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             info[cid]["principal_point_test"] = principal_point_test(ref, pp, pp_cov, opt.alpha, held=held)
         if float(change.max()) > opt.min_change_sigma:
             new_params[cid] = with_pinhole(cam, res.x)
-    ids = [] if not opt.test_aspect else list(adjusted.cameras) if aspect_cameras is None else list(aspect_cameras)
+    ids = list(adjusted.cameras if aspect_cameras is None else aspect_cameras) if opt.test_aspect else []
     free, test = aspect_test(adjusted, same, ids, alpha=opt.alpha, num_threads=num_threads,
                              stop_within_sigma=opt.stop_within_sigma)
     for cid in (test or {}).get("cameras", []):

@@ -182,12 +182,11 @@ def image_match_shares(reconstruction: "pycolmap.Reconstruction", database_path:
     import sqlite3
 
     reg = {int(i) for i in reconstruction.reg_image_ids()}
-    marks = {i: np.zeros(len(reconstruction.image(i).points2D), bool) for i in reg}
+    marks = {i: np.zeros(reconstruction.image(i).num_points2D(), bool) for i in reg}
     con = sqlite3.connect(f"file:{Path(database_path)}?mode=ro", uri=True)
     try:
-        for pair_id, rows, data in con.execute("SELECT pair_id, rows, data FROM two_view_geometries WHERE rows > 0"):
-            i2 = int(pair_id) % 2147483647
-            i1 = (int(pair_id) - i2) // 2147483647
+        for pair_id, data in con.execute("SELECT pair_id, data FROM two_view_geometries WHERE rows > 0"):
+            i1, i2 = (int(v) for v in pycolmap.pair_id_to_image_pair(int(pair_id)))
             if i1 not in reg or i2 not in reg or data is None:
                 continue
             m = np.frombuffer(data, dtype=np.uint32).reshape(-1, 2)
@@ -198,7 +197,7 @@ def image_match_shares(reconstruction: "pycolmap.Reconstruction", database_path:
         con.close()
     out = {}
     for i in reg:
-        obs = sum(1 for p in reconstruction.image(i).points2D if p.has_point3D())
+        obs = int(reconstruction.image(i).num_points3D)
         matched = int(marks[i].sum())
         out[i] = (obs, matched, obs / matched if matched else float("nan"))
     return out
