@@ -977,17 +977,8 @@ def distorted_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str =
     files; K is scaled and the distortion line filled. Pixels whose undistorted position falls outside the
     source photograph are black (barrel: corners).
     """
-    from .evaluation import read_strecha_camera, read_strecha_ground_truth
-
-    src = Path(source_root) if source_root is not None else _shared_data()
-    src_dir = src / source
-    if not (src_dir / "gt" / "K.txt").is_file():
-        raise ScrewcalError(f"no ground-truth photo folder at {src_dir}")
+    src_dir, K0, gt, names = _photo_source(source, source_root, max_images)
     variants = dict(DISTORTION_VARIANTS if variants is None else variants)
-    K0, gt = read_strecha_ground_truth(src_dir)
-    names = sorted(gt)
-    if max_images is not None:
-        names = names[: int(max_images)]
     sizes = {gt[n][2] for n in names}
     if len(sizes) != 1:
         raise ScrewcalError(f"{source}: images do not share one size")
@@ -1021,12 +1012,9 @@ def distorted_photos(out_root: str | os.PathLike = DEFAULT_OUT, *, source: str =
         writers[vname] = _SceneWriter(Path(out_root), f"{source}-{vname}", K, size, (float(k1), float(k2)), readme, jpeg_quality)
         maps[vname] = distortion_maps(K, size, k1, k2, pixel_offset=0.0)
     for n in names:
-        img = cv2.imread(str(src_dir / "images" / n), cv2.IMREAD_COLOR)
-        if img is None:
-            raise ScrewcalError(f"cannot read {src_dir / 'images' / n}")
+        img, _, R, C, _ = _read_photo(src_dir, n)
         if factor > 1:
             img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
-        _, R, C, _ = read_strecha_camera(src_dir / "gt" / "cameras" / f"{n}.camera")
         out_name = Path(n).stem + ".jpg"
         for vname, (k1, k2) in variants.items():
             writers[vname].add(out_name, distort_image(img, K, k1, k2, maps=maps[vname]), R, C)
