@@ -15,6 +15,14 @@ def _obs(name, z, cov, H=None):
     return fz.GaussianObservation(name, z, np.eye(4) if H is None else np.asarray(H, float), np.asarray(cov, float))
 
 
+def _add_keypoint_noise(rec, sigma_px: float, seed: int) -> None:
+    """Gaussian noise of ``sigma_px`` on every keypoint of ``rec`` (in place), seeded."""
+    rng = np.random.default_rng(seed)
+    for image_id in rec.reg_image_ids():
+        for p in rec.image(image_id).points2D:
+            p.xy = np.asarray(p.xy) + rng.normal(0.0, sigma_px, 2)
+
+
 def test_two_consistent_sources_give_the_information_weighted_mean():
     a = _obs("bundle_adjustment", [1000, 1010, 500, 400], np.diag([4.0, 4, 1, 1]))
     b = _obs("screwcal", [1002, 1012, 501, 399], np.diag([4.0, 4, 9, 9]))
@@ -96,11 +104,7 @@ def test_stopping_within_a_tenth_of_sigma_of_the_optimum(synthetic_database):
     s = synthetic_database
     rec = pycolmap.Reconstruction(s.reconstruction)
     cid = s.camera_ids[0]
-    rng = np.random.default_rng(7)
-    for image_id in rec.reg_image_ids():
-        image = rec.image(image_id)
-        for p in image.points2D:
-            p.xy = np.asarray(p.xy) + rng.normal(0.0, 0.5, 2)
+    _add_keypoint_noise(rec, 0.5, 7)
     cam = rec.cameras[cid]
     params = np.asarray(cam.params, float)
     params[list(cam.focal_length_idxs())] *= 1.005
@@ -165,10 +169,7 @@ def _single_focal_copy(s, noise_px: float, seed: int):
     every keypoint."""
     rec = pycolmap.Reconstruction(s.reconstruction)
     cid = s.camera_ids[0]
-    rng = np.random.default_rng(seed)
-    for image_id in rec.reg_image_ids():
-        for p in rec.image(image_id).points2D:
-            p.xy = np.asarray(p.xy) + rng.normal(0.0, noise_px, 2)
+    _add_keypoint_noise(rec, noise_px, seed)
     cam = rec.cameras[cid]
     fx, fy, cx, cy = (float(v) for v in cam.params)
     rec.cameras[cid] = pycolmap.Camera(camera_id=cid, model="SIMPLE_PINHOLE", width=cam.width, height=cam.height,
