@@ -38,7 +38,8 @@ def _ba(rec) -> tuple[float, float]:
     return stats["cost"], sigma2
 
 
-def probe(cache: Path, scenes: list[str], out: Path, without_distortion: bool = False) -> None:
+def probe(cache: Path, scenes: list[str], out: Path, without_distortion: bool = False,
+          method: str = "screwcal") -> None:
     import pycolmap
     from colmap_screwcal.console import quiet_pycolmap
     from colmap_screwcal.research.evaluation import pose_errors
@@ -46,11 +47,12 @@ def probe(cache: Path, scenes: list[str], out: Path, without_distortion: bool = 
     quiet_pycolmap()
     with out.open("a") as fh:
         for name in scenes:
-            for spec_path in sorted((cache / "runs" / name / "screwcal").glob("seed*.spec.json")):
+            for spec_path in sorted((cache / "runs" / name / method).glob("seed*.spec.json")):
                 seed = int(spec_path.name[len("seed"):].split(".")[0])
-                sparse = spec_path.with_name(f"seed{seed}") / "out" / "sparse" / "0"
-                if not sparse.is_dir():
+                found = sorted(spec_path.with_name(f"seed{seed}").rglob("cameras.bin"))  # RUN[/out]/sparse/0
+                if not found:
                     continue
+                sparse = found[0].parent
                 spec = json.loads(spec_path.read_text())
                 gt = {k: (np.array(v[0]), np.array(v[1]), v[2]) for k, v in spec["gt"].items()}
                 rec = pycolmap.Reconstruction(str(sparse))
@@ -135,6 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=Path("/work/bench_cache"))
     ap.add_argument("--out", type=Path, help="JSON lines to append to")
     ap.add_argument("--analyse", type=Path, help="JSON lines of an earlier probe")
+    ap.add_argument("--method", default="screwcal", help="the cached method whose models are probed (screwcal)")
     ap.add_argument("--without-distortion", action="store_true",
                     help="re-adjust cameras with distortion without it (PINHOLE, SIMPLE_PINHOLE) instead")
     ap.add_argument("--report", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "policy_bench.json")
@@ -144,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not args.out or not args.scenes:
         ap.error("give --out and scenes, or --analyse")
-    probe(args.cache, args.scenes, args.out, without_distortion=args.without_distortion)
+    probe(args.cache, args.scenes, args.out, without_distortion=args.without_distortion, method=args.method)
     return 0
 
 
