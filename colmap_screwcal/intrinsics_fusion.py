@@ -22,11 +22,6 @@ A camera mapped with one focal length (SIMPLE_PINHOLE) is then tested for an asp
 (:func:`aspect_test`): bundle adjustment with fx and fy apart (PINHOLE) against the model as mapped, a likelihood
 ratio on one degree of freedom per camera at level ``FusionOptions.alpha``; where the data ask for it, that
 bundle adjustment's reconstruction is the result (``FusionOptions.test_aspect``).
-
-Before any of that, a camera mapped with radial distortion is tested for it (:func:`distortion_test`): bundle
-adjustment with the distortion held at zero against the model as mapped, a likelihood ratio on one degree of
-freedom per distortion parameter at level ``FusionOptions.alpha``; where the data do not ask for the distortion,
-the model without it is the one fused and tested further (``FusionOptions.test_distortion``).
 """
 
 from __future__ import annotations
@@ -40,7 +35,7 @@ from scipy.special import chdtri  # chdtri(k, α): the χ²(k) (1 − α) quanti
 from .errors import ScrewcalError
 
 __all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "information_bundle_adjustment",
-           "consistency_test", "principal_point_test", "aspect_test", "distortion_test", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
+           "consistency_test", "principal_point_test", "aspect_test", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
 
 _X_NAMES = ("fx", "fy", "cx", "cy")
 
@@ -72,12 +67,6 @@ class FusionOptions:
         ~1 % on the Strecha scenes), bundle adjustment can: measured on herzjesu-P8-four (4 photographs, true
         fy/fx 1.0017), holding fx = fy tripled the rotation error against COLMAP's PINHOLE refine-all
         (0.056° against 0.0185°); with the aspect freed 0.0185°.
-    test_distortion: whether a camera mapped with radial distortion (SIMPLE_RADIAL, RADIAL, OPENCV) is tested for
-        it after mapping (:func:`distortion_test`, default True). A distortion the fundamental matrices cannot
-        rule out (a narrow field of view) is refined by the mapping wherever it may help the fit: measured on
-        herzjesu-P8's centre crop (1024×768 of 3072×2048, f = 2.7 w, no distortion), every SIMPLE_RADIAL mapping
-        ends with a spurious k1 of −0.02 to −0.03 at 0.38–0.50° rotation error, COLMAP's PINHOLE mapping at
-        0.155°.
     """
 
     alpha: float = 0.01
@@ -87,7 +76,6 @@ class FusionOptions:
     stop_within_sigma: float = 0.1
     centre_prior_after_mapping: bool = False
     test_aspect: bool = True
-    test_distortion: bool = True
 
     def check(self) -> "FusionOptions":
         if not 0 < self.alpha < 1:
@@ -332,8 +320,7 @@ def with_pinhole(camera: "pycolmap.Camera", x) -> np.ndarray:
 
 def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,
                         num_threads: int = 2, keep_unchanged: bool = False,
-                        principal_point_checks: dict | None = None, aspect_cameras=None,
-                        distortion_cameras=None):
+                        principal_point_checks: dict | None = None, aspect_cameras=None):
     """All the evidence on each camera's K, after mapping.
 
     Args:
@@ -342,37 +329,26 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             calibration is degenerate and carries no information}.
         options: :class:`FusionOptions`.
         num_threads: Ceres threads.
-        keep_unchanged: where the fusion changes nothing (no distortion dropped either), return ``rec`` itself
-            rather than the information bundle adjustment's result (for a mapper whose final bundle adjustment is
-            not pycolmap's default).
+        keep_unchanged: where the fusion changes nothing, return ``rec`` itself rather than the information
+            bundle adjustment's result (for a mapper whose final bundle adjustment is not pycolmap's default).
         principal_point_checks: {camera_id: (pp (2,), its covariance (2, 2))}, another estimate of the principal
             point to test bundle adjustment's, and the principal point ``rec`` holds, against
             (:func:`principal_point_test`; the result goes to the camera's info as "principal_point_test"; it does
             not change the fusion).
         aspect_cameras: the cameras :func:`aspect_test` may free (None: all; with
             ``FusionOptions.test_aspect`` False, none); the result goes to their info as "aspect_test".
-        distortion_cameras: the cameras :func:`distortion_test` may test (None: all; with
-            ``FusionOptions.test_distortion`` False, none); the result goes to their info as "distortion_test".
 
     Returns:
         (final reconstruction, {camera_id: dict with the bundle-adjustment K, the tests, the sources used and
         rejected and the fused K}). Where the fusion changes nothing, the information bundle adjustment's
         result (intrinsics free), or with ``keep_unchanged`` a copy of ``rec``; else a last bundle adjustment of the
         information bundle adjustment's result with the fused pinhole parameters held fixed and the distortion
-        free; where :func:`aspect_test` frees fx ≠ fy, its bundle adjustment's reconstruction instead. Where
-        :func:`distortion_test` drops the distortion, all of this on the model without it.
+        free; where :func:`aspect_test` frees fx ≠ fy, its bundle adjustment's reconstruction instead.
     """
     opt = (options or FusionOptions()).check()
     same: dict = {}
     adjusted, sigma2, ba_obs = information_bundle_adjustment(rec, num_threads=num_threads,
                                                              stop_within_sigma=opt.stop_within_sigma, stats=same)
-    ids = list(adjusted.cameras if distortion_cameras is None else distortion_cameras) if opt.test_distortion else []
-    plain, dtest = distortion_test(adjusted, same, ids, alpha=opt.alpha, num_threads=num_threads,
-                                   stop_within_sigma=opt.stop_within_sigma)
-    if plain is not None:  # the model without distortion is the one fused and tested for its aspect
-        same = {}
-        adjusted, sigma2, ba_obs = information_bundle_adjustment(plain, num_threads=num_threads,
-                                                                 stop_within_sigma=opt.stop_within_sigma, stats=same)
     info: dict[int, dict] = {}
     new_params: dict[int, np.ndarray] = {}
     for cid, cam in adjusted.cameras.items():
@@ -402,13 +378,6 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             info[cid]["principal_point_test"] = principal_point_test(ref, pp, pp_cov, opt.alpha, held=held)
         if float(change.max()) > opt.min_change_sigma:
             new_params[cid] = with_pinhole(cam, res.x)
-    for cid in (dtest or {}).get("cameras", []):
-        info.setdefault(cid, {})["distortion_test"] = dtest
-        if plain is not None:
-            info[cid]["status"] = (f"distortion dropped: bundle adjustment does not ask for it (chi2 = "
-                                   f"{dtest['chi2']:.3g} < {dtest['threshold']:.3g}, {dtest['dof']} dof); "
-                                   f"mapped as {dtest['models'][cid]}, fused as "
-                                   f"{adjusted.cameras[cid].model.name}")
     ids = list(adjusted.cameras if aspect_cameras is None else aspect_cameras) if opt.test_aspect else []
     free, test = aspect_test(adjusted, same, ids, alpha=opt.alpha, num_threads=num_threads,
                              stop_within_sigma=opt.stop_within_sigma)
@@ -421,7 +390,7 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
     if free is not None:
         return free, info
     if not new_params:
-        return (pycolmap.Reconstruction(rec) if keep_unchanged and plain is None else adjusted), info
+        return (pycolmap.Reconstruction(rec) if keep_unchanged else adjusted), info
     final = pycolmap.Reconstruction(adjusted)
     for cid, params in new_params.items():
         final.cameras[cid].params = params
@@ -429,60 +398,6 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
     bundle_adjust(final, refine_focal=False, refine_principal_point=False, refine_extra=True,
                   num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma)
     return final, info
-
-
-#: The radial models the distortion test knows, and the model each becomes without its distortion (their pinhole
-#: part kept: one focal length stays one, two stay two).
-_WITHOUT_DISTORTION = {"SIMPLE_RADIAL": "SIMPLE_PINHOLE", "RADIAL": "SIMPLE_PINHOLE", "OPENCV": "PINHOLE"}
-
-
-def distortion_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, alpha: float,
-                    num_threads: int = 2, stop_within_sigma: float = 0.0):
-    """Whether bundle adjustment asks for the radial distortion of cameras mapped with it.
-
-    A likelihood ratio of nested models: the cost of ``adjusted`` (bundle-adjusted with every intrinsic free;
-    ``same`` its :func:`bundle_adjust` stats) against that of a bundle adjustment with those cameras' distortion
-    held at zero (SIMPLE_RADIAL and RADIAL as SIMPLE_PINHOLE, OPENCV as PINHOLE; focal length and principal
-    point free): 2 ΔC / σ̂² on one degree of freedom per distortion parameter dropped, against the χ² (1 − alpha)
-    quantile, σ̂² the freer model's residual variance. Where the statistic stays below it, the data do not ask
-    for the distortion and the model without it is kept (the simpler of two models that fit equally well).
-
-    Args:
-        adjusted: the information bundle adjustment's reconstruction (not modified).
-        same: its :func:`bundle_adjust` stats ({"cost", "dof"}).
-        camera_ids: the cameras that may be tested; those of another model are skipped.
-        alpha: the test's level. num_threads, stop_within_sigma: as :func:`bundle_adjust`'s.
-
-    Returns:
-        (the reconstruction without distortion where the test drops it, else None; the test as {"cameras",
-        "chi2", "threshold", "dof", "dropped", "models": {camera_id: model as mapped}, "extra_params":
-        {camera_id: the distortion as mapped}}, or None where no camera is tested).
-    """
-    ids = sorted(int(c) for c in camera_ids if int(c) in adjusted.cameras
-                 and adjusted.cameras[int(c)].model.name in _WITHOUT_DISTORTION)
-    if not ids or "cost" not in same:
-        return None, None
-    plain = pycolmap.Reconstruction(adjusted)
-    dof = 0
-    for cid in ids:
-        cam = plain.cameras[cid]
-        params = np.asarray(cam.params, float)
-        pinhole = params[list(cam.focal_length_idxs()) + list(cam.principal_point_idxs())]
-        dof += len(cam.extra_params_idxs())
-        plain.cameras[cid] = pycolmap.Camera(camera_id=cid, model=_WITHOUT_DISTORTION[cam.model.name],
-                                             width=cam.width, height=cam.height, params=pinhole.tolist())
-    stats: dict = {}
-    bundle_adjust(plain, refine_focal=True, refine_principal_point=True, refine_extra=True,
-                  num_threads=num_threads, stop_within_sigma=stop_within_sigma, stats=stats)
-    sigma2 = 2.0 * same["cost"] / max(int(same.get("dof", 1)), 1)
-    stat = 2.0 * (stats["cost"] - same["cost"]) / max(sigma2, 1e-300)
-    threshold = float(chdtri(dof, alpha))
-    test = {"cameras": ids, "chi2": float(stat), "threshold": threshold, "dof": dof,
-            "dropped": bool(stat < threshold),
-            "models": {cid: adjusted.cameras[cid].model.name for cid in ids},
-            "extra_params": {cid: [float(adjusted.cameras[cid].params[i])
-                                   for i in adjusted.cameras[cid].extra_params_idxs()] for cid in ids}}
-    return (plain if test["dropped"] else None), test
 
 
 def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, alpha: float,

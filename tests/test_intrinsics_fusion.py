@@ -209,58 +209,5 @@ def test_the_aspect_test_skips_cameras_with_distortion(synthetic_database):
     fx, fy, cx, cy = (float(v) for v in cam.params)
     rec.cameras[cid] = pycolmap.Camera(camera_id=cid, model="SIMPLE_RADIAL", width=cam.width, height=cam.height,
                                        params=[0.5 * (fx + fy), cx, cy, 0.0])
-    final, info = fz.fuse_reconstruction(rec, {cid: None}, options=fz.FusionOptions(test_distortion=False))
+    final, info = fz.fuse_reconstruction(rec, {cid: None})
     assert "aspect_test" not in info[cid] and final.cameras[cid].model.name == "SIMPLE_RADIAL"
-
-
-def _radial_copy(s, k1: float, noise_px: float, seed: int):
-    """s.reconstruction seen through a SIMPLE_RADIAL lens of distortion ``k1`` (keypoints re-projected through
-    it, f the mean of the true fx, fy), Gaussian noise on every keypoint, and mapped as SIMPLE_RADIAL from k = 0."""
-    rec = pycolmap.Reconstruction(s.reconstruction)
-    cid = s.camera_ids[0]
-    cam = rec.cameras[cid]
-    fx, fy, cx, cy = (float(v) for v in cam.params)
-    lens = pycolmap.Camera(camera_id=cid, model="SIMPLE_RADIAL", width=cam.width, height=cam.height,
-                           params=[0.5 * (fx + fy), cx, cy, k1])
-    for image_id in rec.reg_image_ids():
-        image = rec.image(image_id)
-        for p in image.points2D:
-            if p.has_point3D():
-                p.xy = lens.img_from_cam(image.cam_from_world() * rec.points3D[p.point3D_id].xyz)
-    _add_keypoint_noise(rec, noise_px, seed)
-    rec.cameras[cid] = pycolmap.Camera(camera_id=cid, model="SIMPLE_RADIAL", width=cam.width, height=cam.height,
-                                       params=[0.5 * (fx + fy), cx, cy, 0.0])
-    return rec, cid
-
-
-def test_the_distortion_test_drops_a_distortion_the_data_do_not_ask_for(synthetic_database_factory):
-    # no distortion and fx = fy: the k1 bundle adjustment fits is noise, the test drops it, the camera is fused
-    # as SIMPLE_PINHOLE (and then tested for its aspect, which it keeps)
-    K = np.array([[900.0, 0.0, 331.0], [0.0, 900.0, 236.0], [0.0, 0.0, 1.0]])
-    s = synthetic_database_factory(seed=1, true_K={1: K})
-    rec, cid = _radial_copy(s, 0.0, 0.5, 3)
-    final, info = fz.fuse_reconstruction(rec, {cid: None})
-    test = info[cid]["distortion_test"]
-    assert test["dropped"] and test["chi2"] < test["threshold"] and test["dof"] == 1
-    assert test["models"][cid] == "SIMPLE_RADIAL" and len(test["extra_params"][cid]) == 1
-    assert final.cameras[cid].model.name == "SIMPLE_PINHOLE" and "distortion dropped" in info[cid]["status"]
-    assert not info[cid]["aspect_test"]["freed"]
-    f, cx, cy = (float(v) for v in final.cameras[cid].params)
-    assert abs(f / 900.0 - 1) < 0.005 and abs(cx - 331) < 3 and abs(cy - 236) < 3, (f, cx, cy)
-    # switched off, or the camera not among those that may be tested: the model as mapped
-    for kwargs in ({"options": fz.FusionOptions(test_distortion=False)}, {"distortion_cameras": []}):
-        final2, info2 = fz.fuse_reconstruction(rec, {cid: None}, **kwargs)
-        assert "distortion_test" not in info2[cid] and final2.cameras[cid].model.name == "SIMPLE_RADIAL"
-
-
-def test_the_distortion_test_keeps_a_real_distortion(synthetic_database_factory):
-    # a lens of k1 = -0.05 (1.3 % radial displacement at the corner of this 640×480 image, f = 900): kept, and
-    # bundle adjustment's k1 is the lens's, within what 6 views of 150 points at 0.5 px tell (0.044 here)
-    K = np.array([[900.0, 0.0, 331.0], [0.0, 900.0, 236.0], [0.0, 0.0, 1.0]])
-    s = synthetic_database_factory(seed=1, true_K={1: K})
-    rec, cid = _radial_copy(s, -0.05, 0.5, 3)
-    final, info = fz.fuse_reconstruction(rec, {cid: None})
-    test = info[cid]["distortion_test"]
-    assert not test["dropped"] and test["chi2"] > test["threshold"]
-    assert final.cameras[cid].model.name == "SIMPLE_RADIAL" and "aspect_test" not in info[cid]
-    assert abs(float(final.cameras[cid].params[3]) / -0.05 - 1) < 0.2
