@@ -211,3 +211,75 @@ def test_the_aspect_test_skips_cameras_with_distortion(synthetic_database):
                                        params=[0.5 * (fx + fy), cx, cy, 0.0])
     final, info = fz.fuse_reconstruction(rec, {cid: None})
     assert "aspect_test" not in info[cid] and final.cameras[cid].model.name == "SIMPLE_RADIAL"
+
+
+def _radial_copy(s, k1: float, noise_px: float, seed: int):
+    """s.reconstruction seen through a SIMPLE_RADIAL lens of distortion ``k1`` (keypoints re-projected through
+    it, f the mean of the true fx, fy), Gaussian noise on every keypoint, and mapped as SIMPLE_RADIAL from k = 0."""
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    cid = s.camera_ids[0]
+    cam = rec.cameras[cid]
+    fx, fy, cx, cy = (float(v) for v in cam.params)
+    lens = pycolmap.Camera(camera_id=cid, model="SIMPLE_RADIAL", width=cam.width, height=cam.height,
+                           params=[0.5 * (fx + fy), cx, cy, k1])
+    for image_id in rec.reg_image_ids():
+        image = rec.image(image_id)
+        for p in image.points2D:
+            if p.has_point3D():
+                p.xy = lens.img_from_cam(image.cam_from_world() * rec.points3D[p.point3D_id].xyz)
+    _add_keypoint_noise(rec, noise_px, seed)
+    rec.cameras[cid] = pycolmap.Camera(camera_id=cid, model="SIMPLE_RADIAL", width=cam.width, height=cam.height,
+                                       params=[0.5 * (fx + fy), cx, cy, 0.0])
+    return rec, cid
+
+
+_NEGLIGIBLE = (0.005, 3.0)  # DistortionOptions' defaults: min_corner_shift_fraction, detection_sigmas
+
+
+def test_radial_corner_shift_known_answers():
+    # f = 1000, principal point at the centre of 800×600: the corners at r = 0.5, r² = 0.25
+    cam = pycolmap.Camera(camera_id=1, model="RADIAL", width=800, height=600, params=[1000.0, 400.0, 300.0, -0.04, 0.1])
+    assert fz.radial_corner_shift(cam) == pytest.approx(abs(-0.04 * 0.25 + 0.1 * 0.0625))
+    # the ellipsoid's bound: |g·k| + s √(gᵀ Σ g), g = (r², r⁴)
+    cov = np.diag([1e-4, 4e-4])
+    bound = abs(-0.04 * 0.25 + 0.1 * 0.0625) + 3 * np.sqrt(0.25 ** 2 * 1e-4 + 0.0625 ** 2 * 4e-4)
+    assert fz.radial_corner_shift(cam, k_cov=cov, sigmas=3) == pytest.approx(bound)
+    # an off-centre principal point: the farthest corner counts
+    cam1 = pycolmap.Camera(camera_id=1, model="SIMPLE_RADIAL", width=800, height=600, params=[1000.0, 0.0, 0.0, 0.02])
+    assert fz.radial_corner_shift(cam1) == pytest.approx(0.02 * 1.0)
+
+
+def test_the_distortion_test_rules_out_a_distortion_too_small_to_matter(synthetic_database_factory):
+    # no distortion and fx = fy: bundle adjustment's k1 is noise, within 3 σ of it no lens moves the corners by
+    # 0.5 %: the camera is fused as SIMPLE_PINHOLE (and then tested for its aspect, which it keeps)
+    K = np.array([[900.0, 0.0, 331.0], [0.0, 900.0, 236.0], [0.0, 0.0, 1.0]])
+    s = synthetic_database_factory(seed=1, true_K={1: K})
+    rec, cid = _radial_copy(s, 0.0, 0.5, 3)
+    final, info = fz.fuse_reconstruction(rec, {cid: None}, negligible_distortion=_NEGLIGIBLE)
+    test = info[cid]["distortion_test"]
+    assert test["ruled_out"] and test["corner_shift_bound"] < 0.005 and test["model"] == "SIMPLE_RADIAL"
+    assert len(test["extra_params"]) == len(test["extra_std"]) == 1 and test["extra_std"][0] > 0
+    assert final.cameras[cid].model.name == "SIMPLE_PINHOLE" and "distortion ruled out" in info[cid]["status"]
+    assert not info[cid]["aspect_test"]["freed"]
+    f, cx, cy = (float(v) for v in final.cameras[cid].params)
+    assert abs(f / 900.0 - 1) < 0.005 and abs(cx - 331) < 3 and abs(cy - 236) < 3, (f, cx, cy)
+    # not asked for, or the camera not among those that may be tested: the model as mapped
+    for kwargs in ({}, {"negligible_distortion": _NEGLIGIBLE, "distortion_cameras": []}):
+        final2, info2 = fz.fuse_reconstruction(rec, {cid: None}, **kwargs)
+        assert "distortion_test" not in info2[cid] and final2.cameras[cid].model.name == "SIMPLE_RADIAL"
+    # a floor below what the data can tell: not ruled out
+    _, info3 = fz.fuse_reconstruction(rec, {cid: None}, negligible_distortion=(1e-5, 3.0))
+    assert not info3[cid]["distortion_test"]["ruled_out"]
+
+
+def test_the_distortion_test_keeps_a_real_distortion(synthetic_database_factory):
+    # a lens of k1 = -0.05 (1.3 % radial displacement at the corner of this 640×480 image, f = 900): kept, and
+    # bundle adjustment's k1 is the lens's, within what 6 views of 150 points at 0.5 px tell (0.044 here)
+    K = np.array([[900.0, 0.0, 331.0], [0.0, 900.0, 236.0], [0.0, 0.0, 1.0]])
+    s = synthetic_database_factory(seed=1, true_K={1: K})
+    rec, cid = _radial_copy(s, -0.05, 0.5, 3)
+    final, info = fz.fuse_reconstruction(rec, {cid: None}, negligible_distortion=_NEGLIGIBLE)
+    test = info[cid]["distortion_test"]
+    assert not test["ruled_out"] and test["corner_shift"] > 0.005
+    assert final.cameras[cid].model.name == "SIMPLE_RADIAL" and "aspect_test" not in info[cid]
+    assert abs(float(final.cameras[cid].params[3]) / -0.05 - 1) < 0.2
