@@ -22,11 +22,6 @@ A camera mapped with one focal length (SIMPLE_PINHOLE) is then tested for an asp
 (:func:`aspect_test`): bundle adjustment with fx and fy apart (PINHOLE) against the model as mapped, a likelihood
 ratio on one degree of freedom per camera at level ``FusionOptions.alpha``; where the data ask for it, that
 bundle adjustment's reconstruction is the result (``FusionOptions.test_aspect``).
-
-Before any of that, a camera mapped with radial distortion is tested for it (:func:`distortion_test`): where
-bundle adjustment's estimate and covariance rule out a distortion that would matter (an equivalence test, the
-calibration's test of absence made again with bundle adjustment's sharper estimate), the model without it is the
-one fused and tested further.
 """
 
 from __future__ import annotations
@@ -40,8 +35,7 @@ from scipy.special import chdtri  # chdtri(k, α): the χ²(k) (1 − α) quanti
 from .errors import ScrewcalError
 
 __all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "information_bundle_adjustment",
-           "consistency_test", "principal_point_test", "aspect_test", "distortion_test", "radial_corner_shift",
-           "without_distortion", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
+           "consistency_test", "principal_point_test", "aspect_test", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
 
 _X_NAMES = ("fx", "fy", "cx", "cy")
 
@@ -73,12 +67,6 @@ class FusionOptions:
         ~1 % on the Strecha scenes), bundle adjustment can: measured on herzjesu-P8-four (4 photographs, true
         fy/fx 1.0017), holding fx = fy tripled the rotation error against COLMAP's PINHOLE refine-all
         (0.056° against 0.0185°); with the aspect freed 0.0185°.
-    test_distortion: whether the pipeline tests the radial distortion of a camera mapped with it after mapping
-        (:func:`distortion_test`, the calibration's floor and σ; default True). Where the fundamental matrices
-        cannot rule a distortion out (a narrow field of view), the mapping refines one that only follows the
-        noise: measured on herzjesu-P8's centre crop (1024×768 of 3072×2048, f = 2.7 w, no distortion), every
-        SIMPLE_RADIAL mapping ends with a k1 of −0.023 to −0.026 (the corners moved by 0.14–0.16 %) at 0.43–0.50°
-        rotation error; re-adjusted without it 0.13–0.14° (COLMAP's PINHOLE mapping: 0.165°).
     """
 
     alpha: float = 0.01
@@ -88,7 +76,6 @@ class FusionOptions:
     stop_within_sigma: float = 0.1
     centre_prior_after_mapping: bool = False
     test_aspect: bool = True
-    test_distortion: bool = True
 
     def check(self) -> "FusionOptions":
         if not 0 < self.alpha < 1:
@@ -282,21 +269,17 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
 
 
 def information_bundle_adjustment(rec: "pycolmap.Reconstruction", *, num_threads: int = 2,
-                                  stop_within_sigma: float = 0.0, stats: dict | None = None,
-                                  covariances: dict | None = None):
+                                  stop_within_sigma: float = 0.0, stats: dict | None = None):
     """Bundle adjustment of a copy of ``rec`` with focal length(s), principal point and distortion free.
 
     Returns:
         (adjusted copy, sigma2, {camera_id: GaussianObservation of its pinhole part}); ``stats`` as
-        :func:`bundle_adjust`'s; ``covariances``, when given, receives every camera's (covariance of all its
-        parameters, their indices) as :func:`bundle_adjust` returns them.
+        :func:`bundle_adjust`'s.
     """
     work = pycolmap.Reconstruction(rec)
     sigma2, covs = bundle_adjust(work, refine_focal=True, refine_principal_point=True, refine_extra=True,
                                  num_threads=num_threads, covariance=True, stop_within_sigma=stop_within_sigma,
                                  stats=stats)
-    if covariances is not None:
-        covariances.update(covs)
     obs = {}
     for cid, (cov, var) in covs.items():
         cam = work.cameras[cid]
@@ -337,8 +320,7 @@ def with_pinhole(camera: "pycolmap.Camera", x) -> np.ndarray:
 
 def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,
                         num_threads: int = 2, keep_unchanged: bool = False,
-                        principal_point_checks: dict | None = None, aspect_cameras=None,
-                        negligible_distortion: tuple[float, float] | None = None, distortion_cameras=None):
+                        principal_point_checks: dict | None = None, aspect_cameras=None):
     """All the evidence on each camera's K, after mapping.
 
     Args:
@@ -347,44 +329,26 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             calibration is degenerate and carries no information}.
         options: :class:`FusionOptions`.
         num_threads: Ceres threads.
-        keep_unchanged: where the fusion changes nothing (no distortion dropped either), return ``rec`` itself
-            rather than the information bundle adjustment's result (for a mapper whose final bundle adjustment is
-            not pycolmap's default).
+        keep_unchanged: where the fusion changes nothing, return ``rec`` itself rather than the information
+            bundle adjustment's result (for a mapper whose final bundle adjustment is not pycolmap's default).
         principal_point_checks: {camera_id: (pp (2,), its covariance (2, 2))}, another estimate of the principal
             point to test bundle adjustment's, and the principal point ``rec`` holds, against
             (:func:`principal_point_test`; the result goes to the camera's info as "principal_point_test"; it does
             not change the fusion).
         aspect_cameras: the cameras :func:`aspect_test` may free (None: all; with
             ``FusionOptions.test_aspect`` False, none); the result goes to their info as "aspect_test".
-        negligible_distortion: (floor, sigmas) of :func:`distortion_test` (the calibration's
-            DistortionOptions.min_corner_shift_fraction and detection_sigmas); None: no camera is tested.
-        distortion_cameras: the cameras :func:`distortion_test` may test (None: all); the result goes to their
-            info as "distortion_test".
 
     Returns:
         (final reconstruction, {camera_id: dict with the bundle-adjustment K, the tests, the sources used and
         rejected and the fused K}). Where the fusion changes nothing, the information bundle adjustment's
         result (intrinsics free), or with ``keep_unchanged`` a copy of ``rec``; else a last bundle adjustment of the
         information bundle adjustment's result with the fused pinhole parameters held fixed and the distortion
-        free; where :func:`aspect_test` frees fx ≠ fy, its bundle adjustment's reconstruction instead. Where
-        :func:`distortion_test` rules a camera's distortion out, all of this on the model without it.
+        free; where :func:`aspect_test` frees fx ≠ fy, its bundle adjustment's reconstruction instead.
     """
     opt = (options or FusionOptions()).check()
     same: dict = {}
-    covs: dict = {}
     adjusted, sigma2, ba_obs = information_bundle_adjustment(rec, num_threads=num_threads,
-                                                             stop_within_sigma=opt.stop_within_sigma, stats=same,
-                                                             covariances=covs)
-    ids = (list(adjusted.cameras if distortion_cameras is None else distortion_cameras)
-           if negligible_distortion is not None else [])
-    dtest = distortion_test(adjusted, covs, ids, floor=negligible_distortion[0],
-                            sigmas=negligible_distortion[1]) if ids else {}
-    dropped = [cid for cid, t in dtest.items() if t["ruled_out"]]
-    if dropped:  # the model without that distortion is the one fused and tested for its aspect
-        same = {}
-        adjusted, sigma2, ba_obs = information_bundle_adjustment(without_distortion(adjusted, dropped),
-                                                                 num_threads=num_threads,
-                                                                 stop_within_sigma=opt.stop_within_sigma, stats=same)
+                                                             stop_within_sigma=opt.stop_within_sigma, stats=same)
     info: dict[int, dict] = {}
     new_params: dict[int, np.ndarray] = {}
     for cid, cam in adjusted.cameras.items():
@@ -414,13 +378,6 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             info[cid]["principal_point_test"] = principal_point_test(ref, pp, pp_cov, opt.alpha, held=held)
         if float(change.max()) > opt.min_change_sigma:
             new_params[cid] = with_pinhole(cam, res.x)
-    for cid, t in dtest.items():
-        info.setdefault(cid, {})["distortion_test"] = t
-        if t["ruled_out"]:
-            info[cid]["status"] = (f"distortion ruled out: within {t['sigmas']:g} σ of bundle adjustment's "
-                                   f"{t['model']} distortion the image corners move by < "
-                                   f"{100 * t['corner_shift_bound']:.2g} % (negligible below "
-                                   f"{100 * t['floor']:g} %); fused as {adjusted.cameras[cid].model.name}")
     ids = list(adjusted.cameras if aspect_cameras is None else aspect_cameras) if opt.test_aspect else []
     free, test = aspect_test(adjusted, same, ids, alpha=opt.alpha, num_threads=num_threads,
                              stop_within_sigma=opt.stop_within_sigma)
@@ -433,7 +390,7 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
     if free is not None:
         return free, info
     if not new_params:
-        return (pycolmap.Reconstruction(rec) if keep_unchanged and not dropped else adjusted), info
+        return (pycolmap.Reconstruction(rec) if keep_unchanged else adjusted), info
     final = pycolmap.Reconstruction(adjusted)
     for cid, params in new_params.items():
         final.cameras[cid].params = params
@@ -441,93 +398,6 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
     bundle_adjust(final, refine_focal=False, refine_principal_point=False, refine_extra=True,
                   num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma)
     return final, info
-
-
-#: The radial models the distortion test knows, and the model each becomes without its distortion (the pinhole
-#: part kept).
-_WITHOUT_DISTORTION = {"SIMPLE_RADIAL": "SIMPLE_PINHOLE", "RADIAL": "SIMPLE_PINHOLE"}
-
-
-def radial_corner_shift(camera: "pycolmap.Camera", k=None, k_cov=None, sigmas: float = 0.0) -> float:
-    """The largest radial displacement a COLMAP radial model (SIMPLE_RADIAL, RADIAL) gives an image corner, as a
-    fraction of the corner's distance to the principal point: max over the corners of |k1 r² + k2 r⁴|, r the
-    focal-normalised corner radius; with ``k_cov`` and ``sigmas`` s, the largest over the ellipsoid of k within
-    s standard deviations (the displacement is linear in k: |gᵀk̂| + s √(gᵀ Σ g), g = (r², r⁴)).
-
-    Args:
-        camera: a SIMPLE_RADIAL or RADIAL camera (its focal length and principal point give r).
-        k: (n,) the radial coefficients (default the camera's). k_cov: (n, n) their covariance (default none).
-        sigmas: the ellipsoid's radius in standard deviations.
-
-    Returns:
-        The fraction (0.01: the corner moves by 1 % of its distance to the principal point).
-    """
-    params = np.asarray(camera.params, float)
-    f = float(np.mean(params[list(camera.focal_length_idxs())]))
-    cx, cy = (float(params[i]) for i in camera.principal_point_idxs())
-    k = params[list(camera.extra_params_idxs())] if k is None else np.asarray(k, float)
-    corners = np.array([[0.0, 0.0], [camera.width, 0.0], [0.0, camera.height], [camera.width, camera.height]])
-    r2 = ((corners[:, 0] - cx) ** 2 + (corners[:, 1] - cy) ** 2) / f ** 2
-    G = np.stack([r2 ** (j + 1) for j in range(len(k))], axis=1)  # (4, n)
-    spread = 0.0 if k_cov is None else float(sigmas) * np.sqrt(np.einsum("ci,ij,cj->c", G, np.asarray(k_cov), G))
-    return float(np.max(np.abs(G @ k) + spread))
-
-
-def distortion_test(adjusted: "pycolmap.Reconstruction", covariances: dict, camera_ids, *, floor: float,
-                    sigmas: float) -> dict:
-    """Whether bundle adjustment rules out the radial distortion of cameras mapped with it: an equivalence test.
-
-    A camera's distortion is ruled out where every radial model within ``sigmas`` standard deviations of bundle
-    adjustment's estimate (its covariance, :func:`bundle_adjust`) moves the image corners by less than ``floor``
-    of their distance to the principal point (:func:`radial_corner_shift`): the test of absence the calibration
-    makes with the fundamental matrices' λ before mapping (distortion.DivisionModel.ruled_out, the same floor
-    and σ), made again with bundle adjustment's sharper estimate. Not a significance test: with tens of
-    thousands of residuals a term too small to matter is still "significant" (measured on herzjesu-P8's centre
-    crop: k1 −0.026 moving the corner by 0.16 %, a likelihood ratio of 8–11 on 1 dof).
-
-    Args:
-        adjusted: the information bundle adjustment's reconstruction.
-        covariances: its {camera_id: (covariance, variable parameter indices)} (:func:`bundle_adjust`).
-        camera_ids: the cameras that may be tested; those not SIMPLE_RADIAL or RADIAL, or without a
-            covariance of their distortion, are skipped.
-        floor: the corner displacement below which a distortion is negligible (a fraction).
-        sigmas: the equivalence margin in standard deviations.
-
-    Returns:
-        {camera_id: {"model", "extra_params", "extra_std", "corner_shift", "corner_shift_bound", "floor",
-        "sigmas", "ruled_out"}} of the tested cameras.
-    """
-    out = {}
-    for cid in sorted(int(c) for c in camera_ids):
-        cam = adjusted.cameras[cid] if cid in adjusted.cameras else None
-        if cam is None or cam.model.name not in _WITHOUT_DISTORTION or cid not in covariances:
-            continue
-        cov, var = covariances[cid]
-        idx = list(cam.extra_params_idxs())
-        if not all(i in var for i in idx):
-            continue
-        pos = [var.index(i) for i in idx]
-        k_cov = np.asarray(cov, float)[np.ix_(pos, pos)]
-        k = np.asarray(cam.params, float)[idx]
-        bound = radial_corner_shift(cam, k, k_cov, sigmas)
-        out[cid] = {"model": cam.model.name, "extra_params": k.tolist(),
-                    "extra_std": np.sqrt(np.clip(np.diag(k_cov), 0, None)).tolist(),
-                    "corner_shift": radial_corner_shift(cam, k), "corner_shift_bound": bound,
-                    "floor": float(floor), "sigmas": float(sigmas), "ruled_out": bool(bound < floor)}
-    return out
-
-
-def without_distortion(rec: "pycolmap.Reconstruction", camera_ids) -> "pycolmap.Reconstruction":
-    """A copy of ``rec`` with these cameras' radial distortion dropped (SIMPLE_RADIAL, RADIAL → SIMPLE_PINHOLE,
-    focal length and principal point kept)."""
-    out = pycolmap.Reconstruction(rec)
-    for cid in camera_ids:
-        cam = out.cameras[cid]
-        params = np.asarray(cam.params, float)
-        pinhole = params[list(cam.focal_length_idxs()) + list(cam.principal_point_idxs())]
-        out.cameras[cid] = pycolmap.Camera(camera_id=cid, model=_WITHOUT_DISTORTION[cam.model.name],
-                                           width=cam.width, height=cam.height, params=pinhole.tolist())
-    return out
 
 
 def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, alpha: float,
