@@ -211,3 +211,79 @@ def test_the_aspect_test_skips_cameras_with_distortion(synthetic_database):
                                        params=[0.5 * (fx + fy), cx, cy, 0.0])
     final, info = fz.fuse_reconstruction(rec, {cid: None})
     assert "aspect_test" not in info[cid] and final.cameras[cid].model.name == "SIMPLE_RADIAL"
+
+
+def _radial_copy(s, k1: float, noise_px: float, seed: int):
+    """s.reconstruction seen through a SIMPLE_RADIAL lens of distortion ``k1`` (keypoints re-projected through
+    it, f the mean of the true fx, fy), Gaussian noise on every keypoint, and mapped as SIMPLE_RADIAL from k = 0."""
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    cid = s.camera_ids[0]
+    cam = rec.cameras[cid]
+    fx, fy, cx, cy = (float(v) for v in cam.params)
+    lens = pycolmap.Camera(camera_id=cid, model="SIMPLE_RADIAL", width=cam.width, height=cam.height,
+                           params=[0.5 * (fx + fy), cx, cy, k1])
+    for image_id in rec.reg_image_ids():
+        image = rec.image(image_id)
+        for p in image.points2D:
+            if p.has_point3D():
+                p.xy = lens.img_from_cam(image.cam_from_world() * rec.points3D[p.point3D_id].xyz)
+    _add_keypoint_noise(rec, noise_px, seed)
+    rec.cameras[cid] = pycolmap.Camera(camera_id=cid, model="SIMPLE_RADIAL", width=cam.width, height=cam.height,
+                                       params=[0.5 * (fx + fy), cx, cy, 0.0])
+    return rec, cid
+
+
+def test_the_image_jackknife_recovers_the_spread_of_a_known_estimator(synthetic_database_factory):
+    # noise-free keypoints: every deletion gives the true parameters back, so the jackknife covariance is ~0
+    s = synthetic_database_factory(seed=1)
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    cid = s.camera_ids[0]
+    cov = fz.jackknife_camera_params(rec, [cid], groups=3)[cid]
+    assert cov.shape == (4, 4) and np.all(np.abs(cov) < 1e-6)
+    # with noise, a positive spread of the order of bundle adjustment's own σ (6 views, 0.5 px)
+    _add_keypoint_noise(rec, 0.5, 3)
+    covs: dict = {}
+    fz.information_bundle_adjustment(rec, covariances=covs)
+    jack = fz.jackknife_camera_params(rec, [cid], groups=6)[cid]
+    sd_model = np.sqrt(np.diag(covs[cid][0]))
+    sd_jack = np.sqrt(np.diag(jack))
+    assert np.all(sd_jack > 0) and np.all(sd_jack < 10 * sd_model) and np.all(sd_jack > 0.1 * sd_model)
+    # a camera not asked for, and fewer than two images left by every deletion: nothing
+    assert fz.jackknife_camera_params(rec, [], groups=3) == {}
+
+
+_DETECTION = 3.0  # DistortionOptions.detection_sigmas
+
+
+def test_the_distortion_test_drops_a_distortion_it_does_not_detect(synthetic_database_factory):
+    # no distortion and fx = fy: bundle adjustment's k1 is noise; not detected, the camera is fused as
+    # SIMPLE_PINHOLE (and then tested for its aspect, which it keeps)
+    K = np.array([[900.0, 0.0, 331.0], [0.0, 900.0, 236.0], [0.0, 0.0, 1.0]])
+    s = synthetic_database_factory(seed=1, true_K={1: K})
+    rec, cid = _radial_copy(s, 0.0, 0.5, 3)
+    final, info = fz.fuse_reconstruction(rec, {cid: None}, distortion_sigmas=_DETECTION)
+    test = info[cid]["distortion_test"]
+    assert not test["present"] and min(test["wald"], test["wald_jackknife"]) < test["threshold"]
+    assert test["threshold"] == pytest.approx(9.0) and test["model"] == "SIMPLE_RADIAL"
+    assert len(test["extra_params"]) == len(test["extra_std"]) == len(test["extra_std_jackknife"]) == 1
+    assert final.cameras[cid].model.name == "SIMPLE_PINHOLE" and "not detected" in info[cid]["status"]
+    assert not info[cid]["aspect_test"]["freed"]
+    f, cx, cy = (float(v) for v in final.cameras[cid].params)
+    assert abs(f / 900.0 - 1) < 0.005 and abs(cx - 331) < 3 and abs(cy - 236) < 3, (f, cx, cy)
+    # not asked for, or the camera not among those that may be tested: the model as mapped
+    for kwargs in ({}, {"distortion_sigmas": _DETECTION, "distortion_cameras": []}):
+        final2, info2 = fz.fuse_reconstruction(rec, {cid: None}, **kwargs)
+        assert "distortion_test" not in info2[cid] and final2.cameras[cid].model.name == "SIMPLE_RADIAL"
+
+
+def test_the_distortion_test_keeps_a_real_distortion(synthetic_database_factory):
+    # a lens of k1 = -0.05 (0.9 % radial displacement at the corner of this 640×480 image, f = 900): detected by
+    # both σ's and kept; bundle adjustment's k1 is the lens's, within what 6 views of 150 points at 0.5 px tell
+    K = np.array([[900.0, 0.0, 331.0], [0.0, 900.0, 236.0], [0.0, 0.0, 1.0]])
+    s = synthetic_database_factory(seed=1, true_K={1: K})
+    rec, cid = _radial_copy(s, -0.05, 0.5, 3)
+    final, info = fz.fuse_reconstruction(rec, {cid: None}, distortion_sigmas=_DETECTION)
+    test = info[cid]["distortion_test"]
+    assert test["present"] and test["wald"] > test["threshold"] and test["wald_jackknife"] > test["threshold"]
+    assert final.cameras[cid].model.name == "SIMPLE_RADIAL" and "aspect_test" not in info[cid]
+    assert abs(float(final.cameras[cid].params[3]) / -0.05 - 1) < 0.2
