@@ -22,11 +22,6 @@ A camera mapped with one focal length (SIMPLE_PINHOLE) is then tested for an asp
 (:func:`aspect_test`): bundle adjustment with fx and fy apart (PINHOLE) against the model as mapped, a likelihood
 ratio on one degree of freedom per camera at level ``FusionOptions.alpha``; where the data ask for it, that
 bundle adjustment's reconstruction is the result (``FusionOptions.test_aspect``).
-
-Before any of that, a camera mapped with radial distortion is tested for it (:func:`distortion_test`): where
-bundle adjustment does not detect it (its coefficients within the calibration's detection level of zero, by
-bundle adjustment's covariance or, where larger, an image-group jackknife's), the model without it is the one
-fused and tested further.
 """
 
 from __future__ import annotations
@@ -35,13 +30,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pycolmap
-from scipy.special import chdtri, erfc  # chdtri(k, α): the χ²(k) (1 − α) quantile, without scipy.stats' 0.3 s import
+from scipy.special import chdtri  # chdtri(k, α): the χ²(k) (1 − α) quantile, without scipy.stats' 0.3 s import
 
 from .errors import ScrewcalError
 
 __all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "information_bundle_adjustment",
-           "consistency_test", "principal_point_test", "aspect_test", "distortion_test", "jackknife_camera_params",
-           "without_distortion", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
+           "consistency_test", "principal_point_test", "aspect_test", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
 
 _X_NAMES = ("fx", "fy", "cx", "cy")
 
@@ -73,12 +67,6 @@ class FusionOptions:
         ~1 % on the Strecha scenes), bundle adjustment can: measured on herzjesu-P8-four (4 photographs, true
         fy/fx 1.0017), holding fx = fy tripled the rotation error against COLMAP's PINHOLE refine-all
         (0.056° against 0.0185°); with the aspect freed 0.0185°.
-    test_distortion: whether the pipeline tests the radial distortion of a camera mapped with it after mapping
-        (:func:`distortion_test` at the calibration's detection level; default True). Where the fundamental
-        matrices cannot tell whether there is distortion (a narrow field of view), the mapping refines one that
-        follows the noise: measured on herzjesu-P8's centre crop (1024×768 of 3072×2048, f = 2.7 w, no
-        distortion), every SIMPLE_RADIAL mapping ends with a k1 of −0.023 to −0.026 at 0.43–0.50° rotation
-        error; re-adjusted without it 0.13–0.14° (COLMAP's PINHOLE mapping: 0.165°).
     """
 
     alpha: float = 0.01
@@ -88,7 +76,6 @@ class FusionOptions:
     stop_within_sigma: float = 0.1
     centre_prior_after_mapping: bool = False
     test_aspect: bool = True
-    test_distortion: bool = True
 
     def check(self) -> "FusionOptions":
         if not 0 < self.alpha < 1:
@@ -282,21 +269,17 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
 
 
 def information_bundle_adjustment(rec: "pycolmap.Reconstruction", *, num_threads: int = 2,
-                                  stop_within_sigma: float = 0.0, stats: dict | None = None,
-                                  covariances: dict | None = None):
+                                  stop_within_sigma: float = 0.0, stats: dict | None = None):
     """Bundle adjustment of a copy of ``rec`` with focal length(s), principal point and distortion free.
 
     Returns:
         (adjusted copy, sigma2, {camera_id: GaussianObservation of its pinhole part}); ``stats`` as
-        :func:`bundle_adjust`'s; ``covariances``, when given, receives every camera's (covariance of all its
-        parameters, their indices) as :func:`bundle_adjust` returns them.
+        :func:`bundle_adjust`'s.
     """
     work = pycolmap.Reconstruction(rec)
     sigma2, covs = bundle_adjust(work, refine_focal=True, refine_principal_point=True, refine_extra=True,
                                  num_threads=num_threads, covariance=True, stop_within_sigma=stop_within_sigma,
                                  stats=stats)
-    if covariances is not None:
-        covariances.update(covs)
     obs = {}
     for cid, (cov, var) in covs.items():
         cam = work.cameras[cid]
@@ -337,8 +320,7 @@ def with_pinhole(camera: "pycolmap.Camera", x) -> np.ndarray:
 
 def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,
                         num_threads: int = 2, keep_unchanged: bool = False,
-                        principal_point_checks: dict | None = None, aspect_cameras=None,
-                        distortion_sigmas: float | None = None, distortion_cameras=None):
+                        principal_point_checks: dict | None = None, aspect_cameras=None):
     """All the evidence on each camera's K, after mapping.
 
     Args:
@@ -347,43 +329,26 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             calibration is degenerate and carries no information}.
         options: :class:`FusionOptions`.
         num_threads: Ceres threads.
-        keep_unchanged: where the fusion changes nothing (no distortion dropped either), return ``rec`` itself
-            rather than the information bundle adjustment's result (for a mapper whose final bundle adjustment is
-            not pycolmap's default).
+        keep_unchanged: where the fusion changes nothing, return ``rec`` itself rather than the information
+            bundle adjustment's result (for a mapper whose final bundle adjustment is not pycolmap's default).
         principal_point_checks: {camera_id: (pp (2,), its covariance (2, 2))}, another estimate of the principal
             point to test bundle adjustment's, and the principal point ``rec`` holds, against
             (:func:`principal_point_test`; the result goes to the camera's info as "principal_point_test"; it does
             not change the fusion).
         aspect_cameras: the cameras :func:`aspect_test` may free (None: all; with
             ``FusionOptions.test_aspect`` False, none); the result goes to their info as "aspect_test".
-        distortion_sigmas: the detection level of :func:`distortion_test` (the calibration's
-            DistortionOptions.detection_sigmas); None: no camera is tested.
-        distortion_cameras: the cameras :func:`distortion_test` may test (None: all); the result goes to their
-            info as "distortion_test".
 
     Returns:
         (final reconstruction, {camera_id: dict with the bundle-adjustment K, the tests, the sources used and
         rejected and the fused K}). Where the fusion changes nothing, the information bundle adjustment's
         result (intrinsics free), or with ``keep_unchanged`` a copy of ``rec``; else a last bundle adjustment of the
         information bundle adjustment's result with the fused pinhole parameters held fixed and the distortion
-        free; where :func:`aspect_test` frees fx ≠ fy, its bundle adjustment's reconstruction instead. Where
-        :func:`distortion_test` does not detect a camera's distortion, all of this on the model without it.
+        free; where :func:`aspect_test` frees fx ≠ fy, its bundle adjustment's reconstruction instead.
     """
     opt = (options or FusionOptions()).check()
     same: dict = {}
-    covs: dict = {}
     adjusted, sigma2, ba_obs = information_bundle_adjustment(rec, num_threads=num_threads,
-                                                             stop_within_sigma=opt.stop_within_sigma, stats=same,
-                                                             covariances=covs)
-    ids = (list(adjusted.cameras if distortion_cameras is None else distortion_cameras)
-           if distortion_sigmas is not None else [])
-    dtest = distortion_test(adjusted, covs, ids, sigmas=distortion_sigmas, num_threads=num_threads) if ids else {}
-    dropped = [cid for cid, t in dtest.items() if not t["present"]]
-    if dropped:  # the model without that distortion is the one fused and tested for its aspect
-        same = {}
-        adjusted, sigma2, ba_obs = information_bundle_adjustment(without_distortion(adjusted, dropped),
-                                                                 num_threads=num_threads,
-                                                                 stop_within_sigma=opt.stop_within_sigma, stats=same)
+                                                             stop_within_sigma=opt.stop_within_sigma, stats=same)
     info: dict[int, dict] = {}
     new_params: dict[int, np.ndarray] = {}
     for cid, cam in adjusted.cameras.items():
@@ -413,12 +378,6 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             info[cid]["principal_point_test"] = principal_point_test(ref, pp, pp_cov, opt.alpha, held=held)
         if float(change.max()) > opt.min_change_sigma:
             new_params[cid] = with_pinhole(cam, res.x)
-    for cid, t in dtest.items():
-        info.setdefault(cid, {})["distortion_test"] = t
-        if not t["present"]:
-            info[cid]["status"] = (f"distortion not detected by bundle adjustment ({t['model']} k within "
-                                   f"{t['sigmas']:g} σ of 0, Wald {min(t['wald'], t['wald_jackknife']):.3g} < "
-                                   f"{t['threshold']:.3g}): fused as {adjusted.cameras[cid].model.name}")
     ids = list(adjusted.cameras if aspect_cameras is None else aspect_cameras) if opt.test_aspect else []
     free, test = aspect_test(adjusted, same, ids, alpha=opt.alpha, num_threads=num_threads,
                              stop_within_sigma=opt.stop_within_sigma)
@@ -431,7 +390,7 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
     if free is not None:
         return free, info
     if not new_params:
-        return (pycolmap.Reconstruction(rec) if keep_unchanged and not dropped else adjusted), info
+        return (pycolmap.Reconstruction(rec) if keep_unchanged else adjusted), info
     final = pycolmap.Reconstruction(adjusted)
     for cid, params in new_params.items():
         final.cameras[cid].params = params
@@ -439,128 +398,6 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
     bundle_adjust(final, refine_focal=False, refine_principal_point=False, refine_extra=True,
                   num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma)
     return final, info
-
-
-#: The radial models the distortion test knows, and the model each becomes without its distortion (the pinhole
-#: part kept).
-_WITHOUT_DISTORTION = {"SIMPLE_RADIAL": "SIMPLE_PINHOLE", "RADIAL": "SIMPLE_PINHOLE"}
-
-
-def jackknife_camera_params(adjusted: "pycolmap.Reconstruction", camera_ids, *, groups: int = 8,
-                            num_threads: int = 2) -> dict[int, np.ndarray]:
-    """Delete-a-group jackknife of cameras' parameters over the registered images.
-
-    The registered images are dealt into ``groups`` groups (in id order, image i of that order to group
-    i mod groups); each group in turn is left out of a bundle adjustment of a copy of ``adjusted`` (every
-    intrinsic free, run to convergence from ``adjusted``'s values), and the spread of the camera's parameters over
-    those deletions is their covariance: (G − 1)/G Σ_g (θ_g − θ̄)(θ_g − θ̄)ᵀ. Unlike bundle adjustment's own
-    covariance, it does not assume the residuals independent: errors shared by the observations of one image
-    (a lens model that does not fit, a keypoint bias) show in it. A group that leaves a camera fewer than two
-    images is not counted for that camera.
-
-    Args:
-        adjusted: a bundle-adjusted reconstruction (not modified).
-        camera_ids: the cameras whose parameters are wanted.
-        groups: the number of groups G (at most the number of registered images).
-        num_threads: Ceres threads.
-
-    Returns:
-        {camera_id: (n, n) covariance of its parameters (``camera.params`` order)} for the cameras with at least
-        two counted groups.
-    """
-    image_ids = sorted(int(i) for i in adjusted.reg_image_ids())
-    G = max(2, min(int(groups), len(image_ids)))
-    ids = [int(c) for c in camera_ids if int(c) in adjusted.cameras]
-    per_camera_images = {cid: [i for i in image_ids if adjusted.image(i).camera_id == cid] for cid in ids}
-    draws: dict[int, list[np.ndarray]] = {cid: [] for cid in ids}
-    opts = pycolmap.BundleAdjustmentOptions()
-    opts.refine_focal_length = opts.refine_principal_point = opts.refine_extra_params = True
-    opts.ceres.solver_options.num_threads = int(num_threads)
-    for g in range(G):
-        kept = [i for k, i in enumerate(image_ids) if k % G != g]
-        counted = [cid for cid in ids if len([i for i in per_camera_images[cid] if i in kept]) >= 2]
-        if not counted:
-            continue
-        work = pycolmap.Reconstruction(adjusted)
-        config = pycolmap.BundleAdjustmentConfig()
-        for image_id in kept:
-            config.add_image(image_id)
-        pycolmap.create_default_ceres_bundle_adjuster(opts, config, work).solve()
-        for cid in counted:
-            draws[cid].append(np.asarray(work.cameras[cid].params, float))
-    out = {}
-    for cid, d in draws.items():
-        if len(d) >= 2:
-            D = np.asarray(d)
-            dev = D - D.mean(axis=0)
-            out[cid] = (len(D) - 1) / len(D) * dev.T @ dev
-    return out
-
-
-def distortion_test(adjusted: "pycolmap.Reconstruction", covariances: dict, camera_ids, *, sigmas: float,
-                    groups: int = 8, num_threads: int = 2) -> dict:
-    """Whether bundle adjustment detects the radial distortion of cameras mapped with it.
-
-    The test the calibration makes of the fundamental matrices' λ before mapping (distortion.estimate_division_model:
-    present when |λ| exceeds ``sigmas`` standard deviations, the larger of the curvature's and a jackknife's), made
-    again on bundle adjustment's distortion coefficients k: a Wald statistic kᵀ Σ⁻¹ k against the χ² quantile of
-    the same level (``sigmas`` σ two-sided: 9 on one dof at 3 σ), with Σ bundle adjustment's covariance and the
-    image-group jackknife's (:func:`jackknife_camera_params`), the smaller statistic counting. Bundle adjustment's
-    own σ takes every residual as independent; measured on herzjesu-P8's centre crop (no distortion, 8 views):
-    k1 −0.026 at 3.5 of its σ, 1.6 of the jackknife's.
-
-    Args:
-        adjusted: the information bundle adjustment's reconstruction (not modified).
-        covariances: its {camera_id: (covariance, variable parameter indices)} (:func:`bundle_adjust`).
-        camera_ids: the cameras that may be tested; those not SIMPLE_RADIAL or RADIAL, or without a
-            covariance of their distortion, are skipped.
-        sigmas: the detection level in standard deviations.
-        groups, num_threads: :func:`jackknife_camera_params`'s.
-
-    Returns:
-        {camera_id: {"model", "extra_params", "extra_std", "extra_std_jackknife", "wald", "wald_jackknife",
-        "threshold", "sigmas", "present"}} of the tested cameras.
-    """
-    tested = {}
-    for cid in sorted(int(c) for c in camera_ids):
-        cam = adjusted.cameras[cid] if cid in adjusted.cameras else None
-        if cam is None or cam.model.name not in _WITHOUT_DISTORTION or cid not in covariances:
-            continue
-        cov, var = covariances[cid]
-        idx = list(cam.extra_params_idxs())
-        if all(i in var for i in idx):
-            pos = [var.index(i) for i in idx]
-            tested[cid] = (idx, np.asarray(cov, float)[np.ix_(pos, pos)])
-    if not tested:
-        return {}
-    jack = jackknife_camera_params(adjusted, list(tested), groups=groups, num_threads=num_threads)
-    p = float(erfc(float(sigmas) / np.sqrt(2.0)))
-    out = {}
-    for cid, (idx, k_cov) in tested.items():
-        k = np.asarray(adjusted.cameras[cid].params, float)[idx]
-        wald = float(k @ np.linalg.pinv(k_cov) @ k)
-        j_cov = jack[cid][np.ix_(idx, idx)] if cid in jack else None
-        wald_j = float(k @ np.linalg.pinv(j_cov) @ k) if j_cov is not None else float("inf")
-        threshold = float(chdtri(len(idx), p))
-        out[cid] = {"model": adjusted.cameras[cid].model.name, "extra_params": k.tolist(),
-                    "extra_std": np.sqrt(np.clip(np.diag(k_cov), 0, None)).tolist(),
-                    "extra_std_jackknife": None if j_cov is None else np.sqrt(np.clip(np.diag(j_cov), 0, None)).tolist(),
-                    "wald": wald, "wald_jackknife": wald_j, "threshold": threshold, "sigmas": float(sigmas),
-                    "present": bool(min(wald, wald_j) > threshold)}
-    return out
-
-
-def without_distortion(rec: "pycolmap.Reconstruction", camera_ids) -> "pycolmap.Reconstruction":
-    """A copy of ``rec`` with these cameras' radial distortion dropped (SIMPLE_RADIAL, RADIAL → SIMPLE_PINHOLE,
-    focal length and principal point kept)."""
-    out = pycolmap.Reconstruction(rec)
-    for cid in camera_ids:
-        cam = out.cameras[cid]
-        params = np.asarray(cam.params, float)
-        pinhole = params[list(cam.focal_length_idxs()) + list(cam.principal_point_idxs())]
-        out.cameras[cid] = pycolmap.Camera(camera_id=cid, model=_WITHOUT_DISTORTION[cam.model.name],
-                                           width=cam.width, height=cam.height, params=pinhole.tolist())
-    return out
 
 
 def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, alpha: float,

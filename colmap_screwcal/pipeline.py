@@ -51,16 +51,6 @@ def _aspect_note(test: dict | None, cid: int) -> str:
     return f"; aspect test chi2 {test['chi2']:.3g} ({test['dof']} dof, threshold {test['threshold']:.3g}): {verdict}"
 
 
-def _distortion_note(test: dict | None) -> str:
-    """The fusion line's note on intrinsics_fusion.distortion_test, where a camera was tested."""
-    if not test:
-        return ""
-    verdict = "kept" if test["present"] else (
-        f"not detected, fused without it ({test['model']} k {', '.join(f'{k:.3g}' for k in test['extra_params'])})")
-    return (f"; distortion test Wald {min(test['wald'], test['wald_jackknife']):.3g} (bundle adjustment "
-            f"{test['wald']:.3g}, jackknife {test['wald_jackknife']:.3g}; threshold {test['threshold']:.3g}): {verdict}")
-
-
 def _K_line(K) -> str:
     K = np.asarray(K, float)
     return f"fx={K[0, 0]:.2f} fy={K[1, 1]:.2f} cx={K[0, 2]:.2f} cy={K[1, 2]:.2f}"
@@ -83,8 +73,7 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
             rec, info = con.stage("fusion" + suffix, lambda: stages.fuse_intrinsics(rec, cals, opts, mapper),
                                   lambda res: [(f"camera {cid}: {', '.join(i.get('used', []))} "
                                                 f"{'(rejected: ' + ', '.join(i['rejected']) + ')' if i.get('rejected') else ''}"
-                                                ).rstrip() + _distortion_note(i.get("distortion_test"))
-                                               + _aspect_note(i.get("aspect_test"), cid)
+                                                ).rstrip() + _aspect_note(i.get("aspect_test"), cid)
                                                for cid, i in res[1].items()])
         return rec, mapper, refine, info, starts
 

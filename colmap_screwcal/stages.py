@@ -783,9 +783,7 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     # under forward motion it is the information bundle adjustment that frees the principal point the mapping held;
     # nor is fx ≠ fy tested there (intrinsics_fusion.aspect_test): in near-pure translation the aspect is nearly
     # a free direction of bundle adjustment (measured on kitti-seq1-corner: fy/fx 0.965 for the true 1.000 at a
-    # likelihood ratio of 3.1, below the test's 6.6 but not by much); nor whether bundle adjustment detects the
-    # distortion (intrinsics_fusion.distortion_test): the principal-point rule below re-adjusts the mapping's
-    # own model, so a drive's distortion is the mapping's to keep
+    # likelihood ratio of 3.1, below the test's 6.6 but not by much)
     forward = any(cc.forward_motion for cc in calibrations.values())
     # forward motion: bundle adjustment's principal point (freed after a mapping that held it) is tested
     # against the F's; where they contradict each other the mapping's reconstruction stands, for every camera
@@ -805,11 +803,7 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
                                                         num_threads=opts.num_threads,
                                                         keep_unchanged=mapper == "global" and not forward,
                                                         principal_point_checks=checks,
-                                                        aspect_cameras=[] if forward else None,
-                                                        distortion_cameras=[] if forward else None,
-                                                        distortion_sigmas=(
-                                                            opts.distortion.detection_sigmas
-                                                            if opts.calibration.fusion.test_distortion else None))
+                                                        aspect_cameras=[] if forward else None)
     # Where the principal point moves, it moves to the information-weighted mean of bundle adjustment's and the
     # F's (principal_point_test's "fused"), held there while focal length and distortion are re-adjusted: both
     # are independent estimates, and either alone throws the other's information away. Measured (6 drives, 3
