@@ -49,7 +49,7 @@ def _verbosity(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import features, mapping
+    from . import features
     from .camera_groups import CAMERA_GROUPINGS
     from .options import CAMERA_MODELS, DEFAULT_MAX_PAIRS, MAPPERS, REFINES, TRUSTED_REFINES
 
