@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"{scene} round {r} {m}: {t:.2f} s", flush=True)
             rows[scene] = times
     base = {s: statistics.median(t["colmap_default"]) for s, t in rows.items()}
-    lines = [f"# Pipeline time against COLMAP's default mapping, interleaved (scripts/bench_time.py)", "",
+    lines = ["# Pipeline time against COLMAP's default mapping, interleaved (scripts/bench_time.py)", "",
              f"{platform.machine()}, {args.rounds} rounds, each method once a round in the order "
              f"{', '.join(m for m, _ in methods)}; median wall time (s); screwcal: the whole command "
              "(start-up, calibration, mapping, fusion, PLY, figure, report); features and matching excluded.", "",

@@ -110,6 +110,7 @@ def test_json_round_trip(scene, tmp_path):
 def test_render_deterministic_and_seed_dependent(tmp_path):
     a = render_demo(tmp_path / "a", n_views=3, image_size=SMALL, seed=3)
     b = render_demo(tmp_path / "b", n_views=3, image_size=SMALL, seed=3)
+    assert b.image_names == a.image_names
     for name in a.image_names:
         ia = cv2.imread(str(tmp_path / "a" / name))
         ib = cv2.imread(str(tmp_path / "b" / name))

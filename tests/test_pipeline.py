@@ -347,7 +347,7 @@ def test_map_database_tries_the_fallback_when_images_are_left_out(synthetic_data
     import logging
     import sqlite3
 
-    from colmap_screwcal.stages import Decision, Paths, database_image_count, map_database
+    from colmap_screwcal.stages import Decision, Paths, map_database
 
     s = synthetic_database
     con = sqlite3.connect(s.database_path)
