@@ -184,9 +184,9 @@ def fundamental_refined(x1, x2) -> np.ndarray:
     def residuals(Fns):
         # Sampson distances in pixels from normalised F's (T2ᵀ Fn T1), (k, 3, 3) -> (k, n): the pixel gradients
         # are the normalised ones times the isotropic scales of T1, T2.
-        Fx1 = np.einsum("nj,kij->kni", P1, Fns)
-        Ftx2 = np.einsum("ni,kij->knj", P2, Fns)
-        num = np.einsum("ni,kni->kn", P2, Fx1)
+        Fx1 = P1 @ np.swapaxes(Fns, -1, -2)  # (k, n, 3): F x1 (matmul, not einsum: ~5x faster here)
+        Ftx2 = P2 @ Fns  # (k, n, 3): Fᵀ x2
+        num = np.sum(P2 * Fx1, axis=-1)
         den = np.sqrt((sx2 * Fx1[..., 0]) ** 2 + (sx2 * Fx1[..., 1]) ** 2
                       + (sx1 * Ftx2[..., 0]) ** 2 + (sx1 * Ftx2[..., 1]) ** 2)
         return num / np.maximum(den, 1e-300)

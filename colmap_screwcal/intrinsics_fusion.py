@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pycolmap
-from scipy.special import chdtri  # chdtri(k, α): the χ²(k) (1 − α) quantile, without scipy.stats' 0.3 s import
+from scipy.special import chdtrc, chdtri  # χ²(k) survival function and (1 − α) quantile, without scipy.stats' 0.3 s import
 
 from .errors import ScrewcalError
 
@@ -387,6 +387,11 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             info[cid]["status"] = (f"fx and fy freed: bundle adjustment asks for fy/fx = "
                                    f"{test['fy_over_fx'][cid]:.5f} (chi2 = {test['chi2']:.3g} > "
                                    f"{test['threshold']:.3g}, {test['dof']} dof); its reconstruction is the result")
+        elif test.get("radial_explains_more"):
+            info[cid]["aspect_status"] = (
+                f"fx = fy kept: fy/fx = {test['fy_over_fx'][cid]:.5f} lowers the cost (chi2 = {test['chi2']:.3g}, "
+                f"{test['dof']} dof), but radial distortion lowers it more significantly (chi2 = "
+                f"{test['radial']['chi2']:.3g}, {test['radial']['dof']} dof): the misfit is not the aspect's")
     if free is not None:
         return free, info
     if not new_params:
@@ -412,6 +417,18 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
     SIMPLE_RADIAL / RADIAL to OPENCV where the test fired: dtu-scan37's rotation error 0.157° → 0.249°,
     kitti-seq1's 0.037° → 0.055°).
 
+    Where the aspect's ratio passes, the misfit it explains may have another cause: a likelihood ratio assumes the
+    rest of the model right, and an unmodelled radial distortion of the pixels also lowers the cost with fx ≠ fy
+    (on 3:2 images the two are correlated). So the other alternative is fitted too, the cameras as RADIAL (one
+    focal length, k1, k2: 2 dof per camera), and the aspect is freed only if its ratio is the more significant of
+    the two (the smaller χ² tail probability). Measured on synthetic data (tests/test_intrinsics_fusion.py): a
+    true fy/fx of 0.967 / 0.994 / 0.998 gives ratios 9899 / 290 / 51 for the aspect and 109 / 34 / 14 for the
+    radial terms (both beyond their thresholds: the radial terms alone would be "significant"); on herzjesu-P8's
+    photographs, whose "undistorted" pixels carry k1 ≈ −0.004, k2 ≈ +0.007 (12σ, 10σ), 22 for the aspect and 147
+    for the radial terms. The model then stays as mapped (the F's saw no distortion, and the distortion a
+    likelihood finds after mapping was measured to cost accuracy where the field of view is narrow or the
+    optical axes meet: fountain-P11-zoom, the orbits).
+
     Args:
         adjusted: the information bundle adjustment's reconstruction (not modified).
         same: its :func:`bundle_adjust` stats ({"cost", "dof"}).
@@ -420,8 +437,9 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
 
     Returns:
         (the PINHOLE reconstruction where the test frees the aspect, else None; the test as {"cameras",
-        "chi2", "threshold", "dof", "freed", "fy_over_fx": {camera_id: ratio}}, or None where no camera is
-        tested).
+        "chi2", "threshold", "dof", "freed", "fy_over_fx": {camera_id: ratio}, and where the aspect's ratio
+        passed, "radial": {"chi2", "dof", "k": {camera_id: [k1, k2]}} and "radial_explains_more"}, or None where
+        no camera is tested).
     """
     ids = sorted(int(c) for c in camera_ids if int(c) in adjusted.cameras
                  and adjusted.cameras[int(c)].model.name == "SIMPLE_PINHOLE")
@@ -441,6 +459,23 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
     ratios = {cid: float(free.cameras[cid].params[1] / free.cameras[cid].params[0]) for cid in ids}
     test = {"cameras": ids, "chi2": float(stat), "threshold": threshold, "dof": len(ids),
             "freed": bool(stat > threshold), "fy_over_fx": ratios}
+    if test["freed"]:
+        radial = pycolmap.Reconstruction(adjusted)
+        for cid in ids:
+            cam = radial.cameras[cid]
+            f, cx, cy = (float(v) for v in cam.params)
+            radial.cameras[cid] = pycolmap.Camera(camera_id=cid, model="RADIAL", width=cam.width,
+                                                  height=cam.height, params=[f, cx, cy, 0.0, 0.0])
+        rstats: dict = {}
+        rsigma2, _ = bundle_adjust(radial, refine_focal=True, refine_principal_point=True, refine_extra=True,
+                                   num_threads=num_threads, stop_within_sigma=stop_within_sigma, stats=rstats)
+        rstat = 2.0 * (same["cost"] - rstats["cost"]) / max(rsigma2, 1e-300)
+        rdof = 2 * len(ids)
+        more = bool(chdtrc(rdof, max(rstat, 0.0)) < chdtrc(len(ids), max(stat, 0.0)))
+        test["radial"] = {"chi2": float(rstat), "dof": rdof,
+                          "k": {cid: [float(v) for v in radial.cameras[cid].params[3:5]] for cid in ids}}
+        test["radial_explains_more"] = more
+        test["freed"] = not more
     return (free if test["freed"] else None), test
 
 

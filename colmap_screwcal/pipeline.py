@@ -48,6 +48,8 @@ def _aspect_note(test: dict | None, cid: int) -> str:
     if not test:
         return ""
     verdict = (f"fx, fy freed (fy/fx {test['fy_over_fx'][cid]:.5f})" if test["freed"] else "fx = fy kept")
+    if test.get("radial_explains_more"):
+        verdict += f" (radial distortion explains more: chi2 {test['radial']['chi2']:.3g}, {test['radial']['dof']} dof)"
     return f"; aspect test chi2 {test['chi2']:.3g} ({test['dof']} dof, threshold {test['threshold']:.3g}): {verdict}"
 
 

@@ -18,6 +18,10 @@ Subcommands (each prints its raw numbers; nothing in the cache is modified, data
   drop-k2            screwcal's final model re-adjusted as RADIAL and as SIMPLE_RADIAL (k2 dropped): errors and
                      bundle adjustment's z-score of k2
       python scripts/diagnostics.py drop-k2 herzjesu-P8-barrel --seeds 0 1 2
+  residual-distortion  each run's final model re-adjusted as RADIAL (focal, principal point, k1, k2 free): the
+                     distortion the pixels carry, k1 ± σ, k2 ± σ (bundle adjustment's covariance), the radial
+                     displacement it makes at the image corner, and the errors before and after
+      python scripts/diagnostics.py residual-distortion herzjesu-P8 fountain-P11 --methods colmap_default
 
 Layout (``--cache``, default /work/bench_cache): databases CACHE/db/SCENE/sift1600/database.db; runs
 CACHE/runs/SCENE/METHOD/seedN with seedN.result.json and seedN.spec.json beside them. The true K of a scene is
@@ -295,6 +299,70 @@ def drop_k2(cache: Path, scene_name: str, seeds) -> list[dict]:
     return rows
 
 
+# ------------------------------------------------------------------------------------ residual-distortion
+
+def residual_distortion(cache: Path, scene_name: str, methods, seeds, model: str = "RADIAL") -> list[dict]:
+    """Each run's final model re-adjusted as RADIAL: the radial distortion its pixels carry, with its σ.
+
+    Claim (README, issue 10's k1 target): the "undistorted" herzjesu-P8 photographs carry a residual radial
+    distortion of their own, so a copy rendered through a lens of k1 shows the composition of both (to first
+    order k1 + k1_residual). Each run's model (first camera; SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL or RADIAL)
+    becomes RADIAL at the mean of its focal lengths, its principal point and its k1 (0 without one), k2 = 0, and
+    is bundle-adjusted with every intrinsic free (intrinsics_fusion.bundle_adjust with its covariance).
+    ``model`` SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL or OPENCV instead: the controls (the same re-adjustment with
+    no distortion and one focal length or two, with k1 alone, with k1, k2 and fx ≠ fy plus tangential terms)."""
+    rows = []
+    for method in methods:
+        for seed in seeds:
+            run = cache / "runs" / scene_name / method / f"seed{seed}"
+            spec_path = run.parent / f"seed{seed}.spec.json"
+            sparse = sparse_dir(run)
+            if sparse is None or not spec_path.is_file():
+                print(f"{scene_name} {method} seed {seed}: no run in {run}", flush=True)
+                continue
+            spec = json.loads(spec_path.read_text())
+            scene, gt = spec["scene"], gt_from_json(spec["gt"])
+            rec = pycolmap.Reconstruction(str(sparse))
+            cid = min(rec.cameras)
+            cam = rec.cameras[cid]
+            before = pose_errors(rec, scene, gt)
+            K = np.asarray(cam.calibration_matrix(), float)
+            extra = list(np.asarray(cam.params, float)[list(cam.extra_params_idxs())])
+            k = (extra + [0.0, 0.0])[:2] if cam.model_name in ("SIMPLE_RADIAL", "RADIAL") else [0.0, 0.0]
+            f_mean = (K[0, 0] + K[1, 1]) / 2
+            params = {"RADIAL": [f_mean, K[0, 2], K[1, 2], *k], "SIMPLE_RADIAL": [f_mean, K[0, 2], K[1, 2], k[0]],
+                      "PINHOLE": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]],
+                      "SIMPLE_PINHOLE": [f_mean, K[0, 2], K[1, 2]],
+                      "OPENCV": [K[0, 0], K[1, 1], K[0, 2], K[1, 2], *k, 0.0, 0.0]}[model]
+            new = pycolmap.Camera(model=model, width=cam.width, height=cam.height, params=params)
+            new.camera_id = cid
+            rec.cameras[cid] = new
+            sigma2, covs = intrinsics_fusion.bundle_adjust(rec, refine_focal=True, refine_principal_point=True,
+                                                           refine_extra=True, covariance=True)
+            after = pose_errors(rec, scene, gt)
+            adj = rec.cameras[cid]
+            Ka = np.asarray(adj.calibration_matrix(), float)
+            f, cx, cy = (Ka[0, 0] + Ka[1, 1]) / 2, Ka[0, 2], Ka[1, 2]
+            ex = list(adj.extra_params_idxs())[:2]
+            k1, k2 = ([float(adj.params[i]) for i in ex] + [0.0, 0.0])[:2]
+            sd = np.full(2, np.nan)
+            if cid in covs:
+                cov, var = covs[cid]
+                sd[:len(ex)] = [np.sqrt(cov[var.index(i), var.index(i)]) for i in ex]
+            r = np.hypot(max(cx, cam.width - cx), max(cy, cam.height - cy)) / f  # the farthest corner
+            corner_px = f * r * (k1 * r ** 2 + k2 * r ** 4)
+            row = {"scene": scene_name, "method": method, "seed": seed, "model_as_run": cam.model_name, "model": model,
+                   "k1": k1, "k1_std": float(sd[0]), "k2": k2, "k2_std": float(sd[1]), "corner_px": corner_px,
+                   "sigma_px": float(np.sqrt(sigma2)), "before": before, "after": after}
+            rows.append(row)
+            print(f"{scene_name} {method} seed {seed} ({cam.model_name} → {model}): k1 {k1:+.5f} ± {sd[0]:.5f} "
+                  f"({abs(k1) / sd[0]:.1f}σ), k2 {k2:+.5f} ± {sd[1]:.5f} ({abs(k2) / sd[1]:.1f}σ), corner "
+                  f"{corner_px:+.2f} px, σ {np.sqrt(sigma2):.3f} px; rot {before['rot_err_deg']:.4f} → "
+                  f"{after['rot_err_deg']:.4f}°, centre {before['center_err']:.5f} → {after['center_err']:.5f}",
+                  flush=True)
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
@@ -318,6 +386,12 @@ def main(argv=None) -> int:
     p = sub.add_parser("drop-k2", help=drop_k2.__doc__.splitlines()[0])
     p.add_argument("scene")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p = sub.add_parser("residual-distortion", help=residual_distortion.__doc__.splitlines()[0])
+    p.add_argument("scenes", nargs="+")
+    p.add_argument("--methods", nargs="+", default=["colmap_default", "colmap_pinhole_all", "screwcal"])
+    p.add_argument("--model", default="RADIAL", choices=("RADIAL", "SIMPLE_RADIAL", "SIMPLE_PINHOLE", "PINHOLE", "OPENCV"),
+                   help="the model of the re-adjustment (RADIAL; the others are controls)")
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     args = ap.parse_args(argv)
     pycolmap.logging.logtostderr = True
     pycolmap.logging.minloglevel = 2
@@ -332,6 +406,9 @@ def main(argv=None) -> int:
         distortion_test(args.cache, args.scenes)
     elif args.command == "drop-k2":
         drop_k2(args.cache, args.scene, args.seeds)
+    elif args.command == "residual-distortion":
+        for scene in args.scenes:
+            residual_distortion(args.cache, scene, args.methods, args.seeds, args.model)
     return 0
 
 

@@ -12,6 +12,13 @@ mapped, PINHOLE and SIMPLE_PINHOLE (the distortion dropped; PINHOLE has as many 
   python scripts/probe_aspect.py --out rows.jsonl fountain-P11 herzjesu-P8-four ...
   python scripts/probe_aspect.py --analyse rows.jsonl --report docs/policy_bench.json
   python scripts/probe_aspect.py --without-distortion --out rows.jsonl dtu-scan37-corner ...
+  python scripts/probe_aspect.py --radial --out rows.jsonl fountain-P11 herzjesu-P8 facade ...
+
+With --radial, cameras without distortion (SIMPLE_PINHOLE, PINHOLE: the models the aspect test chooses between)
+are re-adjusted from their final model as SIMPLE_PINHOLE (one focal length), PINHOLE (fx, fy apart: the aspect
+test's alternative) and RADIAL (one focal length, k1, k2: the residual radial distortion of the pixels), each with
+every intrinsic free; each alternative's likelihood ratio against SIMPLE_PINHOLE, 2(C_SP − C_alt)/σ²_alt, on its
+added dof (1 and 2), and the pose errors of all three.
 """
 
 from __future__ import annotations
@@ -39,7 +46,7 @@ def _ba(rec) -> tuple[float, float]:
 
 
 def probe(cache: Path, scenes: list[str], out: Path, without_distortion: bool = False,
-          method: str = "screwcal") -> None:
+          method: str = "screwcal", radial: bool = False) -> None:
     import pycolmap
     from colmap_screwcal.console import quiet_pycolmap
     from colmap_screwcal.research.evaluation import pose_errors
@@ -59,6 +66,10 @@ def probe(cache: Path, scenes: list[str], out: Path, without_distortion: bool = 
                 if len(rec.cameras) != 1:
                     continue
                 cid, cam = next(iter(rec.cameras.items()))
+                if radial:
+                    if cam.model.name in ("SIMPLE_PINHOLE", "PINHOLE"):
+                        _probe_radial(rec, cid, cam, gt, name, seed, fh)
+                    continue
                 if without_distortion:
                     if cam.model.name in ("SIMPLE_RADIAL", "RADIAL"):
                         _probe_without_distortion(rec, cid, cam, gt, name, seed, fh)
@@ -105,6 +116,33 @@ def _probe_without_distortion(rec, cid, cam, gt, name, seed, fh) -> None:
         for k in ("same", "PINHOLE", "SIMPLE_PINHOLE")), flush=True)
 
 
+def _probe_radial(rec, cid, cam, gt, name, seed, fh) -> None:
+    import pycolmap
+    from colmap_screwcal.research.evaluation import pose_errors
+
+    K = np.asarray(cam.calibration_matrix(), float)
+    f, cx, cy = (K[0, 0] + K[1, 1]) / 2, K[0, 2], K[1, 2]
+    final = pose_errors(rec, gt)
+    row = {"scene": name, "seed": seed, "model": cam.model.name,
+           "final": [final["median_center_error"], final["median_rotation_error_deg"]]}
+    for label, params in (("SIMPLE_PINHOLE", [f, cx, cy]), ("PINHOLE", [f, f, cx, cy]),
+                          ("RADIAL", [f, cx, cy, 0.0, 0.0])):
+        r = pycolmap.Reconstruction(rec)
+        r.cameras[cid] = pycolmap.Camera(camera_id=cid, model=label, width=cam.width, height=cam.height,
+                                         params=params)
+        cost, s2 = _ba(r)
+        e = pose_errors(r, gt)
+        row[label] = {"cost": cost, "s2": s2, "err": [e["median_center_error"], e["median_rotation_error_deg"]],
+                      "params": [float(v) for v in r.cameras[cid].params]}
+    for label in ("PINHOLE", "RADIAL"):
+        row[label]["lr"] = 2 * (row["SIMPLE_PINHOLE"]["cost"] - row[label]["cost"]) / row[label]["s2"]
+    fh.write(json.dumps(row) + "\n")
+    fh.flush()
+    print(name, seed, cam.model.name, f"final c/r {row['final'][0]:.5g} / {row['final'][1]:.4f};", " ".join(
+        f"{k}: lr {row[k].get('lr', 0.0):.1f} c/r {row[k]['err'][0]:.5g} / {row[k]['err'][1]:.4f};"
+        for k in ("SIMPLE_PINHOLE", "PINHOLE", "RADIAL")), flush=True)
+
+
 def analyse(rows_path: Path, report: Path) -> None:
     from scipy.special import chdtri
 
@@ -140,6 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--method", default="screwcal", help="the cached method whose models are probed (screwcal)")
     ap.add_argument("--without-distortion", action="store_true",
                     help="re-adjust cameras with distortion without it (PINHOLE, SIMPLE_PINHOLE) instead")
+    ap.add_argument("--radial", action="store_true",
+                    help="re-adjust cameras without distortion as SIMPLE_PINHOLE, PINHOLE and RADIAL instead")
     ap.add_argument("--report", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "policy_bench.json")
     args = ap.parse_args(argv)
     if args.analyse:
@@ -147,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not args.out or not args.scenes:
         ap.error("give --out and scenes, or --analyse")
-    probe(args.cache, args.scenes, args.out, without_distortion=args.without_distortion, method=args.method)
+    probe(args.cache, args.scenes, args.out, without_distortion=args.without_distortion, method=args.method,
+          radial=args.radial)
     return 0
 
 

@@ -201,6 +201,32 @@ def test_the_aspect_test_frees_fx_fy_where_the_data_ask_and_only_there(synthetic
         assert "aspect_test" not in info2[cid] and final2.cameras[cid].model.name == "SIMPLE_PINHOLE"
 
 
+def test_the_aspect_test_keeps_fx_fy_equal_where_radial_distortion_explains_the_misfit(synthetic_database_factory):
+    # true fx = fy, but every keypoint radially distorted (k1 = 0.05) and the camera mapped without distortion: fx ≠ fy
+    # lowers the cost beyond the aspect's threshold, radial terms lower it far more: the aspect is not freed
+    K = np.array([[900.0, 0.0, 331.0], [0.0, 900.0, 236.0], [0.0, 0.0, 1.0]])
+    s = synthetic_database_factory(seed=1, true_K={1: K})
+    rec, cid = _single_focal_copy(s, 0.5, 3)
+    for image_id in rec.reg_image_ids():
+        for p in rec.image(image_id).points2D:
+            x = (np.asarray(p.xy) - K[:2, 2]) / 900.0
+            p.xy = K[:2, 2] + 900.0 * x * (1 + 0.05 * (x @ x))
+    final, info = fz.fuse_reconstruction(rec, {cid: None})
+    test = info[cid]["aspect_test"]
+    assert test["chi2"] > test["threshold"]  # the aspect's likelihood ratio alone would free fx, fy
+    assert test["radial"]["chi2"] > 10 * test["chi2"] and test["radial"]["dof"] == 2
+    assert abs(test["radial"]["k"][cid][0] - 0.05) < 0.01
+    assert test["radial_explains_more"] and not test["freed"]
+    assert final.cameras[cid].model.name == "SIMPLE_PINHOLE" and "radial distortion" in info[cid]["aspect_status"]
+    # a true aspect (fy/fx = 0.967): the radial terms lower the cost too, but far less: freed as before
+    s2 = synthetic_database_factory(seed=1)
+    rec2, cid2 = _single_focal_copy(s2, 0.5, 3)
+    final2, info2 = fz.fuse_reconstruction(rec2, {cid2: None})
+    t2 = info2[cid2]["aspect_test"]
+    assert t2["freed"] and not t2["radial_explains_more"] and t2["radial"]["chi2"] < t2["chi2"]
+    assert final2.cameras[cid2].model.name == "PINHOLE"
+
+
 def test_the_aspect_test_skips_cameras_with_distortion(synthetic_database):
     s = synthetic_database
     rec = pycolmap.Reconstruction(s.reconstruction)
