@@ -53,11 +53,16 @@ class FusionOptions:
         does not move it).
     min_change_sigma: the last bundle adjustment is skipped when the fused K is within this many of bundle
         adjustment's standard deviations of its own K in every entry (default 0.05).
-    stop_within_sigma: the fusion's bundle adjustments stop once a step lowers the cost by less than t²/dof of it,
-        t = this value (default 0.1): with the cost C = ½Σr² and σ² = 2C/dof, the decrease still to come is
-        ½ m² σ² for an estimate m standard deviations (Mahalanobis, all parameters jointly) from the optimum, so
-        the estimate is left within ~t σ of it. Measured on fountain-P11: 1 iteration instead of 13, the
-        intrinsics 0.05–0.09 σ from the converged ones, their σ unchanged. 0: run to Ceres' gradient tolerance.
+    stop_within_sigma: t > 0 stops the fusion's bundle adjustments once a step lowers the cost by less than t²/dof
+        of it (default 0: they run to Ceres' gradient tolerance, as COLMAP's own). The premise — with C = ½Σr² and
+        σ² = 2C/dof, an estimate m standard deviations from the optimum still has ½ m² σ² to lose, so the step
+        that loses less is within ~t σ — holds for a Gauss–Newton step that reaches the quadratic optimum, not for
+        the short damped steps along a nearly flat direction: measured in the 14th session on the synthetic orbit
+        (optical axes through one point, the principal point nearly free), t = 0.1 left the rotations at 0.323°
+        where the converged adjustment of the same model reaches 0.152° (COLMAP's PINHOLE refine-all 0.150°), and
+        on orbit-long 0.159° against 0.081°. On fountain-P11 t = 0.1 saved 12 of 13 iterations, the intrinsics
+        0.05–0.09 σ from the converged ones: the time it saves is real, the accuracy it costs is where the data
+        leave a direction open.
     centre_prior_after_mapping: whether the centre prior also joins the post-mapping fusion (default False:
         measured on the synthetic orbit, whose principal point is 9 px off-centre, it moved cy 1 px the wrong way
         and doubled the rotation error, 0.040° → 0.093°; before mapping it still draws a principal point the F's
@@ -73,7 +78,7 @@ class FusionOptions:
     centre_prior_sigma: float = 0.05
     regulariser_sigma: float = 1.0
     min_change_sigma: float = 0.05
-    stop_within_sigma: float = 0.1
+    stop_within_sigma: float = 0.0
     centre_prior_after_mapping: bool = False
     test_aspect: bool = True
 
