@@ -244,8 +244,13 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
         dof = 2 * obs - 3 * rec.num_points3D() - 6 * rec.num_reg_images()
         opts.ceres.solver_options.function_tolerance = float(stop_within_sigma) ** 2 / max(dof, 1)
     config = _ba_config(rec)
-    if covariance:  # the intrinsics' covariance is gauge-invariant; a fixed gauge makes the Schur system regular
-        config.fix_gauge(pycolmap.BundleAdjustmentGauge.THREE_POINTS)
+    if covariance:
+        # the intrinsics' covariance is gauge-invariant; a fixed gauge makes the Schur system regular. The gauge
+        # must fix the 7 similarity dof and no more: TWO_CAMS_FROM_WORLD (one pose, one translation coordinate of a
+        # second; COLMAP's mapper's gauge) does. THREE_POINTS holds 9 point coordinates, 2 constraints too many:
+        # measured on the synthetic database of the tests, its optimum's cost was 2ΔC/σ̂² = 2.9 above the free
+        # one, the intrinsics 0.03-0.11 σ from it, and that excess entered the aspect test's likelihood ratio.
+        config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
     adjuster = pycolmap.create_default_ceres_bundle_adjuster(opts, config, rec)
     summary = adjuster.solve()
     cs = summary.ceres_summary

@@ -237,3 +237,25 @@ def test_the_aspect_test_skips_cameras_with_distortion(synthetic_database):
                                        params=[0.5 * (fx + fy), cx, cy, 0.0])
     final, info = fz.fuse_reconstruction(rec, {cid: None})
     assert "aspect_test" not in info[cid] and final.cameras[cid].model.name == "SIMPLE_RADIAL"
+
+
+def test_the_information_bundle_adjustment_reaches_the_unconstrained_optimum(synthetic_database):
+    """Fixing the gauge for the covariance must not constrain the fit: a further adjustment without any gauge
+    (the similarity free) lowers neither the cost nor moves the intrinsics."""
+    s = synthetic_database
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    cid = s.camera_ids[0]
+    _add_keypoint_noise(rec, 0.5, 7)
+    cam = rec.cameras[cid]
+    params = np.asarray(cam.params, float)
+    params[list(cam.focal_length_idxs())] *= 1.005
+    cam.params = params
+    same: dict = {}
+    work, sigma2, obs = fz.information_bundle_adjustment(rec, stats=same)
+    again = pycolmap.Reconstruction(work)
+    free: dict = {}
+    fz.bundle_adjust(again, refine_focal=True, refine_principal_point=True, refine_extra=True, stats=free)
+    assert 2 * (same["cost"] - free["cost"]) / sigma2 < 1e-3, (same, free)
+    sd = np.sqrt(np.diag(obs[cid].cov))
+    np.testing.assert_allclose(np.asarray(again.cameras[cid].params), np.asarray(work.cameras[cid].params),
+                               atol=1e-3 * float(sd.min()))
