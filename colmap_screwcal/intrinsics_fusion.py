@@ -431,9 +431,11 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
     rest of the model right, and an unmodelled radial distortion of the pixels also lowers the cost with fx ≠ fy
     (on 3:2 images the two are correlated). So the other alternative is fitted too, the cameras as RADIAL (one
     focal length, k1, k2: 2 dof per camera), and the aspect is freed only if its ratio is the more significant of
-    the two (the smaller χ² tail probability). Measured on synthetic data (tests/test_intrinsics_fusion.py): a
-    true fy/fx of 0.967 / 0.994 / 0.998 gives ratios 9899 / 290 / 51 for the aspect and 109 / 34 / 14 for the
-    radial terms (both beyond their thresholds: the radial terms alone would be "significant"); on herzjesu-P8's
+    the two (the smaller χ² tail probability). Measured on synthetic data (scripts/probe_aspect_synthetic.py, the tests' database): a
+    true fy/fx of 0.967 / 0.994 / 0.998 gives ratios 9899 / 336 / 42 for the aspect and 109 / 37 / 13 for the
+    radial terms (both beyond their thresholds: the radial terms alone would be "significant"); true fx = fy with
+    the keypoints distorted by k1 = ±0.05, 8.6 / 12.7 for the aspect (beyond its threshold) and 170 / 269 for the
+    radial terms; on herzjesu-P8's
     photographs, whose "undistorted" pixels carry k1 ≈ −0.004, k2 ≈ +0.007 (12σ, 10σ), 22 for the aspect and 147
     for the radial terms. The model then stays as mapped (the F's saw no distortion, and the distortion a
     likelihood finds after mapping was measured to cost accuracy where the field of view is narrow or the
