@@ -23,6 +23,18 @@ def _add_keypoint_noise(rec, sigma_px: float, seed: int) -> None:
             p.xy = np.asarray(p.xy) + rng.normal(0.0, sigma_px, 2)
 
 
+def _noisy_off_focal_copy(s):
+    """A copy of the synthetic reconstruction with 0.5 px keypoint noise (seeded) and its focal length 0.5 % off."""
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    cid = s.camera_ids[0]
+    _add_keypoint_noise(rec, 0.5, 7)
+    cam = rec.cameras[cid]
+    params = np.asarray(cam.params, float)
+    params[list(cam.focal_length_idxs())] *= 1.005
+    cam.params = params
+    return rec, cid
+
+
 def test_two_consistent_sources_give_the_information_weighted_mean():
     a = _obs("bundle_adjustment", [1000, 1010, 500, 400], np.diag([4.0, 4, 1, 1]))
     b = _obs("screwcal", [1002, 1012, 501, 399], np.diag([4.0, 4, 9, 9]))
@@ -101,14 +113,7 @@ def test_bundle_adjustment_information_and_fusion_on_a_real_reconstruction(synth
 
 def test_stopping_within_a_tenth_of_sigma_of_the_optimum(synthetic_database):
     """The fusion's early stop (FusionOptions.stop_within_sigma) leaves K within ~0.1σ of the converged one."""
-    s = synthetic_database
-    rec = pycolmap.Reconstruction(s.reconstruction)
-    cid = s.camera_ids[0]
-    _add_keypoint_noise(rec, 0.5, 7)
-    cam = rec.cameras[cid]
-    params = np.asarray(cam.params, float)
-    params[list(cam.focal_length_idxs())] *= 1.005
-    cam.params = params
+    rec, cid = _noisy_off_focal_copy(synthetic_database)
     _, _, full = fz.information_bundle_adjustment(rec, stop_within_sigma=0.0)
     _, _, early = fz.information_bundle_adjustment(rec, stop_within_sigma=0.1)
     sd = np.sqrt(np.diag(full[cid].cov))
@@ -242,14 +247,7 @@ def test_the_aspect_test_skips_cameras_with_distortion(synthetic_database):
 def test_the_information_bundle_adjustment_reaches_the_unconstrained_optimum(synthetic_database):
     """Fixing the gauge for the covariance must not constrain the fit: a further adjustment without any gauge
     (the similarity free) lowers neither the cost nor moves the intrinsics."""
-    s = synthetic_database
-    rec = pycolmap.Reconstruction(s.reconstruction)
-    cid = s.camera_ids[0]
-    _add_keypoint_noise(rec, 0.5, 7)
-    cam = rec.cameras[cid]
-    params = np.asarray(cam.params, float)
-    params[list(cam.focal_length_idxs())] *= 1.005
-    cam.params = params
+    rec, cid = _noisy_off_focal_copy(synthetic_database)
     same: dict = {}
     work, sigma2, obs = fz.information_bundle_adjustment(rec, stats=same)
     again = pycolmap.Reconstruction(work)
