@@ -248,8 +248,9 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
         # the intrinsics' covariance is gauge-invariant; a fixed gauge makes the Schur system regular. The gauge
         # must fix the 7 similarity dof and no more: TWO_CAMS_FROM_WORLD (one pose, one translation coordinate of a
         # second; COLMAP's mapper's gauge) does. THREE_POINTS holds 9 point coordinates, 2 constraints too many:
-        # measured on the synthetic database of the tests, its optimum's cost was 2ΔC/σ̂² = 2.9 above the free
-        # one, the intrinsics 0.03-0.11 σ from it, and that excess entered the aspect test's likelihood ratio.
+        # measured on the tests' synthetic database (scripts/probe_aspect_synthetic.py), its optimum's cost lay
+        # 2ΔC/σ̂² = 0.1-4.2 above the free one (0 with this gauge), an excess that entered the aspect test's
+        # likelihood ratio.
         config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
     adjuster = pycolmap.create_default_ceres_bundle_adjuster(opts, config, rec)
     summary = adjuster.solve()
@@ -431,13 +432,12 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
     rest of the model right, and an unmodelled radial distortion of the pixels also lowers the cost with fx ≠ fy
     (on 3:2 images the two are correlated). So the other alternative is fitted too, the cameras as RADIAL (one
     focal length, k1, k2: 2 dof per camera), and the aspect is freed only if its ratio is the more significant of
-    the two (the smaller χ² tail probability). Measured on synthetic data (scripts/probe_aspect_synthetic.py, the tests' database): a
-    true fy/fx of 0.967 / 0.994 / 0.998 gives ratios 9899 / 336 / 42 for the aspect and 109 / 37 / 13 for the
-    radial terms (both beyond their thresholds: the radial terms alone would be "significant"); true fx = fy with
-    the keypoints distorted by k1 = ±0.05, 8.6 / 12.7 for the aspect (beyond its threshold) and 170 / 269 for the
-    radial terms; on herzjesu-P8's
-    photographs, whose "undistorted" pixels carry k1 ≈ −0.004, k2 ≈ +0.007 (12σ, 10σ), 22 for the aspect and 147
-    for the radial terms. The model then stays as mapped (the F's saw no distortion, and the distortion a
+    the two (the smaller χ² tail probability). Measured on synthetic data (scripts/probe_aspect_synthetic.py, the
+    tests' database): a true fy/fx of 0.967 / 0.994 / 0.998 gives ratios 9899 / 336 / 42 for the aspect and
+    109 / 37 / 13 for the radial terms (both beyond their thresholds: the radial terms alone would be
+    "significant"); true fx = fy with the keypoints distorted by k1 = ±0.05, 8.6 / 12.7 for the aspect (beyond its
+    threshold) and 170 / 269 for the radial terms; on herzjesu-P8's photographs, whose "undistorted" pixels carry
+    k1 ≈ −0.004, k2 ≈ +0.007 (12σ, 10σ), 22 for the aspect and 147 for the radial terms. The model then stays as mapped (the F's saw no distortion, and the distortion a
     likelihood finds after mapping was measured to cost accuracy where the field of view is narrow or the
     optical axes meet: fountain-P11-zoom, the orbits).
 

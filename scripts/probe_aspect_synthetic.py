@@ -5,7 +5,8 @@ The tests' synthetic database (tests/conftest.py: one camera, 6 images, 640x480,
 SIMPLE_PINHOLE, then intrinsics_fusion.fuse_reconstruction with its defaults. Cases: a true aspect fy/fx of 0.967,
 0.994, 0.998 (fx 900); fx = fy with every keypoint radially distorted by k1 = +0.05 / -0.05 (focal-normalised);
 fx = fy undistorted. Prints the aspect's ratio (1 dof), the radial terms' (2 dof; only where the aspect's passes),
-whether fx, fy were freed, and the final model. ``--gauge THREE_POINTS`` repeats it with the information bundle
+whether fx, fy were freed, the final model, and the gauge excess: 2 (C_info − C_free) / σ̂² of the information
+bundle adjustment (mapped model, all intrinsics free) against its result adjusted again with no gauge fixed. ``--gauge THREE_POINTS`` repeats it with the information bundle
 adjustment's gauge as it was before the 15th session (9 point coordinates held: 2 constraints too many).
 
 Example:
@@ -26,12 +27,23 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 from conftest import make_synthetic_database  # noqa: E402
-from test_intrinsics_fusion import _single_focal_copy  # noqa: E402
+from test_intrinsics_fusion import _distort_keypoints_radially, _single_focal_copy  # noqa: E402
 
 from colmap_screwcal import intrinsics_fusion as fz  # noqa: E402
 
 CASES = [("fy/fx 0.967", 870 / 900, 0.0), ("fy/fx 0.994", 0.994, 0.0), ("fy/fx 0.998", 0.998, 0.0),
          ("fx=fy, k1 +0.05", 1.0, 0.05), ("fx=fy, k1 -0.05", 1.0, -0.05), ("fx=fy", 1.0, 0.0)]
+
+
+def _gauge_excess(rec: pycolmap.Reconstruction) -> float:
+    """2 (C_info - C_free) / sigma2: how far the information bundle adjustment's optimum lies above the free one
+    (its result adjusted again with no gauge fixed); 0 where the gauge holds the 7 similarity dof and no more."""
+    same: dict = {}
+    work, sigma2, _ = fz.information_bundle_adjustment(rec, stats=same)
+    free: dict = {}
+    fz.bundle_adjust(pycolmap.Reconstruction(work), refine_focal=True, refine_principal_point=True,
+                     refine_extra=True, stats=free)
+    return 2.0 * (same["cost"] - free["cost"]) / sigma2
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,16 +62,13 @@ def main(argv: list[str] | None = None) -> int:
             s = make_synthetic_database(Path(tmp) / f"s{i}.db", seed=1, true_K={1: K})
             rec, cid = _single_focal_copy(s, 0.5, 3)
             if k1:
-                f = np.array([K[0, 0], K[1, 1]])
-                for image_id in rec.reg_image_ids():
-                    for p in rec.image(image_id).points2D:
-                        x = (np.asarray(p.xy) - K[:2, 2]) / f
-                        p.xy = K[:2, 2] + f * x * (1 + k1 * (x @ x))
+                _distort_keypoints_radially(rec, K, k1)
             final, info = fz.fuse_reconstruction(rec, {cid: None})
             t = info[cid].get("aspect_test", {})
             rad = t.get("radial", {})
             print(f"{args.gauge:12s} {name:16s} aspect chi2 {t.get('chi2', float('nan')):9.2f}  radial chi2 "
-                  f"{rad.get('chi2', float('nan')):8.2f}  freed {t.get('freed')}  final {final.cameras[cid].model.name}")
+                  f"{rad.get('chi2', float('nan')):8.2f}  freed {t.get('freed')}  "
+                  f"final {final.cameras[cid].model.name}  gauge excess {_gauge_excess(rec):.3f}")
     return 0
 
 

@@ -23,6 +23,15 @@ def _add_keypoint_noise(rec, sigma_px: float, seed: int) -> None:
             p.xy = np.asarray(p.xy) + rng.normal(0.0, sigma_px, 2)
 
 
+def _distort_keypoints_radially(rec, K, k1: float) -> None:
+    """Every keypoint of ``rec`` moved by radial distortion k1 on K's focal-normalised coordinates (in place)."""
+    f = np.array([K[0, 0], K[1, 1]])
+    for image_id in rec.reg_image_ids():
+        for p in rec.image(image_id).points2D:
+            x = (np.asarray(p.xy) - K[:2, 2]) / f
+            p.xy = K[:2, 2] + f * x * (1 + k1 * (x @ x))
+
+
 def _noisy_off_focal_copy(s):
     """A copy of the synthetic reconstruction with 0.5 px keypoint noise (seeded) and its focal length 0.5 % off."""
     rec = pycolmap.Reconstruction(s.reconstruction)
@@ -212,10 +221,7 @@ def test_the_aspect_test_keeps_fx_fy_equal_where_radial_distortion_explains_the_
     K = np.array([[900.0, 0.0, 331.0], [0.0, 900.0, 236.0], [0.0, 0.0, 1.0]])
     s = synthetic_database_factory(seed=1, true_K={1: K})
     rec, cid = _single_focal_copy(s, 0.5, 3)
-    for image_id in rec.reg_image_ids():
-        for p in rec.image(image_id).points2D:
-            x = (np.asarray(p.xy) - K[:2, 2]) / 900.0
-            p.xy = K[:2, 2] + 900.0 * x * (1 + 0.05 * (x @ x))
+    _distort_keypoints_radially(rec, K, 0.05)
     final, info = fz.fuse_reconstruction(rec, {cid: None})
     test = info[cid]["aspect_test"]
     assert test["chi2"] > test["threshold"]  # the aspect's likelihood ratio alone would free fx, fy
