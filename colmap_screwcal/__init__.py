@@ -1,5 +1,9 @@
 """colmap-screwcal: full-K self-calibration of COLMAP databases from screw-transform manifolds."""
 
+# before anything imports pycolmap: the system's libz loaded by pycolmap breaks every compression in the process
+# (the figure's PNG aborts it; zlib_order's docstring)
+import zlib  # noqa: F401  isort: skip
+
 from .calibration_options import CalibrationOptions
 from .errors import ScrewcalError
 from .manifold_intersection import Calibration, ScrewcalWarning, calibrate

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import camera_groups, database_write, stages
+from . import camera_groups, database_write, stages, zlib_order
 from .console import Console, quiet_pycolmap
 from .errors import ScrewcalError
 from .options import PipelineOptions
@@ -196,10 +196,16 @@ def _run(options: PipelineOptions, console: Console | None) -> dict:
     paths.output.mkdir(parents=True, exist_ok=True)
     describe = lambda ps: ", ".join(str(p) for p in ps)  # noqa: E731
     mapping = paths.images is not None and opts.mapping
-    figure = None
-    if opts.figure and mapping:  # drawn while the mapper runs (it releases the GIL): ~1 s off the pipeline
+    figure, draw = None, opts.figure
+    if draw and not zlib_order.zlib_usable():
+        con.warn("calibration.png not drawn: pycolmap was imported before colmap_screwcal, and the zlib it loads "
+                 "would abort this process at the first PNG (import colmap_screwcal first)", always=True)
+        report["figures"] = []
+        report["figures_skipped"] = "pycolmap imported before colmap_screwcal: zlib unusable in this process"
+        draw = False
+    if draw and mapping:  # drawn while the mapper runs (it releases the GIL): ~1 s off the pipeline
         figure = con.background("figure", lambda: _figures(cals, paths.output))
-    elif opts.figure:
+    elif draw:
         report["figures"] = con.stage("figure", lambda: _figures(cals, paths.output), describe)
     if mapping:
         try:
