@@ -2,7 +2,9 @@
 
 # before anything imports pycolmap: the system's libz loaded by pycolmap breaks every compression in the process
 # (the figure's PNG aborts it; zlib_order's docstring)
-import zlib  # noqa: F401  isort: skip
+import zlib  # isort: skip
+
+del zlib  # loading it is what matters, not the name
 
 from .calibration_options import CalibrationOptions
 from .errors import ScrewcalError
