@@ -222,23 +222,41 @@ def _ba_config(rec: "pycolmap.Reconstruction") -> "pycolmap.BundleAdjustmentConf
     return cfg
 
 
+#: Ceres' parameter tolerance in the fusion's bundle adjustments (Ceres' own default, which COLMAP sets to 0):
+#: the solver stops once the step it tries is below this fraction of the parameters' norm. With 0 it ends only on
+#: an exactly zero step or on the gradient tolerance, and at the optimum Levenberg–Marquardt goes on shrinking its
+#: trust region through failed steps. Measured on mapped reconstructions (the information bundle adjustment,
+#: covariance included): fountain-P11 16 iterations, 3.1 s → 2 iterations, 1.4 s in 4 of 5 runs (16 in the
+#: fifth: the threads' rounding); herzjesu-P8 10 → 6 iterations, 1.0 → 0.55 s; the final cost equal to 1e-6 and
+#: the intrinsics within 1.3e-5 px of the adjustment with tolerance 0, there and on the synthetic orbit and
+#: fountain-P11-zoom. A step of 1e-8 of the parameters' norm (~3e-5 px of a 3000 px focal) moves nothing a σ
+#: can see (unlike a function tolerance, which stops the short steps along a nearly flat direction:
+#: FusionOptions.stop_within_sigma).
+STEP_TOLERANCE = 1e-8
+
+
 def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_principal_point: bool,
                   refine_extra: bool, num_threads: int = 2, covariance: bool = False,
-                  stop_within_sigma: float = 0.0, stats: dict | None = None):
-    """One global bundle adjustment of ``rec`` in place (pycolmap's Ceres adjuster, COLMAP's defaults; with
-    ``stop_within_sigma`` t > 0, Ceres' function tolerance t²/dof: see FusionOptions.stop_within_sigma).
+                  stop_within_sigma: float = 0.0, stats: dict | None = None,
+                  step_tolerance: float = STEP_TOLERANCE):
+    """One global bundle adjustment of ``rec`` in place (pycolmap's Ceres adjuster, COLMAP's defaults but the
+    parameter tolerance ``step_tolerance``, :data:`STEP_TOLERANCE`; with ``stop_within_sigma`` t > 0, Ceres'
+    function tolerance t²/dof: see FusionOptions.stop_within_sigma).
 
     Returns:
         (sigma2, covariances): the residual variance per coordinate, px², and with ``covariance`` the
         {camera_id: (cov, variable_indices)} of each camera's variable parameters, scaled by sigma2
-        (empty when pycolmap cannot estimate it). ``stats``, when given, receives the final "cost" (½Σr²) and
-        the "dof" (residuals − effective parameters).
+        (empty when pycolmap cannot estimate it). ``stats``, when given, receives the final "cost" (½Σr²), the
+        "dof" (residuals − effective parameters) and the solver's "iterations".
     """
+    if not (np.isfinite(step_tolerance) and step_tolerance >= 0):
+        raise ScrewcalError(f"step_tolerance must be a number >= 0, got {step_tolerance}")
     opts = pycolmap.BundleAdjustmentOptions()
     opts.refine_focal_length = bool(refine_focal)
     opts.refine_principal_point = bool(refine_principal_point)
     opts.refine_extra_params = bool(refine_extra)
     opts.ceres.solver_options.num_threads = int(num_threads)
+    opts.ceres.solver_options.parameter_tolerance = float(step_tolerance)
     if stop_within_sigma > 0:
         obs = sum(p.track.length() for p in rec.points3D.values())
         dof = 2 * obs - 3 * rec.num_points3D() - 6 * rec.num_reg_images()
@@ -258,7 +276,8 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
     dof = max(int(cs.num_residuals) - int(cs.num_effective_parameters), 1)
     sigma2 = 2.0 * float(cs.final_cost) / dof
     if stats is not None:
-        stats.update(cost=float(cs.final_cost), dof=dof)
+        stats.update(cost=float(cs.final_cost), dof=dof,
+                     iterations=int(cs.num_successful_steps) + int(cs.num_unsuccessful_steps))
     covs: dict[int, tuple[np.ndarray, list[int]]] = {}
     if covariance:
         ba_cov = pycolmap.estimate_ba_covariance(pycolmap.BACovarianceOptions(), rec, adjuster)

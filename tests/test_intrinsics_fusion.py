@@ -250,6 +250,29 @@ def test_the_aspect_test_skips_cameras_with_distortion(synthetic_database):
     assert "aspect_test" not in info[cid] and final.cameras[cid].model.name == "SIMPLE_RADIAL"
 
 
+def test_the_step_tolerance_reaches_the_same_optimum_as_colmaps_zero_tolerance(synthetic_database):
+    """STEP_TOLERANCE only cuts the steps tried at the optimum (timed in its comment): from a start off the
+    optimum it reaches the cost and intrinsics of COLMAP's tolerance 0."""
+    rec, cid = _noisy_off_focal_copy(synthetic_database)
+    runs = {}
+    for tol in (0.0, fz.STEP_TOLERANCE):
+        work, st = pycolmap.Reconstruction(rec), {}
+        fz.bundle_adjust(work, refine_focal=True, refine_principal_point=True, refine_extra=True, stats=st,
+                         step_tolerance=tol)
+        again = {}
+        fz.bundle_adjust(pycolmap.Reconstruction(work), refine_focal=True, refine_principal_point=True,
+                         refine_extra=True, stats=again, step_tolerance=tol)
+        runs[tol] = (work, st, again)
+    (w0, s0, _), (w1, s1, a1) = runs[0.0], runs[fz.STEP_TOLERANCE]
+    sigma2 = 2 * s0["cost"] / s0["dof"]
+    assert abs(s1["cost"] - s0["cost"]) < 1e-6 * sigma2
+    np.testing.assert_allclose(np.asarray(w1.cameras[cid].params), np.asarray(w0.cameras[cid].params), atol=1e-4)
+    assert abs(a1["cost"] - s1["cost"]) < 1e-6 * sigma2  # and from its own optimum it stays there
+    with pytest.raises(ScrewcalError, match="step_tolerance"):
+        fz.bundle_adjust(pycolmap.Reconstruction(rec), refine_focal=True, refine_principal_point=True,
+                         refine_extra=True, step_tolerance=-1.0)
+
+
 def test_the_information_bundle_adjustment_reaches_the_unconstrained_optimum(synthetic_database):
     """Fixing the gauge for the covariance must not constrain the fit: a further adjustment without any gauge
     (the similarity free) lowers neither the cost nor moves the intrinsics."""
