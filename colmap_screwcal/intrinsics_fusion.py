@@ -21,7 +21,9 @@ Where nothing joins, bundle adjustment's own K stands.
 A camera mapped with one focal length (SIMPLE_PINHOLE) is then tested for an aspect ratio
 (:func:`aspect_test`): bundle adjustment with fx and fy apart (PINHOLE) against the model as mapped, a likelihood
 ratio on one degree of freedom per camera at level ``FusionOptions.alpha``; where the data ask for it, that
-bundle adjustment's reconstruction is the result (``FusionOptions.test_aspect``).
+bundle adjustment's reconstruction is the result (``FusionOptions.test_aspect``). Last, the fused principal point
+is tested against the image centre (:func:`centre_test`, χ², 2 dof): where the data do not reject COLMAP's model,
+the principal point is held there and the focal length and distortion re-adjusted (``FusionOptions.test_centre``).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from scipy.special import chdtrc, chdtri  # χ²(k) survival function and (1 −
 from .errors import ScrewcalError
 
 __all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "information_bundle_adjustment",
-           "consistency_test", "principal_point_test", "aspect_test", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
+           "consistency_test", "principal_point_test", "aspect_test", "centre_test", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
 
 _X_NAMES = ("fx", "fy", "cx", "cy")
 
@@ -72,6 +74,15 @@ class FusionOptions:
         ~1 % on the Strecha scenes), bundle adjustment can: measured on herzjesu-P8-four (4 photographs, true
         fy/fx 1.0017), holding fx = fy tripled the rotation error against COLMAP's PINHOLE refine-all
         (0.056° against 0.0185°); with the aspect freed 0.0185°.
+    test_centre: whether the fused principal point is tested against COLMAP's model, the image centre
+        (:func:`centre_test`, default True): where the χ² test at level ``alpha`` (2 dof, the fused covariance)
+        does not reject the centre, the principal point is held there and the focal length and distortion
+        re-adjusted. The nested model the data do not reject is the one estimated: a principal point freed where
+        the data leave it open adds its variance to every pose (measured on fountain-P11-zoom, a 1024×768
+        centre crop of a 3072×2048 image, field of view 21°: bundle adjustment's principal point 42 and 34 px
+        off with a stated σ of 7 / 13 px, the rotations 1.6× COLMAP's default, which holds the centre 23 px
+        off). On the 11 other scenes of the 15th session's benchmark the centre is rejected at χ² ≥ 59
+        (orbit-long) and mostly in the thousands; the two zoom crops give 3.0 and 3.5.
     """
 
     alpha: float = 0.01
@@ -81,6 +92,7 @@ class FusionOptions:
     stop_within_sigma: float = 0.0
     centre_prior_after_mapping: bool = False
     test_aspect: bool = True
+    test_centre: bool = True
 
     def check(self) -> "FusionOptions":
         if not 0 < self.alpha < 1:
@@ -238,10 +250,11 @@ STEP_TOLERANCE = 1e-8
 def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_principal_point: bool,
                   refine_extra: bool, num_threads: int = 2, covariance: bool = False,
                   stop_within_sigma: float = 0.0, stats: dict | None = None,
-                  step_tolerance: float = STEP_TOLERANCE):
+                  step_tolerance: float = STEP_TOLERANCE, constant_cameras=()):
     """One global bundle adjustment of ``rec`` in place (pycolmap's Ceres adjuster, COLMAP's defaults but the
     parameter tolerance ``step_tolerance``, :data:`STEP_TOLERANCE`; with ``stop_within_sigma`` t > 0, Ceres'
-    function tolerance t²/dof: see FusionOptions.stop_within_sigma).
+    function tolerance t²/dof: see FusionOptions.stop_within_sigma). ``constant_cameras``: camera ids whose
+    intrinsics are all held, whatever the refine switches say.
 
     Returns:
         (sigma2, covariances): the residual variance per coordinate, px², and with ``covariance`` the
@@ -262,6 +275,8 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
         dof = 2 * obs - 3 * rec.num_points3D() - 6 * rec.num_reg_images()
         opts.ceres.solver_options.function_tolerance = float(stop_within_sigma) ** 2 / max(dof, 1)
     config = _ba_config(rec)
+    for cid in constant_cameras:
+        config.set_constant_cam_intrinsics(int(cid))
     if covariance:
         # the intrinsics' covariance is gauge-invariant; a fixed gauge makes the Schur system regular. The gauge
         # must fix the 7 similarity dof and no more: TWO_CAMS_FROM_WORLD (one pose, one translation coordinate of a
@@ -350,7 +365,7 @@ def with_pinhole(camera: "pycolmap.Camera", x) -> np.ndarray:
 
 def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,
                         num_threads: int = 2, keep_unchanged: bool = False,
-                        principal_point_checks: dict | None = None, aspect_cameras=None):
+                        principal_point_checks: dict | None = None, aspect_cameras=None, centre_cameras=None):
     """All the evidence on each camera's K, after mapping.
 
     Args:
@@ -367,13 +382,18 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             not change the fusion).
         aspect_cameras: the cameras :func:`aspect_test` may free (None: all; with
             ``FusionOptions.test_aspect`` False, none); the result goes to their info as "aspect_test".
+        centre_cameras: the cameras :func:`centre_test` may hold at the image centre (None: all but those of
+            ``principal_point_checks``; with ``FusionOptions.test_centre`` False, none); the result goes to their
+            info as "centre_test". Not where the aspect test frees a camera (its reconstruction is the result).
 
     Returns:
         (final reconstruction, {camera_id: dict with the bundle-adjustment K, the tests, the sources used and
         rejected and the fused K}). Where the fusion changes nothing, the information bundle adjustment's
         result (intrinsics free), or with ``keep_unchanged`` a copy of ``rec``; else a last bundle adjustment of the
         information bundle adjustment's result with the fused pinhole parameters held fixed and the distortion
-        free; where :func:`aspect_test` frees fx ≠ fy, its bundle adjustment's reconstruction instead.
+        free; where :func:`aspect_test` frees fx ≠ fy, its bundle adjustment's reconstruction instead; where
+        :func:`centre_test` holds a principal point at the centre, a last bundle adjustment with those cameras'
+        focal length and distortion free and every other camera held.
     """
     opt = (options or FusionOptions()).check()
     same: dict = {}
@@ -381,6 +401,7 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
                                                              stop_within_sigma=opt.stop_within_sigma, stats=same)
     info: dict[int, dict] = {}
     new_params: dict[int, np.ndarray] = {}
+    fused: dict[int, FusionResult] = {}
     for cid, cam in adjusted.cameras.items():
         cid = int(cid)
         if cid not in ba_obs:
@@ -392,6 +413,7 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         if opt.centre_prior_after_mapping:
             others.append(centre_observation(w, h, opt.centre_prior_sigma * scale))
         res = fuse(ba_obs[cid], others, scale=scale, options=opt)
+        fused[cid] = res
         ref = ba_obs[cid]
         x_ba = ref.least_squares()
         sd_ba = np.sqrt(np.clip(np.diag(ref.H.T @ ref.cov @ ref.H), 1e-300, None))
@@ -424,6 +446,34 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
                 f"{test['radial']['chi2']:.3g}, {test['radial']['dof']} dof): the misfit is not the aspect's")
     if free is not None:
         return free, info
+    centred = {}
+    for cid, res in fused.items() if opt.test_centre else ():
+        if (principal_point_checks and cid in principal_point_checks) or (
+                centre_cameras is not None and cid not in centre_cameras):
+            continue  # forward motion: principal_point_test's rules
+        cam = adjusted.cameras[cid]
+        test = centre_test(res.x, res.cov, int(cam.width), int(cam.height), opt.alpha)
+        info[cid]["centre_test"] = test
+        if test["held"]:
+            centred[cid] = with_pinhole(cam, [res.x[0], res.x[1], *test["centre"]])
+            info[cid]["status"] = (f"principal point held at the image centre: the data do not reject it "
+                                   f"(chi2 = {test['chi2']:.3g} <= {test['threshold']:.3g}, 2 dof); focal length "
+                                   "and distortion re-adjusted")
+    if centred:
+        # the centred cameras' focal length and distortion are re-adjusted; every other camera is held as the
+        # fusion left it (fused K, or bundle adjustment's where nothing changed)
+        final = pycolmap.Reconstruction(adjusted)
+        for cid, params in {**new_params, **centred}.items():
+            final.cameras[cid].params = params
+        for cid in new_params:
+            if cid not in centred:
+                info[cid]["held_fixed"] = True
+        bundle_adjust(final, refine_focal=True, refine_principal_point=False, refine_extra=True,
+                      num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma,
+                      constant_cameras=[int(c) for c in final.cameras if int(c) not in centred])
+        for cid in centred:
+            info[cid]["centre_held"] = True
+        return final, info
     if not new_params:
         return (pycolmap.Reconstruction(rec) if keep_unchanged else adjusted), info
     final = pycolmap.Reconstruction(adjusted)
@@ -508,6 +558,23 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
         test["radial_explains_more"] = more
         test["freed"] = not more
     return (free if test["freed"] else None), test
+
+
+def centre_test(x: np.ndarray, cov: np.ndarray, width: int, height: int, alpha: float) -> dict:
+    """Whether a principal point estimate rejects COLMAP's model, the image centre.
+
+    Args:
+        x: (4,) the estimate (fx, fy, cx, cy). cov: (4, 4) its covariance. width, height: the image size.
+        alpha: the test's level.
+
+    Returns:
+        :func:`consistency_test` of (cx, cy) against the exact centre (w/2, h/2), plus "centre": [w/2, h/2] and
+        "held" (the centre is not rejected: the principal point is held there).
+    """
+    centre = np.array([width / 2.0, height / 2.0])
+    test = consistency_test(np.asarray(x, float)[2:], np.asarray(cov, float)[2:, 2:], centre, np.zeros((2, 2)),
+                            alpha)
+    return {**test, "centre": centre.tolist(), "held": bool(test["consistent"])}
 
 
 def consistency_test(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.ndarray, alpha: float) -> dict:
