@@ -53,6 +53,14 @@ def _aspect_note(test: dict | None, cid: int) -> str:
     return f"; aspect test chi2 {test['chi2']:.3g} ({test['dof']} dof, threshold {test['threshold']:.3g}): {verdict}"
 
 
+def _centre_note(test: dict | None) -> str:
+    """The fusion line's note on intrinsics_fusion.centre_test, where the image centre was not rejected."""
+    if not test or not test.get("held"):
+        return ""
+    return (f"; principal point held at the image centre (chi2 {test['chi2']:.3g} <= {test['threshold']:.3g}, "
+            "2 dof: the data do not reject it)")
+
+
 def _K_line(K) -> str:
     K = np.asarray(K, float)
     return f"fx={K[0, 0]:.2f} fy={K[1, 1]:.2f} cx={K[0, 2]:.2f} cy={K[1, 2]:.2f}"
@@ -76,6 +84,7 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
                                   lambda res: [(f"camera {cid}: {', '.join(i.get('used', []))} "
                                                 f"{'(rejected: ' + ', '.join(i['rejected']) + ')' if i.get('rejected') else ''}"
                                                 ).rstrip() + _aspect_note(i.get("aspect_test"), cid)
+                                              + _centre_note(i.get("centre_test"))
                                                for cid, i in res[1].items()])
         return rec, mapper, refine, info, starts
 

@@ -286,3 +286,48 @@ def test_the_information_bundle_adjustment_reaches_the_unconstrained_optimum(syn
     sd = np.sqrt(np.diag(obs[cid].cov))
     np.testing.assert_allclose(np.asarray(again.cameras[cid].params), np.asarray(work.cameras[cid].params),
                                atol=1e-3 * float(sd.min()))
+
+
+def test_the_centre_test_is_a_chi2_test_of_the_principal_point_against_the_image_centre():
+    x = np.array([800.0, 800.0, 330.0, 250.0])  # 10 px right of and below the centre of 640×480
+    sharp = fz.centre_test(x, np.diag([1.0, 1.0, 4.0, 9.0]), 640, 480, alpha=0.01)
+    assert sharp["chi2"] == pytest.approx(100 / 4 + 100 / 9) and not sharp["held"]
+    vague = fz.centre_test(x, np.diag([1.0, 1.0, 100.0, 100.0]), 640, 480, alpha=0.01)
+    assert vague["chi2"] == pytest.approx(2.0) and vague["held"] and vague["centre"] == [320.0, 240.0]
+    assert vague["threshold"] == pytest.approx(-2 * np.log(0.01))  # χ²(2) quantile: −2 ln α
+
+
+def _shift_keypoints(rec, shift) -> None:
+    """Every keypoint of ``rec`` moved by ``shift`` pixels (in place): the same scene seen by a camera whose
+    principal point is moved by ``shift``."""
+    for image_id in rec.reg_image_ids():
+        for p in rec.image(image_id).points2D:
+            p.xy = np.asarray(p.xy) + shift
+
+
+@pytest.mark.parametrize("at_centre", [True, False])
+def test_a_principal_point_the_data_do_not_move_off_the_centre_is_held_there(synthetic_database, at_centre):
+    """True principal point at the image centre: the test does not reject it, the principal point ends exactly
+    there and the focal length is re-adjusted to the truth; 11 px off (the synthetic camera's own): rejected, and
+    the fused principal point stands."""
+    s = synthetic_database
+    rec, cid = _noisy_off_focal_copy(s)
+    cam = rec.cameras[cid]
+    centre = np.array([cam.width / 2.0, cam.height / 2.0])
+    true_pp = s.K[cid][:2, 2] - (s.K[cid][:2, 2] - centre) * at_centre
+    if at_centre:
+        _shift_keypoints(rec, centre - s.K[cid][:2, 2])
+        params = np.asarray(cam.params, float)
+        params[list(cam.principal_point_idxs())] = centre
+        cam.params = params
+    final, info = fz.fuse_reconstruction(rec, {cid: None})
+    test = info[cid]["centre_test"]
+    K = final.cameras[cid].calibration_matrix()
+    assert test["held"] is at_centre and info[cid].get("centre_held", False) is at_centre
+    if at_centre:
+        np.testing.assert_array_equal(K[:2, 2], centre)
+        np.testing.assert_allclose([K[0, 0], K[1, 1]], [s.K[cid][0, 0], s.K[cid][1, 1]], rtol=2e-3)
+    else:
+        assert test["chi2"] > 10 * test["threshold"]
+        np.testing.assert_allclose(K[:2, 2], true_pp, atol=2.0)  # 0.5 px keypoint noise
+        np.testing.assert_allclose(K[:2, 2], [info[cid]["K_fused"]["cx"], info[cid]["K_fused"]["cy"]], atol=1e-6)
