@@ -81,8 +81,9 @@ class FusionOptions:
         the data leave it open adds its variance to every pose (measured on fountain-P11-zoom, a 1024×768
         centre crop of a 3072×2048 image, field of view 21°: bundle adjustment's principal point 42 and 34 px
         off with a stated σ of 7 / 13 px, the rotations 1.6× COLMAP's default, which holds the centre 23 px
-        off). On the 11 other scenes of the 15th session's benchmark the centre is rejected at χ² ≥ 59
-        (orbit-long) and mostly in the thousands; the two zoom crops give 3.0 and 3.5.
+        off). On the 16 other scenes of the 16th session's benchmark the centre is rejected at χ² ≥ 57
+        (orbit-long; the facade, 10.8 px off-centre, at 5 423) or the camera is outside the test; the two zoom
+        crops give 1.2–3.8 (README, "The 16th session").
     """
 
     alpha: float = 0.01
