@@ -37,8 +37,7 @@ from scipy.special import chdtrc, chdtri  # χ²(k) survival function and (1 −
 from .errors import ScrewcalError
 
 __all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "information_bundle_adjustment",
-           "consistency_test", "principal_point_test", "aspect_test", "centre_test", "reject_outlier_observations",
-           "squared_reprojection_errors", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
+           "consistency_test", "principal_point_test", "aspect_test", "centre_test", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
 
 _X_NAMES = ("fx", "fy", "cx", "cy")
 
@@ -85,18 +84,6 @@ class FusionOptions:
         off). On the 16 other scenes of the 16th session's benchmark the centre is rejected at χ² ≥ 57
         (orbit-long; the facade, 10.8 px off-centre, at 5 423) or the camera is outside the test; the two zoom
         crops give 1.2–3.8 (README, "The 16th session").
-    outlier_alpha: level of the test that leaves an observation out of the fusion's final estimate
-        (:func:`reject_outlier_observations`, default 0.01, the level of every other test here; 0: none left out;
-        the model tests — sources, aspect, centre — see every observation, since trimming under a model that may
-        be wrong removes the very misfit they test: left out before them, the aspect test's synthetic case with
-        unmodelled radial distortion k1 = 0.05 recovered k1 = 0.037, the corner observations gone):
-        under the least-squares model an observation's squared reprojection error is σ̂² χ²(2), and one beyond the
-        (1 − α) quantile is a match the model rejects. COLMAP's mapper keeps every observation within 4 px, 8σ at
-        σ̂ ≈ 0.5 px. Measured on mapped reconstructions (one bundle adjustment each, without and with the
-        observations left out; 2-3 % of them; docs/raw/outlier_trim_probe_s16.md): fountain-P11 0.00337 m / 0.0650° → 0.00297 / 0.0535, herzjesu-P8
-        0.00377 / 0.0461 → 0.00351 / 0.0434, fountain-P11-zoom 0.00781 / 0.537 → 0.00696 / 0.421,
-        herzjesu-P8-zoom 0.0185 / 0.483 → 0.0155 / 0.424, the synthetic orbit 0.00240 / 0.148 → 0.00156 / 0.025,
-        orbit-barrel 0.00209 / 0.491 → 0.00169 / 0.331.
     """
 
     alpha: float = 0.01
@@ -107,7 +94,6 @@ class FusionOptions:
     centre_prior_after_mapping: bool = False
     test_aspect: bool = True
     test_centre: bool = True
-    outlier_alpha: float = 0.01
 
     def check(self) -> "FusionOptions":
         if not 0 < self.alpha < 1:
@@ -116,9 +102,6 @@ class FusionOptions:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ScrewcalError(f"FusionOptions.{name} must be a positive number, got {v}")
-        v = self.outlier_alpha
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
-            raise ScrewcalError(f"FusionOptions.outlier_alpha must lie in [0, 1), got {v!r}")
         v = self.stop_within_sigma
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v >= 0):
             raise ScrewcalError(f"FusionOptions.stop_within_sigma must be a number >= 0, got {v!r}")
@@ -331,67 +314,6 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
     return sigma2, covs
 
 
-def squared_reprojection_errors(rec: "pycolmap.Reconstruction") -> tuple[np.ndarray, np.ndarray]:
-    """Every observation's squared reprojection error.
-
-    Returns:
-        (errors (n,) in px², obs (n, 3) int64 rows of (point3D_id, image_id, point2D_idx)); an observation behind
-        its camera gets inf.
-    """
-    errs, obs = [], []
-    for image_id in rec.reg_image_ids():
-        image = rec.image(image_id)
-        ids = [(i, p.point3D_id) for i, p in enumerate(image.points2D) if p.has_point3D()]
-        if not ids:
-            continue
-        idx = np.array([i for i, _ in ids], np.int64)
-        pids = np.array([q for _, q in ids], np.int64)
-        X = np.array([rec.points3D[int(q)].xyz for q in pids], float)
-        T = image.cam_from_world().matrix()
-        Xc = X @ T[:, :3].T + T[:, 3]
-        front = Xc[:, 2] > 1e-12
-        uv = np.full((len(idx), 2), np.inf)
-        if np.any(front):
-            uv[front] = np.asarray(rec.cameras[image.camera_id].img_from_cam(Xc[front]), float)[:, :2]
-        xy = np.array([image.points2D[int(i)].xy for i in idx], float)
-        errs.append(np.sum((uv - xy) ** 2, axis=1))
-        obs.append(np.column_stack([pids, np.full(len(idx), image_id, np.int64), idx]))
-    if not errs:
-        return np.zeros(0), np.zeros((0, 3), np.int64)
-    return np.concatenate(errs), np.concatenate(obs)
-
-
-def reject_outlier_observations(rec: "pycolmap.Reconstruction", alpha: float) -> dict:
-    """Leave out of ``rec`` (in place) every observation whose squared reprojection error exceeds the (1 − α)
-    quantile of σ̂² χ²(2), σ̂² the residual variance per coordinate (Σ e² / (2·observations − 3·points −
-    6·images)); a point left with fewer than two observations goes too. One pass, at the model as given (a
-    mapped reconstruction is at its optimum).
-
-    Returns:
-        {"alpha", "sigma_px", "threshold_px", "observations", "removed", "points_removed"}.
-    """
-    e2, obs = squared_reprojection_errors(rec)
-    n = len(e2)
-    dof = max(2 * n - 3 * rec.num_points3D() - 6 * rec.num_reg_images(), 1)
-    finite = np.isfinite(e2)
-    sigma2 = float(np.sum(e2[finite]) / dof) if n else 0.0
-    thr = float(chdtri(2, alpha)) * sigma2 if alpha > 0 else np.inf
-    removed = points_removed = 0
-    for k in np.flatnonzero(~(e2 <= thr)):
-        pid, image_id, idx = (int(v) for v in obs[k])
-        if pid not in rec.points3D:
-            continue
-        if rec.points3D[pid].track.length() > 2:
-            rec.delete_observation(image_id, idx)
-            removed += 1
-        else:
-            removed += rec.points3D[pid].track.length()
-            rec.delete_point3D(pid)
-            points_removed += 1
-    return {"alpha": float(alpha), "sigma_px": float(np.sqrt(sigma2)), "threshold_px": float(np.sqrt(thr)),
-            "observations": int(n), "removed": int(removed), "points_removed": int(points_removed)}
-
-
 def information_bundle_adjustment(rec: "pycolmap.Reconstruction", *, num_threads: int = 2,
                                   stop_within_sigma: float = 0.0, stats: dict | None = None):
     """Bundle adjustment of a copy of ``rec`` with focal length(s), principal point and distortion free.
@@ -523,22 +445,8 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
                 f"fx = fy kept: fy/fx = {test['fy_over_fx'][cid]:.5f} lowers the cost (chi2 = {test['chi2']:.3g}, "
                 f"{test['dof']} dof), but radial distortion lowers it more significantly (chi2 = "
                 f"{test['radial']['chi2']:.3g}, {test['radial']['dof']} dof): the misfit is not the aspect's")
-    def trimmed(model, **refine):
-        """``model`` (this function's result) with the observations it rejects left out and re-adjusted as it was
-        (:func:`reject_outlier_observations`, ``FusionOptions.outlier_alpha``): the tests above saw every
-        observation, the estimate they chose is made from those the model accepts."""
-        if not opt.outlier_alpha > 0:
-            return model
-        stats = reject_outlier_observations(model, opt.outlier_alpha)
-        for c in info.values():
-            c["outliers"] = stats
-        if stats["removed"]:
-            bundle_adjust(model, num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma, **refine)
-        return model
-
-    everything = dict(refine_focal=True, refine_principal_point=True, refine_extra=True)
     if free is not None:
-        return trimmed(free, **everything), info
+        return free, info
     centred = {}
     for cid, res in fused.items() if opt.test_centre else ():
         if (principal_point_checks and cid in principal_point_checks) or (
@@ -561,22 +469,21 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         for cid in new_params:
             if cid not in centred:
                 info[cid]["held_fixed"] = True
-        held = dict(refine_focal=True, refine_principal_point=False, refine_extra=True,
-                    constant_cameras=[int(c) for c in final.cameras if int(c) not in centred])
-        bundle_adjust(final, num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma, **held)
+        bundle_adjust(final, refine_focal=True, refine_principal_point=False, refine_extra=True,
+                      num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma,
+                      constant_cameras=[int(c) for c in final.cameras if int(c) not in centred])
         for cid in centred:
             info[cid]["centre_held"] = True
-        return trimmed(final, **held), info
+        return final, info
     if not new_params:
-        # after the global mapper, whose final bundle adjustment has a robust loss, its reconstruction stands
-        return (pycolmap.Reconstruction(rec) if keep_unchanged else trimmed(adjusted, **everything)), info
+        return (pycolmap.Reconstruction(rec) if keep_unchanged else adjusted), info
     final = pycolmap.Reconstruction(adjusted)
     for cid, params in new_params.items():
         final.cameras[cid].params = params
         info[cid]["held_fixed"] = True
-    fixed = dict(refine_focal=False, refine_principal_point=False, refine_extra=True)
-    bundle_adjust(final, num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma, **fixed)
-    return trimmed(final, **fixed), info
+    bundle_adjust(final, refine_focal=False, refine_principal_point=False, refine_extra=True,
+                  num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma)
+    return final, info
 
 
 def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, alpha: float,

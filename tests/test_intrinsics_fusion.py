@@ -320,7 +320,7 @@ def test_a_principal_point_the_data_do_not_move_off_the_centre_is_held_there(syn
         params = np.asarray(cam.params, float)
         params[list(cam.principal_point_idxs())] = centre
         cam.params = params
-    final, info = fz.fuse_reconstruction(rec, {cid: None}, options=fz.FusionOptions(outlier_alpha=0.0))
+    final, info = fz.fuse_reconstruction(rec, {cid: None})
     test = info[cid]["centre_test"]
     K = final.cameras[cid].calibration_matrix()
     assert test["held"] is at_centre and info[cid].get("centre_held", False) is at_centre
@@ -331,30 +331,3 @@ def test_a_principal_point_the_data_do_not_move_off_the_centre_is_held_there(syn
         assert test["chi2"] > 10 * test["threshold"]
         np.testing.assert_allclose(K[:2, 2], true_pp, atol=2.0)  # 0.5 px keypoint noise
         np.testing.assert_allclose(K[:2, 2], [info[cid]["K_fused"]["cx"], info[cid]["K_fused"]["cy"]], atol=1e-6)
-
-
-def test_observations_the_model_rejects_are_left_out_of_the_final_estimate_only(synthetic_database):
-    """Gross outliers (3 % of the keypoints moved by 15 px) are left out and the final K is as good as without
-    them; the fusion's model tests saw every observation (the information bundle adjustment's σ̂ includes them)."""
-    s = synthetic_database
-    clean, cid = _noisy_off_focal_copy(s)
-    dirty = pycolmap.Reconstruction(clean)
-    rng = np.random.default_rng(3)
-    moved = 0
-    for image_id in dirty.reg_image_ids():
-        for p in dirty.image(image_id).points2D:
-            if p.has_point3D() and rng.random() < 0.03:
-                p.xy = np.asarray(p.xy) + 15.0 * np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), np.sin(a)])
-                moved += 1
-    K_true = s.K[cid]
-    errs = {}
-    for name, rec, alpha in (("clean", clean, 0.0), ("dirty, kept", dirty, 0.0), ("dirty, trimmed", dirty, 0.01)):
-        final, info = fz.fuse_reconstruction(rec, {cid: None}, options=fz.FusionOptions(outlier_alpha=alpha))
-        K = final.cameras[cid].calibration_matrix()
-        errs[name] = float(np.max(np.abs(K[:2] - K_true[:2])))
-        if alpha:
-            out = info[cid]["outliers"]
-            assert moved <= out["removed"] <= 1.5 * moved and out["sigma_px"] > 1.0  # σ̂ of all the observations
-    assert errs["dirty, trimmed"] < 0.5 * errs["dirty, kept"] and errs["dirty, trimmed"] < 2 * errs["clean"] + 0.5, errs
-    with pytest.raises(ScrewcalError, match="outlier_alpha"):
-        fz.FusionOptions(outlier_alpha=1.0).check()
