@@ -239,8 +239,8 @@ def _ba_config(rec: "pycolmap.Reconstruction") -> "pycolmap.BundleAdjustmentConf
 #: the solver stops once the step it tries is below this fraction of the parameters' norm. With 0 it ends only on
 #: an exactly zero step or on the gradient tolerance, and at the optimum Levenberg–Marquardt goes on shrinking its
 #: trust region through failed steps. Measured on mapped reconstructions (the information bundle adjustment,
-#: covariance included): fountain-P11 16 iterations, 3.1 s → 2 iterations, 1.4 s in 4 of 5 runs (16 in the
-#: fifth: the threads' rounding); herzjesu-P8 10 → 6 iterations, 1.0 → 0.55 s; the final cost equal to 1e-6 and
+#: covariance included): fountain-P11 16 iterations, 3.1 s → 2 iterations, 1.4 s (1–2 iterations in 6 of 7
+#: solves, with and without the covariance; 16 in one: the threads' rounding); herzjesu-P8 10 → 6 iterations, 1.0 → 0.55 s; the final cost equal to 1e-6 and
 #: the intrinsics within 1.3e-5 px of the adjustment with tolerance 0, there and on the synthetic orbit and
 #: fountain-P11-zoom. A step of 1e-8 of the parameters' norm (~3e-5 px of a 3000 px focal) moves nothing a σ
 #: can see (unlike a function tolerance, which stops the short steps along a nearly flat direction:
