@@ -366,7 +366,7 @@ def with_pinhole(camera: "pycolmap.Camera", x) -> np.ndarray:
 
 def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,
                         num_threads: int = 2, keep_unchanged: bool = False,
-                        principal_point_checks: dict | None = None, aspect_cameras=None, centre_cameras=None):
+                        principal_point_checks: dict | None = None, aspect_cameras=None):
     """All the evidence on each camera's K, after mapping.
 
     Args:
@@ -383,9 +383,6 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             not change the fusion).
         aspect_cameras: the cameras :func:`aspect_test` may free (None: all; with
             ``FusionOptions.test_aspect`` False, none); the result goes to their info as "aspect_test".
-        centre_cameras: the cameras :func:`centre_test` may hold at the image centre (None: all but those of
-            ``principal_point_checks``; with ``FusionOptions.test_centre`` False, none); the result goes to their
-            info as "centre_test". Not where the aspect test frees a camera (its reconstruction is the result).
 
     Returns:
         (final reconstruction, {camera_id: dict with the bundle-adjustment K, the tests, the sources used and
@@ -393,8 +390,10 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         result (intrinsics free), or with ``keep_unchanged`` a copy of ``rec``; else a last bundle adjustment of the
         information bundle adjustment's result with the fused pinhole parameters held fixed and the distortion
         free; where :func:`aspect_test` frees fx ≠ fy, its bundle adjustment's reconstruction instead; where
-        :func:`centre_test` holds a principal point at the centre, a last bundle adjustment with those cameras'
-        focal length and distortion free and every other camera held.
+        :func:`centre_test` holds a principal point at the centre (every camera but those of
+        ``principal_point_checks`` is tested, with ``FusionOptions.test_centre``; the result goes to the camera's
+        info as "centre_test"), a last bundle adjustment with those cameras' focal length and distortion free and
+        every other camera held.
     """
     opt = (options or FusionOptions()).check()
     same: dict = {}
@@ -449,8 +448,7 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         return free, info
     centred = {}
     for cid, res in fused.items() if opt.test_centre else ():
-        if (principal_point_checks and cid in principal_point_checks) or (
-                centre_cameras is not None and cid not in centre_cameras):
+        if principal_point_checks and cid in principal_point_checks:
             continue  # forward motion: principal_point_test's rules
         cam = adjusted.cameras[cid]
         test = centre_test(res.x, res.cov, int(cam.width), int(cam.height), opt.alpha)
@@ -460,29 +458,17 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             info[cid]["status"] = (f"principal point held at the image centre: the data do not reject it "
                                    f"(chi2 = {test['chi2']:.3g} <= {test['threshold']:.3g}, 2 dof); focal length "
                                    "and distortion re-adjusted")
-    if centred:
-        # the centred cameras' focal length and distortion are re-adjusted; every other camera is held as the
-        # fusion left it (fused K, or bundle adjustment's where nothing changed)
-        final = pycolmap.Reconstruction(adjusted)
-        for cid, params in {**new_params, **centred}.items():
-            final.cameras[cid].params = params
-        for cid in new_params:
-            if cid not in centred:
-                info[cid]["held_fixed"] = True
-        bundle_adjust(final, refine_focal=True, refine_principal_point=False, refine_extra=True,
-                      num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma,
-                      constant_cameras=[int(c) for c in final.cameras if int(c) not in centred])
-        for cid in centred:
-            info[cid]["centre_held"] = True
-        return final, info
-    if not new_params:
+    if not new_params and not centred:
         return (pycolmap.Reconstruction(rec) if keep_unchanged else adjusted), info
     final = pycolmap.Reconstruction(adjusted)
-    for cid, params in new_params.items():
+    for cid, params in {**new_params, **centred}.items():
         final.cameras[cid].params = params
-        info[cid]["held_fixed"] = True
-    bundle_adjust(final, refine_focal=False, refine_principal_point=False, refine_extra=True,
-                  num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma)
+        info[cid]["centre_held" if cid in centred else "held_fixed"] = True
+    # the fused pinhole parameters held, distortion free; where a camera's principal point is held at the centre,
+    # its focal length and distortion are re-adjusted and every other camera is held as the fusion left it
+    bundle_adjust(final, refine_focal=bool(centred), refine_principal_point=False, refine_extra=True,
+                  num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma,
+                  constant_cameras=[int(c) for c in final.cameras if centred and int(c) not in centred])
     return final, info
 
 
