@@ -314,7 +314,7 @@ def test_a_principal_point_the_data_do_not_move_off_the_centre_is_held_there(syn
     rec, cid = _noisy_off_focal_copy(s)
     cam = rec.cameras[cid]
     centre = np.array([cam.width / 2.0, cam.height / 2.0])
-    true_pp = s.K[cid][:2, 2] - (s.K[cid][:2, 2] - centre) * at_centre
+    true_pp = centre if at_centre else s.K[cid][:2, 2]
     if at_centre:
         _shift_keypoints(rec, centre - s.K[cid][:2, 2])
         params = np.asarray(cam.params, float)
