@@ -11,9 +11,10 @@ measures where it still does):
 * an **untrusted** one leaves the database exactly as COLMAP made it, and the mapping starts from COLMAP's
   view-graph focal on a private copy (PINHOLE where no distortion was found), bundle adjustment refining focal
   length, principal point and distortion (``untrusted_refine="default"``: COLMAP's default refinement); under
-  near-pure translation ``mapper="auto"`` maps with the global mapper (incremental registration from an
-  unknown focal is fragile there) holding the principal point, which the fusion frees only where bundle
-  adjustment's and the F's agree (χ² test);
+  near-pure translation from COLMAP's camera as stored (the view graph's focal comes from the same F's, which
+  hold none there), with COLMAP's default refinement, holding the principal point, which the fusion frees
+  only where bundle adjustment's and the F's agree (χ² test); ``mapper="auto"`` runs the global mapper too
+  when the incremental one leaves images out;
 * after mapping, bundle adjustment's own information on K (its covariance) is fused with screwcal's, admitted
   only where a χ² test says the matches do not contradict it (:mod:`intrinsics_fusion`); the fused K is held
   fixed in a last bundle adjustment.
@@ -210,14 +211,17 @@ def _calibrate_cameras(database: str | Path, opts: PipelineOptions) -> Calibrati
     for cid in todo:
         cam_pairs, model = pairs[cid], None
         if opts.estimate_distortion:  # a camera stored without distortion: is there some? (issue 10)
-            cam_pairs, model = distortion.correct_pairs(pairs[cid], cameras, path, opts.distortion)
+            # in forward motion (named already from the stored F's under COLMAP's guess) the detection only:
+            # radial distortion moves points along the epipolar lines there, so undoing it hardly changes the F's
+            cam_pairs, model = distortion.correct_pairs(pairs[cid], cameras, path, opts.distortion,
+                                                        reestimate=not _forward_by_guess(cameras[cid], opts))
             if len(cam_pairs) < need:
                 out.left_out[cid] = (f"only {len(cam_pairs)} usable image pair(s) after undoing the lens "
                                      f"distortion, calibration needs at least {need}")
                 continue
         cc = calibrate_camera(cam_pairs, cameras[cid], skipped=read.skipped,
                               focal_prior=stored_focal_prior(path, cid), options=opts.calibration)
-        if model is not None and model.present:
+        if model is not None and model.present and model.undone:
             cc, model = recentre_distortion(cc, model, pairs[cid], cameras, path, read.skipped, opts)
         # PINHOLE where the test rules distortion out. In forward motion the test has no power either way (the
         # epipolar lines run radially from the focus of expansion, so radial distortion moves points along
@@ -226,9 +230,12 @@ def _calibrate_cameras(database: str | Path, opts: PipelineOptions) -> Calibrati
         # k free: seed 0 left images out, 0.0146° against 0.0069° as PINHOLE): the detection decides there.
         cc.distortion_absent = model is not None and (model.ruled_out or (cc.forward_motion and not model.present))
         cc.distortion_test = model
-        if model is not None and model.present:
+        if model is not None and model.present and model.undone:
             cc.distortion = model
             cc.warnings.append(f"lens distortion found and undone before the calibration: {model.line()}")
+        elif model is not None and model.present:
+            cc.warnings.append("lens distortion detected, not undone (forward motion: the fundamental matrices "
+                               f"do not see radial distortion); the mapping keeps the stored model: {model.line()}")
         out[cid] = cc
     if not out:
         cid = min(out.left_out)
@@ -247,6 +254,14 @@ def _principal_point_chi2(cc: CameraCalibration, reference) -> float | None:
         return float(d @ np.linalg.solve(S, d))
     except np.linalg.LinAlgError:
         return None
+
+
+def _forward_by_guess(camera, opts: PipelineOptions) -> bool:
+    """Whether a camera's motion is near-pure translation by its stored F's under COLMAP's focal guess (the
+    median over all its candidate pairs, ``CameraInfo.median_rotation_deg``, below the calibration's
+    ``min_rotation_deg``): the same test :func:`camera_calibration.calibrate_camera` names, known before it."""
+    med = getattr(camera, "median_rotation_deg", None)
+    return med is not None and bool(np.isfinite(med)) and float(med) < float(opts.calibration.min_rotation_deg)
 
 
 def recentre_distortion(cc: CameraCalibration, model, pairs, cameras, path: Path, skipped, opts: PipelineOptions):
@@ -393,7 +408,12 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
                                 "trusted: the mapping starts from it"
                                 + {"none": ", held", "default": ", principal point held"}.get(opts.trusted_refine, ""))
         else:
-            start = "COLMAP's view-graph focal" if opts.untrusted_start == "view_graph" else "COLMAP's camera"
+            # forward motion: the view graph's focal comes from the same F's, which hold none (COLMAP's own
+            # calibrate_view_graph left kitti-seq1's guess within 0.4 %), and stored as a focal prior it changes
+            # COLMAP's incremental mapping (measured on kitti-seq1, seed 2: 291 s and 12 521 points against 106 s
+            # and 14 051 from the same focal without the prior flag): the mapping starts from the stored camera
+            start_from = "colmap" if cc.forward_motion else opts.untrusted_start
+            start = "COLMAP's view-graph focal" if start_from == "view_graph" else "COLMAP's camera"
             refine = "default" if cc.forward_motion else opts.untrusted_refine
             what = ("bundle adjustment refining focal length, principal point and distortion" if refine == "all"
                     else "COLMAP's default refinement")
@@ -414,7 +434,7 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
             action = f"the database keeps COLMAP's camera; the mapping starts from {start} with {what}"
             out[cid] = Decision(cid, False, None, None, refine,
                                 "not trusted (" + "; ".join(cc.trust_reasons) + "): " + action, action=action,
-                                start=opts.untrusted_start,
+                                start=start_from,
                                 pinhole_start=pinhole, pinhole_model=pinhole_model, forward_motion=cc.forward_motion,
                                 distortion_start=cc.distortion if radial else None)
     for cid, why in getattr(calibrations, "left_out", {}).items():
@@ -512,9 +532,12 @@ def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts
                                                     if all(m in decisions for m in ids)})
         gone = {m for r, ids in merged.items() for m in ids if m != r}
         decisions = {c: d for c, d in decisions.items() if c not in gone}
-    untrusted = [cid for cid, d in decisions.items() if not d.write]
+    # the global mapper consumes what calibrate_view_graph makes of the pairs (as COLMAP's own global mode):
+    # every untrusted camera; the incremental mapper only the focal of those that start from the view graph
+    untrusted = [cid for cid, d in decisions.items() if not d.write and (mapper == "global" or d.start == "view_graph")]
     if untrusted and opts.refine == "auto" and opts.untrusted_start == "view_graph":
-        _view_graph_start(copy, decisions, opts, focal_only=mapper != "global")
+        _view_graph_start(copy, {c: decisions[c] for c in decisions if decisions[c].write or c in untrusted}, opts,
+                          focal_only=mapper != "global")
     if opts.refine == "auto":
         _start_models(copy, decisions)
 
@@ -731,7 +754,8 @@ _RADIAL_START_FROM = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL")
 
 def _start_models(copy: Path, decisions: dict[int, Decision]) -> None:
     """The camera model an untrusted camera starts the mapping with, in the private mapping copy (one read,
-    one write), from the stored (or view-graph) focal and principal point:
+    a write per prior flag: each camera keeps the flag the copy stores, so that COLMAP's guess is not made a
+    focal prior), from the stored (or view-graph) focal and principal point:
 
     * ``pinhole_start`` (stored no distortion, the test rules it out): PINHOLE. The distortion term COLMAP's
       SIMPLE_RADIAL adds is a parameter the data do not ask for (measured: it costs accuracy on undistorted
@@ -765,8 +789,10 @@ def _start_models(copy: Path, decisions: dict[int, Decision]) -> None:
             K = np.array([[f_mean, 0.0, cx], [0.0, f_mean, cy], [0.0, 0.0, 1.0]])
             k1, k2 = distortion.division_to_colmap(d.distortion_start, K, (width, height), "RADIAL")
             todo[cid] = ("RADIAL", [f_mean, cx, cy, float(k1), float(k2)])
-    if todo:
-        database_write.write_cameras(copy, todo, backup=False)
+    for flag in (True, False):  # each camera keeps its stored prior flag (COLMAP's guess: none)
+        some = {cid: v for cid, v in todo.items() if bool(stored[cid][4]) == flag}
+        if some:
+            database_write.write_cameras(copy, some, prior_focal_length=flag, backup=False)
 
 
 def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, CameraCalibration],

@@ -306,6 +306,38 @@ def test_mapper_auto_is_incremental_with_a_global_fallback_only_for_an_untrusted
     assert resolve_mapper({3: drive}, PipelineOptions(database="db.db", mapper="global")) == "global"
 
 
+def test_forward_motion_maps_incrementally_from_the_stored_camera_and_globally_from_the_view_graph(
+        synthetic_database, tmp_path):
+    """Forward motion: the view graph's focal comes from the same F's, which hold none; the incremental mapping
+    starts from the camera as stored, prior flag included (a focal prior changes COLMAP's mapping), and only
+    the global fallback gets COLMAP's own view-graph calibration."""
+    from colmap_screwcal.stages import Decision, Paths, _mapping_copy
+
+    s = synthetic_database
+    cid = s.camera_ids[0]
+    paths = Paths(Path(s.database_path), None, tmp_path, False)
+    opts = PipelineOptions(database=s.database_path, seed=0).check()
+    stored = database_write.read_cameras(s.database_path)[cid]
+    cals = stages.calibrate_database(s.database_path, opts)
+    drive_cal = dataclasses.replace(cals[cid], forward_motion=True, trusted=False,
+                                    trust_reasons=["degenerate: near-pure translation"])
+    drive = stages.decide({cid: drive_cal}, opts)
+    assert drive[cid].start == "colmap" and drive[cid].mapping_refine == "default"
+    assert "the mapping starts from COLMAP's camera" in drive[cid].reason
+    orbit_cal = dataclasses.replace(drive_cal, forward_motion=False)
+    orbit = stages.decide({cid: orbit_cal}, opts)
+    assert orbit[cid].start == "view_graph" and "view-graph focal" in orbit[cid].reason
+    _mapping_copy(paths, tmp_path / "drive.db", drive, opts, "incremental")
+    copied = database_write.read_cameras(tmp_path / "drive.db")[cid]
+    assert drive[cid].pinhole_start and copied[0] == "SIMPLE_PINHOLE"  # the fixture has no distortion
+    assert list(copied[1]) == list(stored[1][:3]) and copied[4] == stored[4] == 0  # COLMAP's guess, no prior
+    assert not (tmp_path / "view_graph.db").exists()
+    _mapping_copy(paths, tmp_path / "drive_global.db", drive, opts, "global")
+    assert database_write.read_cameras(tmp_path / "drive_global.db")[cid][1] != stored[1]
+    _mapping_copy(paths, tmp_path / "orbit.db", orbit, opts, "incremental")
+    assert database_write.read_cameras(tmp_path / "orbit.db")[cid][1] != stored[1]
+
+
 def test_mapping_plans_end_with_colmap_default_where_the_policy_refines_otherwise():
     from colmap_screwcal.stages import Decision, MappingPlan, mapping_plans
 
@@ -403,6 +435,12 @@ def test_untrusted_start_without_distortion_is_pinhole_from_the_stored_camera(sy
     model, params = database_write.read_cameras(db)[cid][:2]
     assert model == "SIMPLE_PINHOLE"
     np.testing.assert_allclose(params, [f[0], *pp])
+    # the stored prior flag stays: COLMAP's guess (no prior) is not made a known focal length, a prior stays one
+    for flag in (False, True):
+        database_write.write_cameras(db, {cid: before[:2]}, prior_focal_length=flag, backup=False)
+        _start_models(db, {cid: Decision(cid, False, None, None, "all", "not trusted", pinhole_start=True)})
+        assert database_write.read_cameras(db)[cid][0] == "PINHOLE"
+        assert bool(database_write.read_cameras(db)[cid][4]) is flag
 
 
 def test_untrusted_start_with_distortion_found_is_radial_at_the_stored_focal(synthetic_database):
