@@ -96,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "COLMAP's own camera (default: %(default)s)")
     p.add_argument("--untrusted-start", choices=("view_graph", "colmap"), default="view_graph",
                    help="with --refine auto, the mapping's start for an untrusted calibration: COLMAP's view-graph "
-                        "focal estimate or the camera as stored (default: %(default)s)")
+                        "focal estimate or the camera as stored (default: %(default)s; forward motion: as stored)")
     p.add_argument("--camera-mode", choices=features.CAMERA_MODES, default="per_image_size",
                    help="cameras when creating a database from --images (default: %(default)s: one camera for "
                         "all images of one size; COLMAP's single camera would skip a turned photograph)")

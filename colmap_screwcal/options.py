@@ -64,7 +64,9 @@ class PipelineOptions:
         scene family measured) or "default" (COLMAP's: principal point held at the centre).
     untrusted_start: the start of an untrusted camera in the mapping: "view_graph" (default: COLMAP's own
         focal estimate from the view graph, ``pycolmap.calibrate_view_graph``, on the mapping's private
-        copy) or "colmap" (the camera as stored, e.g. COLMAP's guess f = 1.2·max(w, h)).
+        copy) or "colmap" (the camera as stored, e.g. COLMAP's guess f = 1.2·max(w, h)). A camera in forward
+        motion starts the incremental mapping as stored either way (the view graph's focal comes from the same
+        F's, which hold none there; :func:`stages.decide`).
     figure: write ``calibration.png`` (True). max_pairs: pairs per camera used (:data:`DEFAULT_MAX_PAIRS`).
     planar_pairs: use plane-dominated pairs (COLMAP's PLANAR / PLANAR_OR_PANORAMIC) whose raw matches give an
         F with enough off-plane support (:func:`colmap_io.off_plane_support`; True).

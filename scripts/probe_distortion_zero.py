@@ -1,0 +1,81 @@
+"""Probe: is the distortion bundle adjustment keeps after mapping one the data ask for? (17th session)
+
+For a benchmark scene of bench_policy.py's cache and each seed, from screwcal's final model (RUN/out/sparse/0):
+
+* the Wald test of "every extra (distortion) parameter is 0" from a bundle adjustment with every intrinsic free
+  (its covariance, pycolmap.estimate_ba_covariance, scaled by the residual variance): χ² = eᵀ Σ_e⁻¹ e on
+  dim(e) dof;
+* the pose errors against the ground truth of the model as screwcal left it, and after a bundle adjustment with
+  the distortion held at 0 and the focal length free (principal point as screwcal left it; then free too).
+
+  python scripts/probe_distortion_zero.py herzjesu-P8-zoom fountain-P11-zoom --seeds 0 1 2 [--cache DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("scenes", nargs="+")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--cache", type=Path, default=Path("/work/bench_cache"), help="bench_policy.py's cache")
+    args = ap.parse_args(argv)
+
+    import pycolmap
+    from scipy.special import chdtrc
+
+    from colmap_screwcal.console import quiet_pycolmap
+    from colmap_screwcal.intrinsics_fusion import bundle_adjust
+    from colmap_screwcal.research.evaluation import pose_errors
+
+    quiet_pycolmap()
+    for scene in args.scenes:
+        for seed in args.seeds:
+            run = args.cache / "runs" / scene / "screwcal"
+            spec = json.loads((run / f"seed{seed}.spec.json").read_text())
+            gt = {k: (np.array(v[0]), np.array(v[1]), v[2]) for k, v in spec["gt"].items()}
+            rec = pycolmap.Reconstruction(str(run / f"seed{seed}" / "out" / "sparse" / "0"))
+
+            def errs(r):
+                e = pose_errors(r, gt)
+                return f"centre {e['median_center_error']:.4g} rot {e['median_rotation_error_deg']:.3g}°"
+
+            free = pycolmap.Reconstruction(rec)
+            sigma2, covs = bundle_adjust(free, refine_focal=True, refine_principal_point=True, refine_extra=True,
+                                         covariance=True)
+            tests = []
+            for cid, (cov, var) in covs.items():
+                cam = free.cameras[cid]
+                extra = list(cam.extra_params_idxs())
+                if not extra:
+                    continue
+                pos = [var.index(i) for i in extra]
+                e = np.asarray(cam.params, float)[extra]
+                S = cov[np.ix_(pos, pos)]
+                chi2 = float(e @ np.linalg.solve(S, e))
+                tests.append(f"camera {cid} {cam.model.name} extra {np.round(e, 5).tolist()} "
+                             f"σ {np.round(np.sqrt(np.diag(S)), 5).tolist()} χ² {chi2:.3g} "
+                             f"p {chdtrc(len(e), chi2):.3g}")
+            lines = [f"{scene} seed {seed}: screwcal {errs(rec)}; all free {errs(free)}"]
+            for pp in (False, True):
+                zero = pycolmap.Reconstruction(rec)
+                for cid, cam in zero.cameras.items():
+                    params = np.asarray(cam.params, float).copy()
+                    params[list(cam.extra_params_idxs())] = 0.0
+                    zero.cameras[cid].params = params
+                bundle_adjust(zero, refine_focal=True, refine_principal_point=pp, refine_extra=False)
+                cam = next(iter(zero.cameras.values()))
+                lines.append(f"  distortion 0, focal{' and principal point' if pp else ''} free: {errs(zero)} "
+                             f"params {np.round(cam.params, 2).tolist()}")
+            print("\n".join([lines[0], *("  " + t for t in tests), *lines[1:]]), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
