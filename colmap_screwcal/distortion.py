@@ -167,8 +167,7 @@ class DivisionModel:
     the estimate; sigma_px: RMS Sampson distance at λ̂; cost_at_zero / cost_at_estimate: the robust cost
     C(0) and C(λ̂).  reason: why the model is what it is (one line).  corner_shift_px: the displacement
     the model applies at the image corner.  num_failed: pairs whose corrected F could not be estimated (left
-    out by :func:`correct_pairs`).  undone: where present, whether the F's were re-estimated on the keypoints
-    undistorted with it (False: :func:`correct_pairs` with ``reestimate=False``, the detection only).
+    out by :func:`correct_pairs`).
     lam2: the second term applied (0.0 unless it was tested in, see :func:`estimate_division_model`);
     lam2_estimate / lam2_std: its estimate and standard error (NaN where it was not estimated: no distortion
     present); with λ₂ applied, lam is the λ of the joint fit.
@@ -194,7 +193,6 @@ class DivisionModel:
     lam2_estimate: float = float("nan")
     lam2_std: float = float("nan")
     centre_px: tuple[float, float] | None = None
-    undone: bool = True
 
     @property
     def centre(self) -> np.ndarray:
@@ -218,10 +216,9 @@ class DivisionModel:
         """One-line summary."""
         state = "present" if self.present else "not detected"
         second = f", λ₂ = {self.lam2:.4g} ± {self.lam2_std:.2g}" if self.lam2 else ""
-        applied = "applied" if self.undone else "not applied"
         return (f"radial distortion {state}: λ = {self.lam_estimate:.4g} ± {self.lam_std:.2g}{second} "
                 f"({self.num_pairs} pairs, {self.num_points} points; corner shift {self.corner_shift_px:.2f} px"
-                f" {applied}); {self.reason}")
+                f" applied); {self.reason}")
 
     def summary(self) -> dict:
         """JSON-friendly dict of the fields."""
@@ -234,7 +231,7 @@ class DivisionModel:
                 "sigma_px": self.sigma_px, "cost_at_zero": self.cost_at_zero,
                 "cost_at_estimate": self.cost_at_estimate, "corner_shift_px": self.corner_shift_px,
                 "ruled_out": self.ruled_out, "reason": self.reason, "num_failed": self.num_failed,
-                "undone": bool(self.present and self.undone), "time_s": self.time_s}
+                "time_s": self.time_s}
 
 
 def _centre_of(image_size, centre=None) -> np.ndarray:
@@ -811,8 +808,7 @@ def estimation_pairs(pairs: Sequence[PairGeometry]) -> list[PairGeometry]:
 def correct_pairs(pairs: Sequence[PairGeometry], cameras: Mapping[int, CameraInfo] | CameraInfo,
                   database_path: str | os.PathLike,
                   options: DistortionOptions | None = None, *,
-                  centre=None, correspondences=None, reestimate: bool = True
-                  ) -> tuple[list[PairGeometry], DivisionModel]:
+                  centre=None, correspondences=None) -> tuple[list[PairGeometry], DivisionModel]:
     """Estimate one camera's radial distortion from its pairs and, if present, re-estimate their F's.
 
     Args:
@@ -824,10 +820,6 @@ def correct_pairs(pairs: Sequence[PairGeometry], cameras: Mapping[int, CameraInf
             :func:`estimate_division_model`).
         correspondences: the inlier correspondences of :func:`estimation_pairs` (``pairs``), as
             :func:`read_inlier_correspondences` gives them, where already read (default None: read here).
-        reestimate: re-estimate the F's where the distortion is present (True). False: the detection only, the
-            F's unchanged and ``model.undone`` False (forward motion, where the epipolar lines run radially from
-            the focus of expansion and radial distortion moves points along them: undoing it changes the F's
-            little and costs one F estimation per pair, 18 s of kitti-seq1's 27 s calibration).
     Returns:
         (new_pairs, model).  When the camera stores distortion (any non-zero extra parameter: its keypoints
         were already undistorted by read_database) or has fewer than ``min_pairs`` pairs, or when the
@@ -868,8 +860,7 @@ def correct_pairs(pairs: Sequence[PairGeometry], cameras: Mapping[int, CameraInf
     else:
         corr = list(correspondences)
     model = estimate_division_model(corr, size, options=opt, centre=centre)
-    if not model.present or not reestimate:
-        model.undone = not model.present
+    if not model.present:
         model.time_s = time.perf_counter() - t0
         return unchanged, model
     new: list[PairGeometry] = []

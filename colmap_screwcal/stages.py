@@ -211,17 +211,17 @@ def _calibrate_cameras(database: str | Path, opts: PipelineOptions) -> Calibrati
     for cid in todo:
         cam_pairs, model = pairs[cid], None
         if opts.estimate_distortion:  # a camera stored without distortion: is there some? (issue 10)
-            # in forward motion (named already from the stored F's under COLMAP's guess) the detection only:
-            # radial distortion moves points along the epipolar lines there, so undoing it hardly changes the F's
-            cam_pairs, model = distortion.correct_pairs(pairs[cid], cameras, path, opts.distortion,
-                                                        reestimate=not _forward_by_guess(cameras[cid], opts))
+            # undone in forward motion too: measured (17th session) on the synthetic street through a lens
+            # (λ −0.30), the F's of the distorted keypoints put the principal point 26 px off bundle adjustment's,
+            # the forward-motion test then refused to free it, and the gain over COLMAP's default was lost
+            cam_pairs, model = distortion.correct_pairs(pairs[cid], cameras, path, opts.distortion)
             if len(cam_pairs) < need:
                 out.left_out[cid] = (f"only {len(cam_pairs)} usable image pair(s) after undoing the lens "
                                      f"distortion, calibration needs at least {need}")
                 continue
         cc = calibrate_camera(cam_pairs, cameras[cid], skipped=read.skipped,
                               focal_prior=stored_focal_prior(path, cid), options=opts.calibration)
-        if model is not None and model.present and model.undone:
+        if model is not None and model.present:
             cc, model = recentre_distortion(cc, model, pairs[cid], cameras, path, read.skipped, opts)
         # PINHOLE where the test rules distortion out. In forward motion the test has no power either way (the
         # epipolar lines run radially from the focus of expansion, so radial distortion moves points along
@@ -230,12 +230,9 @@ def _calibrate_cameras(database: str | Path, opts: PipelineOptions) -> Calibrati
         # k free: seed 0 left images out, 0.0146° against 0.0069° as PINHOLE): the detection decides there.
         cc.distortion_absent = model is not None and (model.ruled_out or (cc.forward_motion and not model.present))
         cc.distortion_test = model
-        if model is not None and model.present and model.undone:
+        if model is not None and model.present:
             cc.distortion = model
             cc.warnings.append(f"lens distortion found and undone before the calibration: {model.line()}")
-        elif model is not None and model.present:
-            cc.warnings.append("lens distortion detected, not undone (forward motion: the fundamental matrices "
-                               f"do not see radial distortion); the mapping keeps the stored model: {model.line()}")
         out[cid] = cc
     if not out:
         cid = min(out.left_out)
@@ -254,14 +251,6 @@ def _principal_point_chi2(cc: CameraCalibration, reference) -> float | None:
         return float(d @ np.linalg.solve(S, d))
     except np.linalg.LinAlgError:
         return None
-
-
-def _forward_by_guess(camera, opts: PipelineOptions) -> bool:
-    """Whether a camera's motion is near-pure translation by its stored F's under COLMAP's focal guess (the
-    median over all its candidate pairs, ``CameraInfo.median_rotation_deg``, below the calibration's
-    ``min_rotation_deg``): the same test :func:`camera_calibration.calibrate_camera` names, known before it."""
-    med = getattr(camera, "median_rotation_deg", None)
-    return med is not None and bool(np.isfinite(med)) and float(med) < float(opts.calibration.min_rotation_deg)
 
 
 def recentre_distortion(cc: CameraCalibration, model, pairs, cameras, path: Path, skipped, opts: PipelineOptions):

@@ -275,13 +275,6 @@ def test_correct_pairs_on_a_database(tmp_path):
     for p in new:  # the corrected F's match the true (undistorted) geometry
         F = s.true_F(p.image_id1, p.image_id2)
         assert min(np.linalg.norm(p.F - F), np.linalg.norm(p.F + F)) < 1e-3
-    assert m.undone and m.summary()["undone"] is True and "applied" in m.line()
-    # the detection only (forward motion): the same model, the F's as read, nothing said to be undone
-    kept, d = correct_pairs(pairs, res.cameras, s.database_path, reestimate=False)
-    assert d.present and d.lam == m.lam and not d.undone and d.summary()["undone"] is False
-    assert "not applied" in d.line()
-    assert [p.source for p in kept] == [p.source for p in pairs]
-    assert all(np.array_equal(a.F, b.F) for a, b in zip(kept, pairs))
 
 
 def test_correct_pairs_without_distortion_and_with_stored_distortion(tmp_path):
