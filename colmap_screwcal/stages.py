@@ -523,10 +523,10 @@ def _mapping_copy(paths: Paths, copy: Path, decisions: dict[int, Decision], opts
         decisions = {c: d for c, d in decisions.items() if c not in gone}
     # the global mapper consumes what calibrate_view_graph makes of the pairs (as COLMAP's own global mode):
     # every untrusted camera; the incremental mapper only the focal of those that start from the view graph
-    untrusted = [cid for cid, d in decisions.items() if not d.write and (mapper == "global" or d.start == "view_graph")]
-    if untrusted and opts.refine == "auto" and opts.untrusted_start == "view_graph":
-        _view_graph_start(copy, {c: decisions[c] for c in decisions if decisions[c].write or c in untrusted}, opts,
-                          focal_only=mapper != "global")
+    from_view_graph = {c: d for c, d in decisions.items() if d.write or mapper == "global" or d.start == "view_graph"}
+    if (opts.refine == "auto" and opts.untrusted_start == "view_graph"
+            and any(not d.write for d in from_view_graph.values())):
+        _view_graph_start(copy, from_view_graph, opts, focal_only=mapper != "global")
     if opts.refine == "auto":
         _start_models(copy, decisions)
 

@@ -1,7 +1,8 @@
 """Probe: does COLMAP's prior_focal_length flag change an incremental mapping from the same focal? (17th session)
 
 Maps a copy of a database with mapping.run_mapping(refine="default") after setting camera 1's focal (the
-view-graph focal kitti-seq1 gets, 1477.08 px) with the prior flag 0 ("vg") or 1 ("vgp"); "rm": the database
+view-graph focal kitti-seq1 gets, 1477.08 px; its other parameters as stored) with the prior flag 0 ("vg") or 1
+("vgp"); "rm": the database
 as stored; "cal": screwcal's calibration first, in the same process, then the mapping as stored.
 
     python scripts/probe_prior_flag.py SEED TAG [DATABASE [IMAGES [OUT_ROOT]]]
@@ -30,8 +31,10 @@ d.mkdir(parents=True)
 shutil.copy(database, d / "database.db")
 if tag in ("vg", "vgp"):
     con = sqlite3.connect(d / "database.db")
+    params = np.frombuffer(con.execute("SELECT params FROM cameras WHERE camera_id = 1").fetchone()[0]).copy()
+    params[0] = 1477.0845398045687
     con.execute("UPDATE cameras SET params = ?, prior_focal_length = ? WHERE camera_id = 1",
-                (np.array([1477.0845398045687, 613.0, 185.0, 0.0]).tobytes(), 1 if tag == "vgp" else 0))
+                (params.tobytes(), 1 if tag == "vgp" else 0))
     con.commit()
     con.close()
 if tag == "cal":
