@@ -13,7 +13,7 @@ from colmap_screwcal.research.evaluation import read_strecha_camera, read_strech
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
-SYNTHETIC = ["orbit", "orbit-long", "facade", "forward", "forward-straight", "courtyard"]
+SYNTHETIC = ["orbit", "orbit-long", "facade", "forward", "forward-straight", "courtyard", "nadir"]
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +45,7 @@ def _axes_spread(scene_dir: Path) -> float:
 
 def test_reduced_families_are_read_by_the_gt_reader(reduced):
     expected = {"orbit", "orbit-barrel", "orbit-long", "facade", "facade-crop", "facade-barrel", "facade-barrel-crop", "forward", "forward-barrel",
-                "forward-straight", "courtyard", "courtyard-crop"}
+                "forward-straight", "courtyard", "courtyard-crop", "nadir", "nadir-barrel"}
     assert expected <= set(reduced)
     for name, d in reduced.items():
         scene = Path(d["dir"])
@@ -105,6 +105,23 @@ def test_optical_axes_orbit_common_point_others_not(reduced):
     assert _axes_spread(Path(reduced["facade"]["dir"])) > 0.1
     assert _axes_spread(Path(reduced["forward"]["dir"])) > 0.01
     assert _axes_spread(Path(reduced["courtyard"]["dir"])) > 0.1
+
+
+def test_the_drone_survey_looks_straight_down_from_parallel_axes(reduced):
+    """nadir: every optical axis within the attitude jitter of straight down (near-parallel axes: a critical motion),
+    the heading turned with the flight line, the altitude as asked."""
+    _, gt = read_strecha_ground_truth(Path(reduced["nadir"]["dir"]))
+    for R_wc, C, _ in gt.values():
+        axis = R_wc[:, 2] / np.linalg.norm(R_wc[:, 2])
+        assert np.degrees(np.arccos(-axis[2])) < 2.0 * np.sqrt(2) + 1e-9  # the default 2° jitter per tilt axis
+        assert abs(C[2] - 60.0) <= 1.0
+    assert _axes_spread(Path(reduced["nadir"]["dir"])) > 10.0  # parallel: no common point
+    infos = scenes.nadir(Path(reduced["nadir"]["dir"]).parent / "two", strips=2, per_strip=2, image_size=(160, 120),
+                         supersample=1, n_buildings=2, barrel_k1=None)
+    _, gt2 = read_strecha_ground_truth(Path(infos[0]["dir"]))
+    right = {n: R_wc[:, 0] for n, (R_wc, _, _) in gt2.items()}
+    # the second line is flown the other way: the image's x axis (right) turns by ~180° about the vertical
+    assert np.degrees(np.arccos(np.clip(right["0000.jpg"] @ right["0002.jpg"], -1, 1))) > 170.0
 
 
 def _disc_scene(X_tex=(0.37, 0.61)):
