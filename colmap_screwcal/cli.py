@@ -102,8 +102,21 @@ def build_parser() -> argparse.ArgumentParser:
                         "all images of one size; COLMAP's single camera would skip a turned photograph)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the calibration and the mapper "
                                                         "(default: %(default)s)")
+    p.add_argument("--version", action="version", version=_version())
     _verbosity(p)
     return p
+
+
+def _version() -> str:
+    """``screwcal-colmap X (pycolmap Y)``: the two versions a bug report needs."""
+    from . import __version__
+
+    try:
+        import pycolmap
+
+        return f"screwcal-colmap {__version__} (pycolmap {pycolmap.__version__})"
+    except ImportError:  # pragma: no cover - main() reports a missing pycolmap before any parser is built
+        return f"screwcal-colmap {__version__}"
 
 
 def build_demo_parser() -> argparse.ArgumentParser:

@@ -53,6 +53,14 @@ def test_help_exits_zero(capsys):
     assert "--size" in capsys.readouterr().out
 
 
+def test_version_names_both_versions(capsys):
+    import colmap_screwcal
+
+    assert main(["--version"]) == 0
+    out = capsys.readouterr().out.strip()
+    assert out == f"screwcal-colmap {colmap_screwcal.__version__} (pycolmap {pycolmap.__version__})"
+
+
 def test_usage_error_is_nonzero(capsys):
     assert main(["--mapper", "magic"]) == 2
 
