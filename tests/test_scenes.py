@@ -13,7 +13,7 @@ from colmap_screwcal.research.evaluation import read_strecha_camera, read_strech
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
-SYNTHETIC = ["orbit", "orbit-long", "facade", "forward", "forward-straight", "courtyard", "nadir"]
+SYNTHETIC = ["orbit", "orbit-long", "facade", "forward", "forward-straight", "courtyard", "nadir", "nadir-flat"]
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +45,7 @@ def _axes_spread(scene_dir: Path) -> float:
 
 def test_reduced_families_are_read_by_the_gt_reader(reduced):
     expected = {"orbit", "orbit-barrel", "orbit-long", "facade", "facade-crop", "facade-barrel", "facade-barrel-crop", "forward", "forward-barrel",
-                "forward-straight", "courtyard", "courtyard-crop", "nadir", "nadir-barrel"}
+                "forward-straight", "courtyard", "courtyard-crop", "nadir", "nadir-barrel", "nadir-flat"}
     assert expected <= set(reduced)
     for name, d in reduced.items():
         scene = Path(d["dir"])

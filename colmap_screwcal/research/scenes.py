@@ -1424,6 +1424,7 @@ _REDUCED: Dict[str, dict] = {
     "forward-straight": dict(n_frames=4, image_size=(306, 92), supersample=2),
     "courtyard": dict(n_views=3, image_size=(200, 150), supersample=1),
     "nadir": dict(strips=1, per_strip=3, image_size=(160, 120), supersample=1, n_buildings=4),
+    "nadir-flat": dict(strips=1, per_strip=3, image_size=(160, 120), supersample=1),
     "photos": dict(max_images=2, downscale_to=None),
     "portrait": dict(max_images=3),
     "mixed": dict(max_images=4),
@@ -1431,6 +1432,13 @@ _REDUCED: Dict[str, dict] = {
     "zoom": dict(max_images=3, zoomed=(2, 3)),
     "lens-range": dict(max_images=2, downscale_to=(384, 256)),
 }
+
+
+def _nadir_flat(out_root=DEFAULT_OUT, **kw):
+    kw.setdefault("name", "nadir-flat")
+    kw.setdefault("n_buildings", 0)  # a flat field: parallel axes over a plane, the focal length and the altitude trade
+    kw.setdefault("barrel_k1", None)
+    return nadir(out_root, **kw)
 
 
 def _orbit_long(out_root=DEFAULT_OUT, **kw):
@@ -1455,6 +1463,7 @@ FAMILIES: Dict[str, Callable[..., List[dict]]] = {
     "forward-straight": _forward_straight,  # the same street without the turn
     "courtyard": courtyard,  # also courtyard-crop
     "nadir": nadir,  # also nadir-barrel: a drone survey
+    "nadir-flat": _nadir_flat,  # the survey over flat ground: no building, every pair a homography
     "fountain-P11": lambda out_root=DEFAULT_OUT, **kw: distorted_photos(out_root, source="fountain-P11", **kw),
     "herzjesu-P8": lambda out_root=DEFAULT_OUT, **kw: distorted_photos(out_root, source="herzjesu-P8", **kw),
     "dtu-scan37": lambda out_root=DEFAULT_OUT, **kw: distorted_photos(out_root, source="dtu-scan37", **kw),
@@ -1468,7 +1477,7 @@ FAMILIES: Dict[str, Callable[..., List[dict]]] = {
 """Family name -> generator; the photo families write NAME-barrel, NAME-pincushion, NAME-barrel-strong."""
 
 ALL_SCENES = ["orbit", "orbit-barrel", "orbit-long", "facade", "facade-crop", "facade-barrel", "facade-barrel-crop",
-              "forward", "forward-barrel", "courtyard", "courtyard-crop", "nadir", "nadir-barrel"] + [f"{s}-{v}" for s in _PHOTO_SOURCES for v in DISTORTION_VARIANTS]
+              "forward", "forward-barrel", "courtyard", "courtyard-crop", "nadir", "nadir-barrel", "nadir-flat"] + [f"{s}-{v}" for s in _PHOTO_SOURCES for v in DISTORTION_VARIANTS]
 
 
 def make_scene(family: str, out_dir: str | os.PathLike = DEFAULT_OUT, reduced: bool = False, **kwargs) -> List[dict]:
