@@ -177,8 +177,10 @@ def _calibrate_cameras(database: str | Path, opts: PipelineOptions) -> Calibrati
 
     Every camera is checked (enough usable pairs) before any is calibrated, so errors come early. A camera with
     too few pairs among its own images (a portrait photograph among landscape ones, a camera per image) is
-    left out (``left_out``) when another camera can be calibrated; the requested ``opts.camera_id``, or every
-    camera, lacking them is an error.
+    left out (``left_out``) when another camera can be calibrated, or when a mapping follows (:func:`maps`):
+    then every camera may be left out, and the mapping is COLMAP's own (a flat field seen from straight above
+    leaves only plane-dominated pairs; COLMAP maps it). The requested ``opts.camera_id``, or every camera when
+    no mapping follows (calibration only: nothing to do), lacking them is an error.
     """
     path = Path(database)
     read = colmap_io.read_database(path, min_inliers=opts.min_inliers, reestimate=True,
@@ -197,7 +199,7 @@ def _calibrate_cameras(database: str | Path, opts: PipelineOptions) -> Calibrati
     short = {cid: len(pairs.get(cid, [])) for cid in todo if len(pairs.get(cid, [])) < need}
     left_out = {cid: f"only {n} usable image pair(s) among its {len(cameras[cid].image_ids)} image(s), "
                      f"calibration needs at least {need}" for cid, n in short.items()}
-    if len(short) == len(todo):
+    if len(short) == len(todo) and (opts.camera_id is not None or not maps(opts)):
         cid = todo[0]
         skipped = ", ".join(f"{k}: {v}" for k, v in read.skipped.items()) or "none"
         hint = ("; every camera has a single image (and no two are stored identically, which would make them one "
@@ -234,10 +236,15 @@ def _calibrate_cameras(database: str | Path, opts: PipelineOptions) -> Calibrati
             cc.distortion = model
             cc.warnings.append(f"lens distortion found and undone before the calibration: {model.line()}")
         out[cid] = cc
-    if not out:
+    if not out and (opts.camera_id is not None or not maps(opts)):
         cid = min(out.left_out)
         raise ScrewcalError(f"camera {cid}: {out.left_out[cid]}")
     return out
+
+
+def maps(opts: PipelineOptions) -> bool:
+    """Whether a mapping follows the calibration (images given, mapping asked for, not a dry run)."""
+    return opts.images is not None and bool(opts.mapping) and not opts.dry_run
 
 
 def _principal_point_chi2(cc: CameraCalibration, reference) -> float | None:

@@ -162,12 +162,36 @@ def test_a_camera_with_too_few_pairs_is_left_to_colmap(synthetic_database_multi,
         stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path, camera_id=2).check())
 
 
-def test_no_camera_with_enough_pairs_is_an_error(synthetic_database_multi):
+def test_no_camera_with_enough_pairs_is_an_error_unless_a_mapping_follows(synthetic_database_multi, tmp_path, capsys):
+    # calibration only: nothing to do is an error; with a mapping, every camera is left to COLMAP (a flat field
+    # seen from straight above has only plane-dominated pairs, and COLMAP maps it): warnings, the database as it
+    # was, COLMAP's own mapping; --strict refuses
     s = synthetic_database_multi
     _keep_one_pair_of_camera(s.database_path, 1)
     _keep_one_pair_of_camera(s.database_path, 2)
     with pytest.raises(ScrewcalError, match="camera 1: only 1 usable image pair"):
         stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path).check())
+    images = tmp_path / "images"
+    images.mkdir()
+    with pytest.raises(ScrewcalError, match="camera 1: only 1 usable image pair"):  # a dry run maps nothing
+        stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path, images=images,
+                                                                   dry_run=True).check())
+    cals = stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path, images=images).check())
+    assert not list(cals) and set(cals.left_out) == {1, 2}
+    before = database_fingerprint(s.database_path)
+    out = tmp_path / "out"
+    assert main(["--database", str(s.database_path), "--images", str(images), "--output", str(out), "-q"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    warnings = [e for e in err if e.startswith("warning")]
+    assert len(warnings) == 1 and warnings[0].startswith("warning: cameras 1-2: not calibrated (only 1 usable"), err
+    report = json.loads((out / "report.json").read_text())
+    assert all(report["cameras"][c]["not_calibrated"] and not report["cameras"][c]["decision"]["written"]
+               for c in ("1", "2"))
+    assert report["registered_images"] == len(s.camera_of_image)
+    assert database_fingerprint(s.database_path) == before
+    assert main(["--database", str(s.database_path), "--images", str(images), "--output", str(tmp_path / "o2"),
+                 "-q", "--strict"]) == 2
+    assert database_fingerprint(s.database_path) == before
 
 
 def test_bad_arguments(synthetic_database):
