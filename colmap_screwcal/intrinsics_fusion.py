@@ -246,6 +246,15 @@ def _ba_config(rec: "pycolmap.Reconstruction") -> "pycolmap.BundleAdjustmentConf
 #: can see (unlike a function tolerance, which stops the short steps along a nearly flat direction:
 #: FusionOptions.stop_within_sigma).
 STEP_TOLERANCE = 1e-8
+#: Ceres' iteration cap in the fusion's bundle adjustments (COLMAP's is 100). An adjustment stopped by its cap is
+#: not the optimum its covariance describes: measured on kitti-seq1-corner (18th session's database, seed 0), the
+#: information bundle adjustment, freeing the principal point a forward-motion mapping had held 198 px off,
+#: reached the cap of 100 with bundle adjustment's principal point (494, 150) 110 px from the truth and the F's
+#: (601, 173) rejecting it at χ² 119; run on, it converged after 163 iterations at (601, 176), cost 8271 (5× lower
+#: than the held model's), in agreement with the F's (χ² 0.07): final 0.0291 m / 0.049° against 0.0813 m / 0.066°.
+#: Adjustments that converge within 100 iterations (every measured one but that: 2-16 on the Strecha scenes,
+#: 71-74 on kitti-seq1) are unchanged by a higher cap.
+MAX_ITERATIONS = 2000
 
 
 def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_principal_point: bool,
@@ -271,6 +280,7 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
     opts.refine_extra_params = bool(refine_extra)
     opts.ceres.solver_options.num_threads = int(num_threads)
     opts.ceres.solver_options.parameter_tolerance = float(step_tolerance)
+    opts.ceres.solver_options.max_num_iterations = MAX_ITERATIONS
     if stop_within_sigma > 0:
         obs = sum(p.track.length() for p in rec.points3D.values())
         dof = 2 * obs - 3 * rec.num_points3D() - 6 * rec.num_reg_images()
@@ -293,7 +303,8 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
     sigma2 = 2.0 * float(cs.final_cost) / dof
     if stats is not None:
         stats.update(cost=float(cs.final_cost), dof=dof,
-                     iterations=int(cs.num_successful_steps) + int(cs.num_unsuccessful_steps))
+                     iterations=int(cs.num_successful_steps) + int(cs.num_unsuccessful_steps),
+                     converged=str(cs.termination_type).rsplit(".", 1)[-1] == "CONVERGENCE")
     covs: dict[int, tuple[np.ndarray, list[int]]] = {}
     if covariance:
         ba_cov = pycolmap.estimate_ba_covariance(pycolmap.BACovarianceOptions(), rec, adjuster)
@@ -423,7 +434,8 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
                      "used": res.used, "rejected": res.rejected,
                      "tests": {k: {"chi2": v[0], "threshold": v[1], "dof": v[2]} for k, v in res.tests.items()},
                      "K_fused": dict(zip(_X_NAMES, res.x.tolist())),
-                     "std_fused": dict(zip(_X_NAMES, np.sqrt(np.diag(res.cov)).tolist()))}
+                     "std_fused": dict(zip(_X_NAMES, np.sqrt(np.diag(res.cov)).tolist())),
+                     "bundle_adjustment_solver": {k: same[k] for k in ("iterations", "converged") if k in same}}
         if principal_point_checks and cid in principal_point_checks:
             pp, pp_cov = principal_point_checks[cid]
             held = [float(rec.cameras[cid].params[i]) for i in rec.cameras[cid].principal_point_idxs()]

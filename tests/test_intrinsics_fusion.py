@@ -288,6 +288,28 @@ def test_the_information_bundle_adjustment_reaches_the_unconstrained_optimum(syn
                                atol=1e-3 * float(sd.min()))
 
 
+def test_the_fusions_adjustments_run_to_convergence_and_say_where_a_cap_stopped_them(synthetic_database, monkeypatch):
+    """An adjustment stopped by its iteration cap is not the optimum its covariance describes (kitti-seq1-corner:
+    COLMAP's cap of 100 stopped the information bundle adjustment 110 px from the optimum it reached after 163):
+    the fusion's cap is far above what converging adjustments take, and the stats say whether Ceres converged."""
+    assert fz.MAX_ITERATIONS >= 1000
+    rec, cid = _noisy_off_focal_copy(synthetic_database)
+    cam = rec.cameras[cid]
+    K = np.asarray(cam.calibration_matrix(), float)
+    cam.params = fz.with_pinhole(cam, [K[0, 0], K[1, 1], K[0, 2] + 25.0, K[1, 2] - 15.0])  # the mapping held it off
+    fz.bundle_adjust(rec, refine_focal=True, refine_principal_point=False, refine_extra=True)
+    full: dict = {}
+    work, _, obs = fz.information_bundle_adjustment(rec, stats=full)
+    assert full["converged"] and full["iterations"] < fz.MAX_ITERATIONS
+    truth = np.asarray(synthetic_database.reconstruction.cameras[cid].calibration_matrix(), float)
+    pp = np.asarray(work.cameras[cid].calibration_matrix(), float)[:2, 2]
+    assert np.all(np.abs(pp - truth[:2, 2]) < 5.0), pp  # back from 25 / 15 px off
+    monkeypatch.setattr(fz, "MAX_ITERATIONS", 1)
+    capped: dict = {}
+    fz.information_bundle_adjustment(rec, stats=capped)
+    assert not capped["converged"] and capped["iterations"] <= 2 and capped["cost"] > full["cost"]  # Ceres counts step 0
+
+
 def test_the_centre_test_is_a_chi2_test_of_the_principal_point_against_the_image_centre():
     x = np.array([800.0, 800.0, 330.0, 250.0])  # 10 px right of and below the centre of 640×480
     sharp = fz.centre_test(x, np.diag([1.0, 1.0, 4.0, 9.0]), 640, 480, alpha=0.01)
