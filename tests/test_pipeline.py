@@ -335,7 +335,7 @@ def test_forward_motion_maps_incrementally_from_the_stored_camera_and_globally_f
     """Forward motion: the view graph's focal comes from the same F's, which hold none; the incremental mapping
     starts from the camera as stored, prior flag included (a focal prior changes COLMAP's mapping), and only
     the global fallback gets COLMAP's own view-graph calibration."""
-    from colmap_screwcal.stages import Decision, Paths, _mapping_copy
+    from colmap_screwcal.stages import Paths, _mapping_copy
 
     s = synthetic_database
     cid = s.camera_ids[0]
