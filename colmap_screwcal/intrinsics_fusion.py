@@ -304,7 +304,7 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
     if stats is not None:
         stats.update(cost=float(cs.final_cost), dof=dof,
                      iterations=int(cs.num_successful_steps) + int(cs.num_unsuccessful_steps),
-                     converged=str(cs.termination_type).rsplit(".", 1)[-1] == "CONVERGENCE")
+                     converged=cs.termination_type.name == "CONVERGENCE")
     covs: dict[int, tuple[np.ndarray, list[int]]] = {}
     if covariance:
         ba_cov = pycolmap.estimate_ba_covariance(pycolmap.BACovarianceOptions(), rec, adjuster)
@@ -435,7 +435,7 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
                      "tests": {k: {"chi2": v[0], "threshold": v[1], "dof": v[2]} for k, v in res.tests.items()},
                      "K_fused": dict(zip(_X_NAMES, res.x.tolist())),
                      "std_fused": dict(zip(_X_NAMES, np.sqrt(np.diag(res.cov)).tolist())),
-                     "bundle_adjustment_solver": {k: same[k] for k in ("iterations", "converged") if k in same}}
+                     "bundle_adjustment_solver": {"iterations": same["iterations"], "converged": same["converged"]}}
         if principal_point_checks and cid in principal_point_checks:
             pp, pp_cov = principal_point_checks[cid]
             held = [float(rec.cameras[cid].params[i]) for i in rec.cameras[cid].principal_point_idxs()]

@@ -204,7 +204,7 @@ def _run(options: PipelineOptions, console: Console | None) -> dict:
     report["database_backup"] = str(backup) if backup else None
     paths.output.mkdir(parents=True, exist_ok=True)
     describe = lambda ps: ", ".join(str(p) for p in ps)  # noqa: E731
-    mapping = paths.images is not None and opts.mapping
+    mapping = stages.maps(opts)  # the dry run has returned above
     figure, draw = None, opts.figure
     if draw and not zlib_order.zlib_usable():
         con.warn("calibration.png not drawn: pycolmap was imported before colmap_screwcal, and the zlib it loads "

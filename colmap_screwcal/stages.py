@@ -196,10 +196,12 @@ def _calibrate_cameras(database: str | Path, opts: PipelineOptions) -> Calibrati
     else:
         todo = sorted(cameras)
     need = opts.calibration.min_pairs
+    # nothing calibrated is an error where the camera was asked for or nothing else follows (no mapping)
+    must_calibrate = opts.camera_id is not None or not maps(opts)
     short = {cid: len(pairs.get(cid, [])) for cid in todo if len(pairs.get(cid, [])) < need}
     left_out = {cid: f"only {n} usable image pair(s) among its {len(cameras[cid].image_ids)} image(s), "
                      f"calibration needs at least {need}" for cid, n in short.items()}
-    if len(short) == len(todo) and (opts.camera_id is not None or not maps(opts)):
+    if len(short) == len(todo) and must_calibrate:
         cid = todo[0]
         skipped = ", ".join(f"{k}: {v}" for k, v in read.skipped.items()) or "none"
         hint = ("; every camera has a single image (and no two are stored identically, which would make them one "
@@ -236,7 +238,7 @@ def _calibrate_cameras(database: str | Path, opts: PipelineOptions) -> Calibrati
             cc.distortion = model
             cc.warnings.append(f"lens distortion found and undone before the calibration: {model.line()}")
         out[cid] = cc
-    if not out and (opts.camera_id is not None or not maps(opts)):
+    if not out and must_calibrate:
         cid = min(out.left_out)
         raise ScrewcalError(f"camera {cid}: {out.left_out[cid]}")
     return out
