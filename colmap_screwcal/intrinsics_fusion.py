@@ -24,6 +24,9 @@ ratio on one degree of freedom per camera at level ``FusionOptions.alpha``; wher
 bundle adjustment's reconstruction is the result (``FusionOptions.test_aspect``). Last, the fused principal point
 is tested against the image centre (:func:`centre_test`, χ², 2 dof): where the data do not reject COLMAP's model,
 the principal point is held there and the focal length and distortion re-adjusted (``FusionOptions.test_centre``).
+And a camera's distortion terms are selected by the Bayesian information criterion (:func:`distortion_test`): where
+bundle adjustment's estimate of them does not beat their BIC penalty, the camera is re-adjusted without them
+(``FusionOptions.test_distortion``).
 """
 
 from __future__ import annotations
@@ -37,7 +40,8 @@ from scipy.special import chdtrc, chdtri  # χ²(k) survival function and (1 −
 from .errors import ScrewcalError
 
 __all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "information_bundle_adjustment",
-           "consistency_test", "principal_point_test", "aspect_test", "centre_test", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
+           "consistency_test", "principal_point_test", "aspect_test", "centre_test", "distortion_test",
+           "without_distortion", "camera_residuals", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
 
 _X_NAMES = ("fx", "fy", "cx", "cy")
 
@@ -84,6 +88,15 @@ class FusionOptions:
         off). On the 16 other scenes of the 16th session's benchmark the centre is rejected at χ² ≥ 57
         (orbit-long; the facade, 10.8 px off-centre, at 5 423) or the camera is outside the test; the two zoom
         crops give 1.2–3.8 (README, "The 16th session").
+    test_distortion: whether each camera's distortion terms are kept only where the Bayesian information criterion
+        asks for them (:func:`distortion_test`, default True): whether a lens distorts is a question of which model,
+        not of a parameter's value, and a test at a fixed level keeps a term whenever it lowers the cost beyond a
+        fixed quantile, however many residuals carry it (BIC's penalty, ln n per parameter, grows with them: the
+        criterion is consistent, a fixed-level test keeps a spurious term with probability α at any n). Where the
+        field of view is narrow, k and the focal length are nearly one direction, and a k the data cannot tell from
+        0 moves the poses: measured on herzjesu-P8-zoom (a 21° centre crop of a near-pinhole photograph), k = −0.024
+        ± 0.0078 (Wald χ² 8.9–10.4, beyond the 1 % quantile 6.6, below BIC's 2·ln n ≈ 11), rotation error 0.46°;
+        the same camera without it 0.16° (COLMAP's PINHOLE refine-all 0.166°).
     """
 
     alpha: float = 0.01
@@ -94,6 +107,7 @@ class FusionOptions:
     centre_prior_after_mapping: bool = False
     test_aspect: bool = True
     test_centre: bool = True
+    test_distortion: bool = True
 
     def check(self) -> "FusionOptions":
         if not 0 < self.alpha < 1:
@@ -326,12 +340,14 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
 
 
 def information_bundle_adjustment(rec: "pycolmap.Reconstruction", *, num_threads: int = 2,
-                                  stop_within_sigma: float = 0.0, stats: dict | None = None):
+                                  stop_within_sigma: float = 0.0, stats: dict | None = None,
+                                  distortion: dict | None = None):
     """Bundle adjustment of a copy of ``rec`` with focal length(s), principal point and distortion free.
 
     Returns:
         (adjusted copy, sigma2, {camera_id: GaussianObservation of its pinhole part}); ``stats`` as
-        :func:`bundle_adjust`'s.
+        :func:`bundle_adjust`'s. ``distortion``, when given, receives {camera_id: (extra parameters (d,), their
+        covariance (d, d))} of each camera with distortion terms.
     """
     work = pycolmap.Reconstruction(rec)
     sigma2, covs = bundle_adjust(work, refine_focal=True, refine_principal_point=True, refine_extra=True,
@@ -343,6 +359,10 @@ def information_bundle_adjustment(rec: "pycolmap.Reconstruction", *, num_threads
         z, H, idx = pinhole_of_params(cam)
         pos = [var.index(i) for i in idx]
         obs[cid] = GaussianObservation("bundle_adjustment", z, H, cov[np.ix_(pos, pos)])
+        extra = list(cam.extra_params_idxs())
+        if distortion is not None and extra:
+            pos = [var.index(i) for i in extra]
+            distortion[cid] = (np.asarray(cam.params, float)[extra], cov[np.ix_(pos, pos)])
     return work, sigma2, obs
 
 
@@ -408,8 +428,10 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
     """
     opt = (options or FusionOptions()).check()
     same: dict = {}
+    extras: dict = {}
     adjusted, sigma2, ba_obs = information_bundle_adjustment(rec, num_threads=num_threads,
-                                                             stop_within_sigma=opt.stop_within_sigma, stats=same)
+                                                             stop_within_sigma=opt.stop_within_sigma, stats=same,
+                                                             distortion=extras)
     info: dict[int, dict] = {}
     new_params: dict[int, np.ndarray] = {}
     fused: dict[int, FusionResult] = {}
@@ -470,17 +492,37 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             info[cid]["status"] = (f"principal point held at the image centre: the data do not reject it "
                                    f"(chi2 = {test['chi2']:.3g} <= {test['threshold']:.3g}, 2 dof); focal length "
                                    "and distortion re-adjusted")
-    if not new_params and not centred:
+    dropped = []
+    for cid in fused if opt.test_distortion else ():
+        if (principal_point_checks and cid in principal_point_checks) or cid not in extras \
+                or adjusted.cameras[cid].model.name not in NO_DISTORTION:
+            continue  # forward motion: principal_point_test's rules (the mapping's reconstruction may stand)
+        test = distortion_test(*extras[cid], camera_residuals(adjusted, cid))
+        info[cid]["distortion_test"] = test
+        if test["dropped"]:
+            dropped.append(cid)
+            cam = adjusted.cameras[cid]
+            info[cid]["distortion_status"] = (
+                f"distortion dropped: bundle adjustment's {cam.model.name} terms "
+                f"{np.round(extras[cid][0], 5).tolist()} do not beat BIC's penalty (Wald chi2 = {test['chi2']:.3g} "
+                f"<= {test['dof']} ln {test['residuals']} = {test['threshold']:.3g}): camera as "
+                f"{NO_DISTORTION[cam.model.name]}, focal length re-adjusted")
+    readjust = set(centred) | set(dropped)
+    if not new_params and not readjust:
         return (pycolmap.Reconstruction(rec) if keep_unchanged else adjusted), info
     final = pycolmap.Reconstruction(adjusted)
     for cid, params in {**new_params, **centred}.items():
         final.cameras[cid].params = params
         info[cid]["centre_held" if cid in centred else "held_fixed"] = True
-    # the fused pinhole parameters held, distortion free; where a camera's principal point is held at the centre,
-    # its focal length and distortion are re-adjusted and every other camera is held as the fusion left it
-    bundle_adjust(final, refine_focal=bool(centred), refine_principal_point=False, refine_extra=True,
+    for cid in dropped:
+        final.cameras[cid] = without_distortion(final.cameras[cid])
+        info[cid]["distortion_dropped"] = True
+    # the fused pinhole parameters held, distortion free; where a camera's principal point is held at the centre
+    # or its distortion dropped, its focal length (and distortion) are re-adjusted and every other camera is held
+    # as the fusion left it
+    bundle_adjust(final, refine_focal=bool(readjust), refine_principal_point=False, refine_extra=True,
                   num_threads=num_threads, stop_within_sigma=opt.stop_within_sigma,
-                  constant_cameras=[int(c) for c in final.cameras if centred and int(c) not in centred])
+                  constant_cameras=[int(c) for c in final.cameras if readjust and int(c) not in readjust])
     return final, info
 
 
@@ -557,6 +599,66 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
         test["radial_explains_more"] = more
         test["freed"] = not more
     return (free if test["freed"] else None), test
+
+
+#: The model a camera has without its distortion terms (COLMAP's models whose distortion-free special case is a
+#: pinhole; the fisheye models' is not, and they are not tested).
+NO_DISTORTION = {"SIMPLE_RADIAL": "SIMPLE_PINHOLE", "RADIAL": "SIMPLE_PINHOLE", "OPENCV": "PINHOLE",
+                 "FULL_OPENCV": "PINHOLE"}
+
+
+def distortion_test(extra: np.ndarray, cov: np.ndarray, num_residuals: int) -> dict:
+    """Whether a camera's distortion terms earn their place: the Bayesian information criterion.
+
+    BIC prefers the model with the terms where they lower −2 ln L by more than d·ln n (d terms, n residuals);
+    −2 ln L's drop is measured by the Wald statistic of "every term is 0", eᵀ Σ⁻¹ e (the likelihood ratio's
+    quadratic approximation, from the covariance bundle adjustment already has: no second adjustment).
+
+    Args:
+        extra: (d,) the distortion parameters bundle adjustment estimated. cov: (d, d) their covariance (scaled by
+            the residual variance). num_residuals: n, the residuals of the camera's observations (2 per
+            observation).
+
+    Returns:
+        {"chi2", "threshold" (d·ln n), "dof" (d), "residuals" (n), "criterion": "BIC", "dropped"} ("dropped": the
+        terms do not beat the penalty; a covariance that is not finite keeps them).
+    """
+    e = np.asarray(extra, float).ravel()
+    S = np.asarray(cov, float).reshape(e.size, e.size)
+    n = int(num_residuals)
+    if e.size == 0 or n < 2:
+        raise ScrewcalError(f"distortion_test needs at least one parameter and two residuals, got {e.size}, {n}")
+    threshold = e.size * float(np.log(n))
+    if not np.all(np.isfinite(S)) or not np.all(np.isfinite(e)):
+        return {"chi2": float("inf"), "threshold": threshold, "dof": int(e.size), "residuals": n,
+                "criterion": "BIC", "dropped": False}
+    stat = float(e @ np.linalg.pinv(S) @ e)
+    return {"chi2": stat, "threshold": threshold, "dof": int(e.size), "residuals": n, "criterion": "BIC",
+            "dropped": bool(stat <= threshold)}
+
+
+def without_distortion(camera: "pycolmap.Camera") -> "pycolmap.Camera":
+    """The camera as its model's distortion-free special case (:data:`NO_DISTORTION`), pinhole part kept.
+
+    Raises:
+        ScrewcalError: for a model without a pinhole special case (the fisheye models, or one already a pinhole).
+    """
+    name = camera.model.name
+    if name not in NO_DISTORTION:
+        raise ScrewcalError(f"camera {camera.camera_id}: model {name} has no distortion-free pinhole special case")
+    p = np.asarray(camera.params, float)
+    f_idx, pp_idx = list(camera.focal_length_idxs()), list(camera.principal_point_idxs())
+    focal = [float(p[i]) for i in f_idx]
+    model = NO_DISTORTION[name]
+    params = (focal if model == "PINHOLE" else [float(np.mean(focal))]) + [float(p[i]) for i in pp_idx]
+    return pycolmap.Camera(camera_id=camera.camera_id, model=model, width=camera.width, height=camera.height,
+                           params=params)
+
+
+def camera_residuals(rec: "pycolmap.Reconstruction", camera_id: int) -> int:
+    """The residuals (2 per observation of a 3-D point) of the registered images of one camera."""
+    return 2 * sum(int(img.num_points3D) for img in rec.images.values()
+                   if img.has_pose and int(img.camera_id) == int(camera_id))
 
 
 def centre_test(x: np.ndarray, cov: np.ndarray, width: int, height: int, alpha: float) -> dict:

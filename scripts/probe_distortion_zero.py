@@ -25,6 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("scenes", nargs="+")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--cache", type=Path, default=Path("/work/bench_cache"), help="bench_policy.py's cache")
+    ap.add_argument("--method", default="screwcal", help="the cached method whose final models are probed")
     args = ap.parse_args(argv)
 
     import pycolmap
@@ -37,7 +38,10 @@ def main(argv: list[str] | None = None) -> int:
     quiet_pycolmap()
     for scene in args.scenes:
         for seed in args.seeds:
-            run = args.cache / "runs" / scene / "screwcal"
+            run = args.cache / "runs" / scene / args.method
+            if not (run / f"seed{seed}.spec.json").exists():
+                print(f"{scene} seed {seed}: no cached run", flush=True)
+                continue
             spec = json.loads((run / f"seed{seed}.spec.json").read_text())
             gt = {k: (np.array(v[0]), np.array(v[1]), v[2]) for k, v in spec["gt"].items()}
             rec = pycolmap.Reconstruction(str(run / f"seed{seed}" / "out" / "sparse" / "0"))
@@ -59,9 +63,13 @@ def main(argv: list[str] | None = None) -> int:
                 e = np.asarray(cam.params, float)[extra]
                 S = cov[np.ix_(pos, pos)]
                 chi2 = float(e @ np.linalg.solve(S, e))
+                n_res = 2 * sum(img.num_points3D for img in free.images.values()
+                                if img.has_pose and img.camera_id == cid)
+                bic = len(e) * float(np.log(max(n_res, 2)))
                 tests.append(f"camera {cid} {cam.model.name} extra {np.round(e, 5).tolist()} "
                              f"σ {np.round(np.sqrt(np.diag(S)), 5).tolist()} χ² {chi2:.3g} "
-                             f"p {chdtrc(len(e), chi2):.3g}")
+                             f"p {chdtrc(len(e), chi2):.3g}; BIC threshold {bic:.3g} ({n_res} residuals): "
+                             f"{'drop' if chi2 <= bic else 'keep'}")
             lines = [f"{scene} seed {seed}: screwcal {errs(rec)}; all free {errs(free)}"]
             for pp in (False, True):
                 zero = pycolmap.Reconstruction(rec)

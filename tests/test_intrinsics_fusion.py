@@ -246,8 +246,79 @@ def test_the_aspect_test_skips_cameras_with_distortion(synthetic_database):
     fx, fy, cx, cy = (float(v) for v in cam.params)
     rec.cameras[cid] = pycolmap.Camera(camera_id=cid, model="SIMPLE_RADIAL", width=cam.width, height=cam.height,
                                        params=[0.5 * (fx + fy), cx, cy, 0.0])
-    final, info = fz.fuse_reconstruction(rec, {cid: None})
+    final, info = fz.fuse_reconstruction(rec, {cid: None}, options=fz.FusionOptions(test_distortion=False))
     assert "aspect_test" not in info[cid] and final.cameras[cid].model.name == "SIMPLE_RADIAL"
+
+
+def test_the_distortion_test_is_the_bayesian_information_criterion_on_the_wald_statistic():
+    # one term 1σ from 0 over 1000 residuals: χ² 1 against ln 1000 = 6.9, dropped; 5σ: χ² 25, kept
+    weak = fz.distortion_test([0.01], [[1e-4]], 1000)
+    assert weak["chi2"] == pytest.approx(1.0) and weak["threshold"] == pytest.approx(np.log(1000)) and weak["dropped"]
+    strong = fz.distortion_test([0.05], [[1e-4]], 1000)
+    assert strong["chi2"] == pytest.approx(25.0) and not strong["dropped"] and strong["criterion"] == "BIC"
+    # the penalty grows with the residuals (a fixed-level test's threshold would not): χ² 9 is kept over 1000
+    # residuals (6.9), dropped over 100 000 (11.5)
+    assert not fz.distortion_test([0.03], [[1e-4]], 1000)["dropped"]
+    assert fz.distortion_test([0.03], [[1e-4]], 100_000)["dropped"]
+    # two terms, correlated: eᵀ Σ⁻¹ e on 2 dof against 2 ln n
+    S = np.array([[4.0, 1.0], [1.0, 2.0]]) * 1e-4
+    e = np.array([0.02, -0.01])
+    two = fz.distortion_test(e, S, 500)
+    assert two["chi2"] == pytest.approx(float(e @ np.linalg.solve(S, e))) and two["dof"] == 2
+    assert two["threshold"] == pytest.approx(2 * np.log(500))
+    # a covariance that is not finite keeps the terms; nothing to test is an error
+    assert not fz.distortion_test([0.0], [[np.inf]], 1000)["dropped"]
+    with pytest.raises(ScrewcalError, match="at least one parameter"):
+        fz.distortion_test([], np.zeros((0, 0)), 1000)
+
+
+def test_a_camera_without_distortion_is_its_models_pinhole_special_case():
+    radial = pycolmap.Camera(camera_id=3, model="RADIAL", width=640, height=480, params=[900.0, 331.0, 236.0, 0.1, 0.01])
+    bare = fz.without_distortion(radial)
+    assert bare.model.name == "SIMPLE_PINHOLE" and bare.camera_id == 3 and (bare.width, bare.height) == (640, 480)
+    np.testing.assert_array_equal(bare.params, [900.0, 331.0, 236.0])
+    opencv = pycolmap.Camera(camera_id=1, model="OPENCV", width=640, height=480,
+                             params=[900.0, 870.0, 331.0, 236.0, 0.1, 0.01, 0.001, 0.002])
+    np.testing.assert_array_equal(fz.without_distortion(opencv).params, [900.0, 870.0, 331.0, 236.0])
+    assert fz.without_distortion(opencv).model.name == "PINHOLE"
+    for model, params in (("PINHOLE", [900.0, 900.0, 320.0, 240.0]), ("OPENCV_FISHEYE", [900.0, 900.0, 320.0, 240.0, 0, 0, 0, 0])):
+        with pytest.raises(ScrewcalError, match="no distortion-free pinhole special case"):
+            fz.without_distortion(pycolmap.Camera(camera_id=1, model=model, width=640, height=480, params=params))
+
+
+def _radial_copy(s, K, noise_px: float, seed: int, k1: float = 0.0):
+    """s.reconstruction seen through K (fx = fy) with its keypoints radially distorted by k1 and Gaussian noise,
+    its camera SIMPLE_RADIAL at the true values but k = 0 (COLMAP's default start)."""
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    cid = s.camera_ids[0]
+    if k1:
+        _distort_keypoints_radially(rec, K, k1)
+    _add_keypoint_noise(rec, noise_px, seed)
+    cam = rec.cameras[cid]
+    rec.cameras[cid] = pycolmap.Camera(camera_id=cid, model="SIMPLE_RADIAL", width=cam.width, height=cam.height,
+                                       params=[K[0, 0], K[0, 2], K[1, 2], 0.0])
+    return rec, cid
+
+
+def test_a_distortion_the_data_cannot_tell_from_zero_is_dropped_and_a_real_one_kept(synthetic_database_factory):
+    K = np.array([[900.0, 0.0, 331.0], [0.0, 900.0, 236.0], [0.0, 0.0, 1.0]])
+    s = synthetic_database_factory(seed=1, true_K={1: K})
+    # a pinhole camera mapped as SIMPLE_RADIAL: its k is noise, BIC drops it, the focal length is re-adjusted
+    rec, cid = _radial_copy(s, K, 0.5, 3)
+    final, info = fz.fuse_reconstruction(rec, {cid: None})
+    test = info[cid]["distortion_test"]
+    assert test["dropped"] and test["chi2"] <= test["threshold"] and test["dof"] == 1
+    assert test["residuals"] == fz.camera_residuals(rec, cid) > 1000
+    assert final.cameras[cid].model.name == "SIMPLE_PINHOLE" and info[cid]["distortion_dropped"]
+    assert abs(final.cameras[cid].params[0] / 900.0 - 1) < 2e-3 and "distortion dropped" in info[cid]["distortion_status"]
+    # the same camera through a lens (k1 = 0.05): kept, and estimated
+    rec1, cid1 = _radial_copy(s, K, 0.5, 3, k1=0.05)
+    final1, info1 = fz.fuse_reconstruction(rec1, {cid1: None})
+    assert not info1[cid1]["distortion_test"]["dropped"] and final1.cameras[cid1].model.name == "SIMPLE_RADIAL"
+    assert abs(float(final1.cameras[cid1].params[3]) - 0.05) < 0.01  # as the aspect test's radial fit
+    # switched off: the model as mapped
+    final2, info2 = fz.fuse_reconstruction(rec, {cid: None}, options=fz.FusionOptions(test_distortion=False))
+    assert "distortion_test" not in info2[cid] and final2.cameras[cid].model.name == "SIMPLE_RADIAL"
 
 
 def test_the_step_tolerance_reaches_the_same_optimum_as_colmaps_zero_tolerance(synthetic_database):
