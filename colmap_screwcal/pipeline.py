@@ -61,6 +61,14 @@ def _centre_note(test: dict | None) -> str:
             "2 dof: the data do not reject it)")
 
 
+def _distortion_note(test: dict | None) -> str:
+    """The fusion line's note on intrinsics_fusion.distortion_test, where it dropped the distortion."""
+    if not test or not test.get("dropped"):
+        return ""
+    return (f"; distortion dropped (BIC: chi2 {test['chi2']:.3g} <= {test['dof']} ln {test['residuals']} = "
+            f"{test['threshold']:.3g})")
+
+
 def _K_line(K) -> str:
     K = np.asarray(K, float)
     return f"fx={K[0, 0]:.2f} fy={K[1, 1]:.2f} cx={K[0, 2]:.2f} cy={K[1, 2]:.2f}"
@@ -85,6 +93,7 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
                                                 f"{'(rejected: ' + ', '.join(i['rejected']) + ')' if i.get('rejected') else ''}"
                                                 ).rstrip() + _aspect_note(i.get("aspect_test"), cid)
                                               + _centre_note(i.get("centre_test"))
+                                              + _distortion_note(i.get("distortion_test"))
                                                for cid, i in res[1].items()])
         return rec, mapper, refine, info, starts
 
