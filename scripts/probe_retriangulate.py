@@ -29,6 +29,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--cache", type=Path, default=Path("/work/bench_cache"), help="bench_policy.py's cache")
     ap.add_argument("--method", default="screwcal")
+    ap.add_argument("--keep-points", action="store_true",
+                    help="triangulate_points with clear_points=False: the model's tracks kept, completed and merged")
     args = ap.parse_args(argv)
 
     import pycolmap
@@ -58,8 +60,11 @@ def main(argv: list[str] | None = None) -> int:
                     for cam in rec.cameras.values():
                         d.update_camera(cam)
                 tri = pycolmap.triangulate_points(pycolmap.Reconstruction(rec), db, spec["scene"]["image_dir"],
-                                                  Path(tmp) / "tri", clear_points=True)
+                                                  Path(tmp) / "tri", clear_points=not args.keep_points)
             lines = [f"{scene} seed {seed}: screwcal {errs(rec)}", f"  re-triangulated: {errs(tri)}"]
+            held = pycolmap.Reconstruction(tri)
+            bundle_adjust(held, refine_focal=False, refine_principal_point=False, refine_extra=False)
+            lines.append(f"  then bundle-adjusted (intrinsics held): {errs(held)}")
             ba = pycolmap.Reconstruction(tri)
             bundle_adjust(ba, refine_focal=True, refine_principal_point=False, refine_extra=True)
             lines.append(f"  then bundle-adjusted (principal point held): {errs(ba)}")
