@@ -92,11 +92,14 @@ class FusionOptions:
         asks for them (:func:`distortion_test`, default True): whether a lens distorts is a question of which model,
         not of a parameter's value, and a test at a fixed level keeps a term whenever it lowers the cost beyond a
         fixed quantile, however many residuals carry it (BIC's penalty, ln n per parameter, grows with them: the
-        criterion is consistent, a fixed-level test keeps a spurious term with probability α at any n). Where the
-        field of view is narrow, k and the focal length are nearly one direction, and a k the data cannot tell from
-        0 moves the poses: measured on herzjesu-P8-zoom (a 21° centre crop of a near-pinhole photograph), k = −0.024
-        ± 0.0078 (Wald χ² 8.9–10.4, beyond the 1 % quantile 6.6, below BIC's 2·ln n ≈ 11), rotation error 0.46°;
-        the same camera without it 0.16° (COLMAP's PINHOLE refine-all 0.166°).
+        criterion is consistent, a fixed-level test keeps a spurious term with probability α at any n). A k the data
+        cannot tell from 0 still moves the poses where the geometry leaves it nearly free: measured on the
+        flat-field drone survey (nadir-flat: parallel optical axes over a plane, the "doming" of nadir surveys),
+        k1 = −0.00022 ± 0.00016 (χ² 1.75 against ln n = 12.3), rotation error 0.0176°, without it 0.00494°
+        (COLMAP's PINHOLE refine-all 0.00218°). Every lens copy of the benchmark keeps its terms (χ² 155 to 10⁶);
+        dropped elsewhere: nadir (χ² 0.016; rotations +13 %), a portrait camera of herzjesu-P8 (1.32; centres +7 %),
+        fountain-P11-zoom (3.4–5.8 against 9.8; centres +10 %); herzjesu-P8-zoom keeps its k at 8.9–10.4 against
+        8.8 (docs/raw/bic_distortion_s19.md).
     """
 
     alpha: float = 0.01
