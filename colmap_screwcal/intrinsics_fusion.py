@@ -202,7 +202,12 @@ def fuse(reference: GaussianObservation, others: list[GaussianObservation], *, s
     I_ref, b_ref = reference.information()
     I_ref = I_ref + I_reg
     cov_ref = np.linalg.inv(I_ref)
-    x_ref = cov_ref @ (b_ref + b_reg)
+    # solved about the reference's own x₀: bundle adjustment's information on a sharp direction and the
+    # regulariser's on an open one (fx − fy of a single focal length) can differ by 10¹⁵ on noise-free data, and
+    # inv(I)·b with b ~ I·x₀ then loses every digit (measured: a focal of 630 px fused to 608); x₀ + I⁻¹(b − I x₀)
+    # keeps them, the bracket being the sources' innovations
+    x0 = reference.least_squares()
+    x_ref = x0 + np.linalg.solve(I_ref, b_ref + b_reg - I_ref @ x0)
     I_sum, b_sum = I_ref.copy(), b_ref + b_reg
     used, rejected, tests = [reference.name], {}, {}
     for obs in others:
@@ -219,7 +224,8 @@ def fuse(reference: GaussianObservation, others: list[GaussianObservation], *, s
         else:
             rejected[obs.name] = f"chi2 = {stat:.3g} > {threshold:.3g} ({dof} dof)"
     cov = np.linalg.inv(I_sum)
-    return FusionResult(x=cov @ b_sum, cov=cov, used=used, rejected=rejected, tests=tests)
+    return FusionResult(x=x0 + np.linalg.solve(I_sum, b_sum - I_sum @ x0), cov=cov, used=used, rejected=rejected,
+                        tests=tests)
 
 
 # ----------------------------------------------------------------------------------------------------------

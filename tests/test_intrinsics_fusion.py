@@ -77,6 +77,15 @@ def test_single_focal_and_missing_principal_point_observations():
     assert abs(res.x[2] - 520) < 1 and abs(res.x[3] - 380) < 1
 
 
+def test_a_sharp_single_focal_reference_fuses_to_itself_to_the_last_digits():
+    # noise-free bundle adjustment: σ ~ 1e-5 px on (fx + fy)/2 and the principal point, fx − fy open (only the
+    # regulariser's σ = 640 px): an information ratio of ~10¹⁵, where inv(I)·b lost the focal by 22 px
+    H = np.array([[0.5, 0.5, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
+    ref = _obs("bundle_adjustment", [630.0, 305.0, 251.0], np.diag([1.5e-10, 3.5e-10, 3.0e-10]), H)
+    res = fz.fuse(ref, [], scale=640.0)
+    np.testing.assert_allclose(res.x, [630.0, 630.0, 305.0, 251.0], rtol=1e-9)
+
+
 def test_unit_aspect_constraint_is_a_strong_finite_observation():
     cov = np.full((4, 4), 0.0)
     cov[:2, :2] = 4.0  # fx and fy perfectly correlated: fy = fx
