@@ -80,6 +80,11 @@ class PipelineOptions:
         lenses bundle adjustment's focal lengths show made one camera each (:func:`stages.lens_clusters`; 3:
         measured on fountain-P11-mixed-percam, one lens at each of two sizes, the first round found it in one
         seed of three, the others after a second round; 0: none).
+    remap_without_distortion: with refine "auto", where the fusion drops the distortion terms of a camera the
+        database keeps as COLMAP's (BIC, :func:`intrinsics_fusion.distortion_test`), map once more with that camera
+        started as the model the fusion selected, SIMPLE_PINHOLE or PINHOLE (:func:`stages.without_distortion_starts`): the model selected after mapping is the one
+        the mapping should have refined, and a free k during an incremental mapping shapes the structure it leaves
+        (the "doming" of nadir surveys). The re-mapped model is kept unless it registers fewer images (True).
     misplaced_share_factor: a registered image whose model explains less than this fraction of the model's median
         share of matched keypoints counts as not registered when the mapping plans are compared, so that the next
         plan runs (:func:`mapping.misplaced_images`, :func:`stages.map_database`; 1/3. Measured on the cached models
@@ -114,6 +119,7 @@ class PipelineOptions:
     planar_pairs: bool = True
     camera_grouping: str = "identical"
     lens_rounds: int = 3
+    remap_without_distortion: bool = True
     misplaced_share_factor: float = 1.0 / 3.0
     camera_mode: str = "per_image_size"
     min_inliers: int = 30
@@ -142,6 +148,8 @@ class PipelineOptions:
                 raise ScrewcalError(f"{name} must be a positive integer, got {getattr(self, name)}")
         if isinstance(self.lens_rounds, bool) or not isinstance(self.lens_rounds, int) or self.lens_rounds < 0:
             raise ScrewcalError(f"lens_rounds must be a whole number >= 0, got {self.lens_rounds!r}")
+        if not isinstance(self.remap_without_distortion, bool):
+            raise ScrewcalError(f"remap_without_distortion must be True or False, got {self.remap_without_distortion!r}")
         v = self.misplaced_share_factor
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
             raise ScrewcalError(f"misplaced_share_factor must lie in [0, 1) (0: off), got {v!r}")

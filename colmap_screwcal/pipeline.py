@@ -80,7 +80,7 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     total = stages.database_image_count(paths.database)
     groups = stages.mapping_groups(cals) if opts.camera_grouping == "identical" else {}
 
-    def map_and_fuse(groups: dict, suffix: str = ""):
+    def map_and_fuse(groups: dict, suffix: str = "", decisions: dict = decisions):
         starts: dict = {}  # the cameras the kept model's mapping started from
         rec, mapper, refine = con.stage(
             "mapping" + suffix, lambda: stages.map_database(paths, decisions, opts, groups=groups, starts=starts),
@@ -120,6 +120,24 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     if clusters:
         report["lens_clusters"] = {str(r): ids for r, ids in clusters.items()}
         groups = {**groups, **clusters}
+    # the fusion dropped a camera's distortion (BIC): map once more with that camera started without it, the model
+    # the data selected (a free k during the mapping shapes the structure it leaves); kept unless it registers fewer
+    remap, changed = (stages.without_distortion_starts(decisions, info, groups,
+                                                       {int(c): cam.model.name for c, cam in rec.cameras.items()})
+                      if info is not None and opts.remap_without_distortion else ({}, []))
+    if changed:
+        con.say(f"[mapping] {camera_groups.describe(changed)}: distortion dropped after mapping (BIC): mapped again "
+                "without it")
+        again = map_and_fuse(groups, "_without_distortion", decisions=remap)
+        kept = again[0].num_reg_images() >= rec.num_reg_images()
+        report["remapped_without_distortion"] = {
+            "cameras": changed, "kept": kept, "registered": [rec.num_reg_images(), again[0].num_reg_images()],
+            "distortion_tests": {str(c): i["distortion_test"] for c, i in info.items() if i.get("distortion_dropped")}}
+        if kept:
+            rec, mapper, refine, info, starts = again
+        else:
+            con.say(f"[mapping] without distortion {again[0].num_reg_images()}/{total} images registered, fewer: "
+                    "the previous model is kept")
     report["mapping_refine"] = refine
     report["mapper_run"] = mapper
     # a lens mapped as one camera: its members' images refer to the representative in the model

@@ -26,7 +26,7 @@ import logging
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +38,7 @@ from .errors import ScrewcalError
 from .options import PipelineOptions
 
 __all__ = ["Paths", "Calibrations", "resolve_paths", "build_database", "calibrate_database", "camera_parameters",
-           "decide", "leave_to_colmap",
+           "decide", "leave_to_colmap", "without_distortion_starts",
            "write_back", "resolve_mapper", "fallback_mapper", "MappingPlan", "mapping_plans", "database_image_count",
            "map_database",
            "fuse_intrinsics", "export_ply"]
@@ -438,6 +438,37 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
     for cid, why in getattr(calibrations, "left_out", {}).items():
         out[cid] = leave_to_colmap(cid, why, opts)
     return out
+
+
+def without_distortion_starts(decisions: dict[int, Decision], info: dict, groups: dict[int, list[int]],
+                              models: dict[int, str]) -> tuple[dict[int, Decision], list[int]]:
+    """The decisions for a mapping with the camera model the fusion selected where it dropped the distortion terms
+    (BIC after mapping).
+
+    Args:
+        decisions: the mapping's decisions. info: the fusion's per-camera info of the model's cameras
+            (``"distortion_dropped"``). groups: the lenses mapped as one camera ({representative: member ids}).
+        models: {model camera id: its model after the fusion} (SIMPLE_PINHOLE or PINHOLE where the distortion was
+            dropped: :data:`intrinsics_fusion.NO_DISTORTION`).
+
+    Returns:
+        (the decisions with every camera the database keeps as COLMAP's (not written), not in forward motion, whose
+        model camera lost its distortion started as that model (``pinhole_start``, ``pinhole_model``; the focal
+        length and principal point its start had), the camera ids changed; empty where none).
+    """
+    changed = []
+    out = dict(decisions)
+    for rep, i in info.items():
+        model = models.get(int(rep))
+        if not i.get("distortion_dropped") or model not in ("SIMPLE_PINHOLE", "PINHOLE"):
+            continue
+        for cid in groups.get(int(rep), [int(rep)]):
+            d = decisions.get(cid)
+            if d is None or d.write or d.forward_motion or (d.pinhole_start and d.pinhole_model == model):
+                continue
+            out[cid] = replace(d, pinhole_start=True, pinhole_model=model, distortion_start=None)
+            changed.append(cid)
+    return (out if changed else {}), sorted(changed)
 
 
 def leave_to_colmap(camera_id: int, why: str, opts: PipelineOptions) -> Decision:

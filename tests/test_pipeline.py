@@ -19,7 +19,7 @@ from colmap_screwcal.errors import ScrewcalError
 from colmap_screwcal.options import PipelineOptions
 from colmap_screwcal.research.evaluation import read_strecha_ground_truth
 
-from conftest import distort_keypoints
+from conftest import DEFAULT_TRUE_K, distort_keypoints
 
 
 def _rel(K, Kt, width):
@@ -151,6 +151,9 @@ def test_a_camera_with_too_few_pairs_is_left_to_colmap(synthetic_database_multi,
     assert report["cameras"]["1"]["decision"]["written"] is True
     assert report["registered_images"] == len(s.camera_of_image)
     assert "K_after_mapping" in report["cameras"]["2"]
+    # camera 2's true fy/fx is 640/620: COLMAP's SIMPLE_RADIAL explains part of it with k, which BIC keeps
+    assert not report["cameras"]["2"]["fusion"]["distortion_test"]["dropped"]
+    assert "remapped_without_distortion" not in report
     assert database_write.read_cameras(s.database_path)[2] == stored2  # COLMAP's camera 2 untouched
     # --strict: not calibrated acts as not trusted (exit 2), nothing written
     before = database_fingerprint(s.database_path)
@@ -634,3 +637,48 @@ def test_a_camera_per_image_kept_as_stored_is_an_error_that_says_why(synthetic_d
     with pytest.raises(ScrewcalError, match="every camera has a single image.*single_camera 1"):
         stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path,
                                                                    camera_grouping="stored").check())
+
+
+def test_a_dropped_distortion_starts_the_next_mapping_as_pinhole():
+    from colmap_screwcal.stages import Decision, without_distortion_starts
+
+    trusted = Decision(1, True, "SIMPLE_RADIAL", [900.0, 320.0, 240.0, 0.01], "all", "trusted")
+    left = Decision(2, False, None, None, "default", "not calibrated", start="view_graph")
+    member = Decision(3, False, None, None, "default", "not calibrated", start="view_graph")
+    drive = Decision(4, False, None, None, "default", "not trusted", start="colmap", forward_motion=True)
+    decisions = {1: trusted, 2: left, 3: member, 4: drive}
+    info = {1: {"distortion_dropped": True}, 2: {"distortion_dropped": True}, 4: {"distortion_dropped": True}}
+    models = {1: "SIMPLE_PINHOLE", 2: "SIMPLE_PINHOLE", 4: "SIMPLE_PINHOLE"}
+    out, changed = without_distortion_starts(decisions, info, {2: [2, 3]}, models)
+    # a camera the database keeps as COLMAP's, and the lens members mapped as it, start as the model the fusion
+    # selected; a written camera (its start is the calibration's) and forward motion are not re-started
+    assert changed == [2, 3] and out[2].pinhole_start and out[2].pinhole_model == "SIMPLE_PINHOLE"
+    assert out[3].pinhole_start and out[1] is trusted and out[4] is drive and not left.pinhole_start
+    assert without_distortion_starts(decisions, info, {}, {**models, 2: "OPENCV"})[1] == []  # not a pinhole
+    assert without_distortion_starts(decisions, {2: {"distortion_dropped": False}}, {}, models) == ({}, [])
+    with pytest.raises(ScrewcalError, match="remap_without_distortion must be True or False"):
+        PipelineOptions(database="db.db", remap_without_distortion=1).check()
+
+
+def test_a_camera_left_to_colmap_whose_k_bic_drops_is_mapped_again_without_it(synthetic_database_factory,
+                                                                                 tmp_path):
+    # camera 2 has fx = fy and no distortion, and too few pairs to be calibrated: COLMAP's SIMPLE_RADIAL maps it,
+    # BIC drops the k the data do not ask for, and the mapping runs again with that camera started as
+    # SIMPLE_PINHOLE, the model selected
+    K2 = np.array([[630.0, 0.0, 305.0], [0.0, 630.0, 251.0], [0.0, 0.0, 1.0]])
+    s = synthetic_database_factory(num_cameras=2, num_images_per_camera=5, seed=2, true_K={1: DEFAULT_TRUE_K[1], 2: K2})
+    _keep_one_pair_of_camera(s.database_path, 2)
+    images = tmp_path / "images"
+    images.mkdir()
+    out = tmp_path / "out"
+    assert main(["--database", str(s.database_path), "--images", str(images), "--output", str(out), "-q",
+                 "--no-figure"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    remap = report["remapped_without_distortion"]
+    assert remap["cameras"] == [2] and remap["kept"] and remap["registered"][1] == len(s.camera_of_image)
+    test = remap["distortion_tests"]["2"]
+    assert test["dropped"] and test["chi2"] <= test["threshold"] and test["criterion"] == "BIC"
+    assert report["cameras"]["2"]["model_after_mapping"] == "SIMPLE_PINHOLE"
+    assert "mapping_without_distortion" in report["timings"]
+    K = np.array(report["cameras"]["2"]["K_after_mapping"])
+    np.testing.assert_allclose([K[0, 0], K[1, 1]], [630.0, 630.0], rtol=0.01)
