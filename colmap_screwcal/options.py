@@ -82,9 +82,12 @@ class PipelineOptions:
         seed of three, the others after a second round; 0: none).
     remap_without_distortion: with refine "auto", where the fusion drops the distortion terms of a camera the
         database keeps as COLMAP's (BIC, :func:`intrinsics_fusion.distortion_test`), map once more with that camera
-        started as the model the fusion selected, SIMPLE_PINHOLE or PINHOLE (:func:`stages.without_distortion_starts`): the model selected after mapping is the one
-        the mapping should have refined, and a free k during an incremental mapping shapes the structure it leaves
-        (the "doming" of nadir surveys). The re-mapped model is kept unless it registers fewer images (True).
+        started as the model the fusion selected, SIMPLE_PINHOLE or PINHOLE (:func:`stages.without_distortion_starts`):
+        the model selected after mapping is the one the mapping should have refined, and a free k during an
+        incremental mapping shapes the structure it leaves (the "doming" of nadir surveys). The re-mapped model is
+        kept unless it registers fewer images (True). Measured (docs/raw/remap_s19.md): fountain-P11-zoom 1.84× →
+        1.46× the best COLMAP mode in centres, herzjesu-P8-portrait 0.98× → 0.89×, nadir's rotations 0.63× → 0.53×,
+        nadir-flat 1.18× / 2.27× → 1.34× / 2.64×; the mapping time doubles where it runs.
     misplaced_share_factor: a registered image whose model explains less than this fraction of the model's median
         share of matched keypoints counts as not registered when the mapping plans are compared, so that the next
         plan runs (:func:`mapping.misplaced_images`, :func:`stages.map_database`; 1/3. Measured on the cached models
