@@ -433,7 +433,10 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         :func:`centre_test` holds a principal point at the centre (every camera but those of
         ``principal_point_checks`` is tested, with ``FusionOptions.test_centre``; the result goes to the camera's
         info as "centre_test"), a last bundle adjustment with those cameras' focal length and distortion free and
-        every other camera held.
+        every other camera held; where :func:`distortion_test` drops a camera's distortion terms (with
+        ``FusionOptions.test_distortion``, not for the cameras of ``principal_point_checks``; the result goes to
+        the camera's info as "distortion_test", and "distortion_dropped"), that camera as its pinhole special case
+        (:func:`without_distortion`) in the same last bundle adjustment, its focal length free.
     """
     opt = (options or FusionOptions()).check()
     same: dict = {}

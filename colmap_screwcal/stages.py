@@ -17,7 +17,9 @@ measures where it still does):
   when the incremental one leaves images out;
 * after mapping, bundle adjustment's own information on K (its covariance) is fused with screwcal's, admitted
   only where a χ² test says the matches do not contradict it (:mod:`intrinsics_fusion`); the fused K is held
-  fixed in a last bundle adjustment.
+  fixed in a last bundle adjustment; distortion terms the Bayesian information criterion does not keep are
+  dropped, and a camera the database keeps as COLMAP's whose terms were dropped is mapped again without them
+  (:func:`without_distortion_starts`, ``remap_without_distortion``).
 """
 
 from __future__ import annotations
