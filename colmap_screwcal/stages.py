@@ -462,7 +462,7 @@ def without_distortion_starts(decisions: dict[int, Decision], info: dict, groups
     out = dict(decisions)
     for rep, i in info.items():
         model = models.get(int(rep))
-        if not i.get("distortion_dropped") or model not in ("SIMPLE_PINHOLE", "PINHOLE"):
+        if not i.get("distortion_dropped") or model not in intrinsics_fusion.NO_DISTORTION.values():
             continue
         for cid in groups.get(int(rep), [int(rep)]):
             d = decisions.get(cid)

@@ -32,7 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     from scipy.special import chdtrc
 
     from colmap_screwcal.console import quiet_pycolmap
-    from colmap_screwcal.intrinsics_fusion import bundle_adjust
+    from colmap_screwcal.intrinsics_fusion import (bundle_adjust, camera_residuals, distortion_test,
+                                                   information_bundle_adjustment)
     from colmap_screwcal.research.evaluation import pose_errors
 
     quiet_pycolmap()
@@ -50,26 +51,15 @@ def main(argv: list[str] | None = None) -> int:
                 e = pose_errors(r, gt)
                 return f"centre {e['median_center_error']:.4g} rot {e['median_rotation_error_deg']:.3g}°"
 
-            free = pycolmap.Reconstruction(rec)
-            sigma2, covs = bundle_adjust(free, refine_focal=True, refine_principal_point=True, refine_extra=True,
-                                         covariance=True)
+            extras: dict = {}
+            free, _, _ = information_bundle_adjustment(rec, distortion=extras)
             tests = []
-            for cid, (cov, var) in covs.items():
-                cam = free.cameras[cid]
-                extra = list(cam.extra_params_idxs())
-                if not extra:
-                    continue
-                pos = [var.index(i) for i in extra]
-                e = np.asarray(cam.params, float)[extra]
-                S = cov[np.ix_(pos, pos)]
-                chi2 = float(e @ np.linalg.solve(S, e))
-                n_res = 2 * sum(img.num_points3D for img in free.images.values()
-                                if img.has_pose and img.camera_id == cid)
-                bic = len(e) * float(np.log(max(n_res, 2)))
-                tests.append(f"camera {cid} {cam.model.name} extra {np.round(e, 5).tolist()} "
-                             f"σ {np.round(np.sqrt(np.diag(S)), 5).tolist()} χ² {chi2:.3g} "
-                             f"p {chdtrc(len(e), chi2):.3g}; BIC threshold {bic:.3g} ({n_res} residuals): "
-                             f"{'drop' if chi2 <= bic else 'keep'}")
+            for cid, (e, S) in extras.items():
+                t = distortion_test(e, S, camera_residuals(free, cid))
+                tests.append(f"camera {cid} {free.cameras[cid].model.name} extra {np.round(e, 5).tolist()} "
+                             f"σ {np.round(np.sqrt(np.diag(S)), 5).tolist()} χ² {t['chi2']:.3g} "
+                             f"p {chdtrc(len(e), t['chi2']):.3g}; BIC threshold {t['threshold']:.3g} "
+                             f"({t['residuals']} residuals): {'drop' if t['dropped'] else 'keep'}")
             lines = [f"{scene} seed {seed}: screwcal {errs(rec)}; all free {errs(free)}"]
             for pp in (False, True):
                 zero = pycolmap.Reconstruction(rec)
