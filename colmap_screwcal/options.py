@@ -80,14 +80,16 @@ class PipelineOptions:
         lenses bundle adjustment's focal lengths show made one camera each (:func:`stages.lens_clusters`; 3:
         measured on fountain-P11-mixed-percam, one lens at each of two sizes, the first round found it in one
         seed of three, the others after a second round; 0: none).
-    remap_without_distortion: with refine "auto", where the fusion drops the distortion terms of a camera the
-        database keeps as COLMAP's (BIC, :func:`intrinsics_fusion.distortion_test`), map once more with that camera
-        started as the model the fusion selected, SIMPLE_PINHOLE or PINHOLE (:func:`stages.without_distortion_starts`):
-        the model selected after mapping is the one the mapping should have refined, and a free k during an
-        incremental mapping shapes the structure it leaves (the "doming" of nadir surveys). The re-mapped model is
-        kept unless it registers fewer images (True). Measured (docs/raw/remap_s19.md): fountain-P11-zoom 1.84× →
-        1.46× the best COLMAP mode in centres, herzjesu-P8-portrait 0.98× → 0.89×, nadir's rotations 0.63× → 0.53×,
-        nadir-flat 1.18× / 2.27× → 1.34× / 2.64×; the mapping time doubles where it runs.
+    remap_selected_model: with refine "auto", where the model the fusion selects for a camera the database keeps
+        as COLMAP's differs from the one its mapping refined, map once more with the selected model
+        (:func:`stages.selected_model_starts`): distortion terms BIC dropped (:func:`intrinsics_fusion.distortion_test`:
+        the camera starts as SIMPLE_PINHOLE or PINHOLE), or a principal point the mapping held that the centre test
+        rejects (:func:`intrinsics_fusion.centre_test`: bundle adjustment refines it). A free k during an incremental
+        mapping shapes the structure it leaves (the "doming" of nadir surveys), and so does a principal point held
+        off its place. The re-mapped model is kept unless it registers fewer images (True). Measured
+        (docs/raw/remap_s19.md, the distortion alone): fountain-P11-zoom 1.84× → 1.46× the best COLMAP mode in
+        centres, herzjesu-P8-portrait 0.98× → 0.89×, nadir's rotations 0.63× → 0.53×; the mapping time doubles
+        where it runs.
     misplaced_share_factor: a registered image whose model explains less than this fraction of the model's median
         share of matched keypoints counts as not registered when the mapping plans are compared, so that the next
         plan runs (:func:`mapping.misplaced_images`, :func:`stages.map_database`; 1/3. Measured on the cached models
@@ -122,7 +124,7 @@ class PipelineOptions:
     planar_pairs: bool = True
     camera_grouping: str = "identical"
     lens_rounds: int = 3
-    remap_without_distortion: bool = True
+    remap_selected_model: bool = True
     misplaced_share_factor: float = 1.0 / 3.0
     camera_mode: str = "per_image_size"
     min_inliers: int = 30
@@ -151,8 +153,8 @@ class PipelineOptions:
                 raise ScrewcalError(f"{name} must be a positive integer, got {getattr(self, name)}")
         if isinstance(self.lens_rounds, bool) or not isinstance(self.lens_rounds, int) or self.lens_rounds < 0:
             raise ScrewcalError(f"lens_rounds must be a whole number >= 0, got {self.lens_rounds!r}")
-        if not isinstance(self.remap_without_distortion, bool):
-            raise ScrewcalError(f"remap_without_distortion must be True or False, got {self.remap_without_distortion!r}")
+        if not isinstance(self.remap_selected_model, bool):
+            raise ScrewcalError(f"remap_selected_model must be True or False, got {self.remap_selected_model!r}")
         v = self.misplaced_share_factor
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
             raise ScrewcalError(f"misplaced_share_factor must lie in [0, 1) (0: off), got {v!r}")

@@ -120,24 +120,31 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     if clusters:
         report["lens_clusters"] = {str(r): ids for r, ids in clusters.items()}
         groups = {**groups, **clusters}
-    # the fusion dropped a camera's distortion (BIC): map once more with that camera started without it, the model
-    # the data selected (a free k during the mapping shapes the structure it leaves); kept unless it registers fewer
-    remap, changed = (stages.without_distortion_starts(decisions, info, groups,
-                                                       {int(c): cam.model.name for c, cam in rec.cameras.items()})
-                      if info is not None and opts.remap_without_distortion else ({}, []))
-    if changed:
-        con.say(f"[mapping] {camera_groups.describe(changed)}: distortion dropped after mapping (BIC): mapped again "
-                "without it")
-        again = map_and_fuse(groups, "_without_distortion", decisions=remap)
+    # the model the fusion selected differs from the one the mapping refined (distortion dropped by BIC, or a
+    # principal point held where the centre test rejects the centre): map once more with the selected model (a free
+    # k or a misplaced principal point during the mapping shapes the structure it leaves); kept unless it registers
+    # fewer images
+    remap, changes = (stages.selected_model_starts(decisions, info, groups,
+                                                   {int(c): cam.model.name for c, cam in rec.cameras.items()}, refine)
+                      if info is not None and opts.remap_selected_model else ({}, {}))
+    if changes:
+        what = sorted({w for ws in changes.values() for w in ws})
+        con.say(f"[mapping] {camera_groups.describe(list(changes))}: {' and '.join(what)} after mapping: mapped "
+                "again with the model selected")
+        again = map_and_fuse(groups, "_selected_model", decisions=remap)
         kept = again[0].num_reg_images() >= rec.num_reg_images()
-        report["remapped_without_distortion"] = {
-            "cameras": changed, "kept": kept, "registered": [rec.num_reg_images(), again[0].num_reg_images()],
-            "distortion_tests": {str(c): i["distortion_test"] for c, i in info.items() if i.get("distortion_dropped")}}
+        report["remapped_selected_model"] = {
+            "cameras": list(changes), "changes": {str(c): w for c, w in changes.items()}, "kept": kept,
+            "registered": [rec.num_reg_images(), again[0].num_reg_images()], "mapping_refine": [refine, again[2]],
+            "distortion_tests": {str(c): i["distortion_test"] for c, i in info.items() if i.get("distortion_dropped")},
+            "centre_tests": {str(c): i["centre_test"] for c, i in info.items()
+                             if "centre_test" in i and any("principal point freed" in changes.get(m, [])
+                                                           for m in groups.get(int(c), [int(c)]))}}
         if kept:
             rec, mapper, refine, info, starts = again
         else:
-            con.say(f"[mapping] without distortion {again[0].num_reg_images()}/{total} images registered, fewer: "
-                    "the previous model is kept")
+            con.say(f"[mapping] with the model selected {again[0].num_reg_images()}/{total} images registered, "
+                    "fewer: the previous model is kept")
     report["mapping_refine"] = refine
     report["mapper_run"] = mapper
     # a lens mapped as one camera: its members' images refer to the representative in the model

@@ -18,8 +18,9 @@ measures where it still does):
 * after mapping, bundle adjustment's own information on K (its covariance) is fused with screwcal's, admitted
   only where a χ² test says the matches do not contradict it (:mod:`intrinsics_fusion`); the fused K is held
   fixed in a last bundle adjustment; distortion terms the Bayesian information criterion does not keep are
-  dropped, and a camera the database keeps as COLMAP's whose terms were dropped is mapped again without them
-  (:func:`without_distortion_starts`, ``remap_without_distortion``).
+  dropped; a camera the database keeps as COLMAP's whose selected model differs from the one the mapping
+  refined (its terms dropped, or its principal point held where the data reject the centre) is mapped again
+  with the selected model (:func:`selected_model_starts`, ``remap_selected_model``).
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from .errors import ScrewcalError
 from .options import PipelineOptions
 
 __all__ = ["Paths", "Calibrations", "resolve_paths", "build_database", "calibrate_database", "camera_parameters",
-           "decide", "leave_to_colmap", "without_distortion_starts",
+           "decide", "leave_to_colmap", "selected_model_starts",
            "write_back", "resolve_mapper", "fallback_mapper", "MappingPlan", "mapping_plans", "database_image_count",
            "map_database",
            "fuse_intrinsics", "export_ply"]
@@ -442,35 +443,60 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
     return out
 
 
-def without_distortion_starts(decisions: dict[int, Decision], info: dict, groups: dict[int, list[int]],
-                              models: dict[int, str]) -> tuple[dict[int, Decision], list[int]]:
-    """The decisions for a mapping with the camera model the fusion selected where it dropped the distortion terms
-    (BIC after mapping).
+def selected_model_starts(decisions: dict[int, Decision], info: dict, groups: dict[int, list[int]],
+                          models: dict[int, str], mapping_refine: str) -> tuple[dict[int, Decision], dict[int, list[str]]]:
+    """The decisions for a mapping with the camera model the fusion selected after mapping, where it differs from
+    the model the mapping refined: the distortion terms BIC dropped, or a principal point the mapping held that
+    the centre test rejects.
+
+    A free k during an incremental mapping shapes the structure it leaves, and so does a principal point held
+    where the data reject it (the focal length and the depths absorb the offset; a last adjustment with it free
+    does not undo all of it): the next mapping refines the model the data selected.
 
     Args:
         decisions: the mapping's decisions. info: the fusion's per-camera info of the model's cameras
-            (``"distortion_dropped"``). groups: the lenses mapped as one camera ({representative: member ids}).
-        models: {model camera id: its model after the fusion} (SIMPLE_PINHOLE or PINHOLE where the distortion was
-            dropped: :data:`intrinsics_fusion.NO_DISTORTION`).
+            (``"distortion_dropped"``, ``"centre_test"``). groups: the lenses mapped as one camera
+            ({representative: member ids}). models: {model camera id: its model after the fusion} (SIMPLE_PINHOLE
+            or PINHOLE where the distortion was dropped: :data:`intrinsics_fusion.NO_DISTORTION`).
+        mapping_refine: what the mapping's bundle adjustment refined (:func:`_mapping_refine`; its switches are
+            global).
 
     Returns:
-        (the decisions with every camera the database keeps as COLMAP's (not written), not in forward motion, whose
-        model camera lost its distortion started as that model (``pinhole_start``, ``pinhole_model``; the focal
-        length and principal point its start had), the camera ids changed; empty where none).
+        (the decisions, the changes {camera id: what changed}; both empty where nothing changes). Only cameras
+        the database keeps as COLMAP's (not written) and not in forward motion change:
+
+        * ``"distortion dropped"``: the camera starts as its model camera's pinhole model (``pinhole_start``,
+          ``pinhole_model``; the focal length and principal point its start had);
+        * ``"principal point freed"``: the mapping held the principal point (``mapping_refine`` not "all") and
+          the centre test rejected the image centre (:func:`intrinsics_fusion.centre_test`): the camera's mapping
+          refines all its intrinsics; only where the mapping then refines them all (no other camera holds them).
     """
-    changed = []
     out = dict(decisions)
+    changes: dict[int, list[str]] = {}
+    freed = []
     for rep, i in info.items():
         model = models.get(int(rep))
-        if not i.get("distortion_dropped") or model not in intrinsics_fusion.NO_DISTORTION.values():
-            continue
+        dropped = bool(i.get("distortion_dropped")) and model in intrinsics_fusion.NO_DISTORTION.values()
+        centre = i.get("centre_test")
+        off_centre = mapping_refine != "all" and centre is not None and not centre.get("held", True)
         for cid in groups.get(int(rep), [int(rep)]):
             d = decisions.get(cid)
-            if d is None or d.write or d.forward_motion or (d.pinhole_start and d.pinhole_model == model):
+            if d is None or d.write or d.forward_motion:
                 continue
-            out[cid] = replace(d, pinhole_start=True, pinhole_model=model, distortion_start=None)
-            changed.append(cid)
-    return (out if changed else {}), sorted(changed)
+            if dropped and not (d.pinhole_start and d.pinhole_model == model):
+                out[cid] = replace(out[cid], pinhole_start=True, pinhole_model=model, distortion_start=None)
+                changes.setdefault(cid, []).append("distortion dropped")
+            if off_centre and d.mapping_refine != "all":
+                out[cid] = replace(out[cid], mapping_refine="all")
+                freed.append(cid)
+    if freed and _mapping_refine(out) == "all":
+        for cid in freed:
+            changes.setdefault(cid, []).append("principal point freed")
+    else:
+        for cid in freed:
+            out[cid] = replace(out[cid], mapping_refine=decisions[cid].mapping_refine)
+    changes = {cid: changes[cid] for cid in sorted(changes)}
+    return (out if changes else {}), changes
 
 
 def leave_to_colmap(camera_id: int, why: str, opts: PipelineOptions) -> Decision:

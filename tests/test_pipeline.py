@@ -153,7 +153,11 @@ def test_a_camera_with_too_few_pairs_is_left_to_colmap(synthetic_database_multi,
     assert "K_after_mapping" in report["cameras"]["2"]
     # camera 2's true fy/fx is 640/620: COLMAP's SIMPLE_RADIAL explains part of it with k, which BIC keeps
     assert not report["cameras"]["2"]["fusion"]["distortion_test"]["dropped"]
-    assert "remapped_without_distortion" not in report
+    # its principal point (305, 251) is 15 px off the centre COLMAP's default refinement held while mapping: the
+    # centre test rejects the centre and the mapping runs again with it refined
+    remap = report["remapped_selected_model"]
+    assert remap["changes"] == {"2": ["principal point freed"]} and remap["mapping_refine"] == ["default", "all"]
+    assert remap["kept"] and not remap["centre_tests"]["2"]["held"] and "mapping_selected_model" in report["timings"]
     assert database_write.read_cameras(s.database_path)[2] == stored2  # COLMAP's camera 2 untouched
     # --strict: not calibrated acts as not trusted (exit 2), nothing written
     before = database_fingerprint(s.database_path)
@@ -640,7 +644,7 @@ def test_a_camera_per_image_kept_as_stored_is_an_error_that_says_why(synthetic_d
 
 
 def test_a_dropped_distortion_starts_the_next_mapping_as_pinhole():
-    from colmap_screwcal.stages import Decision, without_distortion_starts
+    from colmap_screwcal.stages import Decision, selected_model_starts
 
     trusted = Decision(1, True, "SIMPLE_RADIAL", [900.0, 320.0, 240.0, 0.01], "all", "trusted")
     left = Decision(2, False, None, None, "default", "not calibrated", start="view_graph")
@@ -649,15 +653,40 @@ def test_a_dropped_distortion_starts_the_next_mapping_as_pinhole():
     decisions = {1: trusted, 2: left, 3: member, 4: drive}
     info = {1: {"distortion_dropped": True}, 2: {"distortion_dropped": True}, 4: {"distortion_dropped": True}}
     models = {1: "SIMPLE_PINHOLE", 2: "SIMPLE_PINHOLE", 4: "SIMPLE_PINHOLE"}
-    out, changed = without_distortion_starts(decisions, info, {2: [2, 3]}, models)
+    out, changes = selected_model_starts(decisions, info, {2: [2, 3]}, models, "default")
     # a camera the database keeps as COLMAP's, and the lens members mapped as it, start as the model the fusion
     # selected; a written camera (its start is the calibration's) and forward motion are not re-started
-    assert changed == [2, 3] and out[2].pinhole_start and out[2].pinhole_model == "SIMPLE_PINHOLE"
+    assert changes == {2: ["distortion dropped"], 3: ["distortion dropped"]}
+    assert out[2].pinhole_start and out[2].pinhole_model == "SIMPLE_PINHOLE" and out[2].mapping_refine == "default"
     assert out[3].pinhole_start and out[1] is trusted and out[4] is drive and not left.pinhole_start
-    assert without_distortion_starts(decisions, info, {}, {**models, 2: "OPENCV"})[1] == []  # not a pinhole
-    assert without_distortion_starts(decisions, {2: {"distortion_dropped": False}}, {}, models) == ({}, [])
-    with pytest.raises(ScrewcalError, match="remap_without_distortion must be True or False"):
-        PipelineOptions(database="db.db", remap_without_distortion=1).check()
+    assert selected_model_starts(decisions, info, {}, {**models, 2: "OPENCV"}, "default")[1] == {}  # not a pinhole
+    assert selected_model_starts(decisions, {2: {"distortion_dropped": False}}, {}, models, "default") == ({}, {})
+    with pytest.raises(ScrewcalError, match="remap_selected_model must be True or False"):
+        PipelineOptions(database="db.db", remap_selected_model=1).check()
+
+
+def test_a_principal_point_held_where_the_centre_test_rejects_it_is_freed_in_the_next_mapping():
+    from colmap_screwcal.stages import Decision, selected_model_starts
+
+    rejected = {"centre_test": {"chi2": 4778.0, "threshold": 9.21, "consistent": False, "held": False}}
+    not_rejected = {"centre_test": {"chi2": 3.8, "threshold": 9.21, "consistent": True, "held": True}}
+    left = Decision(1, False, None, None, "default", "not calibrated", start="view_graph")
+    out, changes = selected_model_starts({1: left}, {1: rejected}, {}, {1: "SIMPLE_RADIAL"}, "default")
+    assert changes == {1: ["principal point freed"]} and out[1].mapping_refine == "all" and not out[1].pinhole_start
+    # both at once: one re-mapping with the selected model
+    out, changes = selected_model_starts({1: left}, {1: {**rejected, "distortion_dropped": True}}, {},
+                                         {1: "SIMPLE_PINHOLE"}, "default")
+    assert changes == {1: ["distortion dropped", "principal point freed"]}
+    assert out[1].pinhole_start and out[1].mapping_refine == "all"
+    # nothing to change: the centre not rejected, or the mapping already refined the principal point
+    assert selected_model_starts({1: left}, {1: not_rejected}, {}, {1: "SIMPLE_RADIAL"}, "default") == ({}, {})
+    assert selected_model_starts({1: left}, {1: rejected}, {}, {1: "SIMPLE_RADIAL"}, "all") == ({}, {})
+    # another camera holds the principal point (the mapper's switches are global): freeing this one changes nothing
+    held = Decision(2, True, "PINHOLE", [900.0, 900.0, 320.0, 240.0], "default", "trusted")
+    assert selected_model_starts({1: left, 2: held}, {1: rejected}, {}, {1: "SIMPLE_RADIAL"}, "default") == ({}, {})
+    # forward motion holds its principal point by its own rule
+    drive = Decision(1, False, None, None, "default", "not trusted", start="colmap", forward_motion=True)
+    assert selected_model_starts({1: drive}, {1: rejected}, {}, {1: "SIMPLE_RADIAL"}, "default") == ({}, {})
 
 
 def test_a_camera_left_to_colmap_whose_k_bic_drops_is_mapped_again_without_it(synthetic_database_factory,
@@ -674,11 +703,11 @@ def test_a_camera_left_to_colmap_whose_k_bic_drops_is_mapped_again_without_it(sy
     assert main(["--database", str(s.database_path), "--images", str(images), "--output", str(out), "-q",
                  "--no-figure"]) == 0
     report = json.loads((out / "report.json").read_text())
-    remap = report["remapped_without_distortion"]
-    assert remap["cameras"] == [2] and remap["kept"] and remap["registered"][1] == len(s.camera_of_image)
+    remap = report["remapped_selected_model"]
+    assert remap["cameras"] == [2] and remap["changes"]["2"][0] == "distortion dropped" and remap["kept"] and remap["registered"][1] == len(s.camera_of_image)
     test = remap["distortion_tests"]["2"]
     assert test["dropped"] and test["chi2"] <= test["threshold"] and test["criterion"] == "BIC"
     assert report["cameras"]["2"]["model_after_mapping"] == "SIMPLE_PINHOLE"
-    assert "mapping_without_distortion" in report["timings"]
+    assert "mapping_selected_model" in report["timings"]
     K = np.array(report["cameras"]["2"]["K_after_mapping"])
     np.testing.assert_allclose([K[0, 0], K[1, 1]], [630.0, 630.0], rtol=0.01)
