@@ -121,11 +121,12 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
         report["lens_clusters"] = {str(r): ids for r, ids in clusters.items()}
         groups = {**groups, **clusters}
     # the model the fusion selected differs from the one the mapping refined (distortion dropped by BIC, or a
-    # principal point held where the centre test rejects the centre): map once more with the selected model (a free
+    # principal point held where the data put it elsewhere): map once more with the selected model (a free
     # k or a misplaced principal point during the mapping shapes the structure it leaves); kept unless it registers
     # fewer images
     remap, changes = (stages.selected_model_starts(decisions, info, groups,
-                                                   {int(c): cam.model.name for c, cam in rec.cameras.items()}, refine)
+                                                   {int(c): (cam.model.name, list(cam.params))
+                                                    for c, cam in rec.cameras.items()}, refine)
                       if info is not None and opts.remap_selected_model else ({}, {}))
     if changes:
         what = sorted({w for ws in changes.values() for w in ws})
@@ -136,10 +137,8 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
         report["remapped_selected_model"] = {
             "cameras": list(changes), "changes": {str(c): w for c, w in changes.items()}, "kept": kept,
             "registered": [rec.num_reg_images(), again[0].num_reg_images()], "mapping_refine": [refine, again[2]],
-            "distortion_tests": {str(c): i["distortion_test"] for c, i in info.items() if i.get("distortion_dropped")},
-            "centre_tests": {str(c): i["centre_test"] for c, i in info.items()
-                             if "centre_test" in i and any("principal point freed" in changes.get(m, [])
-                                                           for m in groups.get(int(c), [int(c)]))}}
+            "tests": {str(c): {t: i[t] for t in ("distortion_test", "centre_test", "principal_point_test") if t in i}
+                      for c, i in info.items() if any(m in changes for m in groups.get(int(c), [int(c)]))}}
         if kept:
             rec, mapper, refine, info, starts = again
         else:

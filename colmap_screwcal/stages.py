@@ -383,11 +383,13 @@ class Decision:
     distortion_start: object | None = None  # untrusted: the distortion.DivisionModel found, the mapping's start k
     forward_motion: bool = False  # untrusted, motion near-pure translation: mapper "auto" may fall back to global
     pinhole_model: str = "PINHOLE"  # the model of a pinhole_start: SIMPLE_PINHOLE in forward motion from one focal
+    start_camera: tuple | None = None  # not written: (model, params) the mapping copy starts it from (a re-mapping)
 
     def summary(self) -> dict:
         return {"written": self.write, "model_written": self.model, "params_written": self.params,
                 "mapping_start": self.start, "mapping_refine": self.mapping_refine, "reason": self.reason,
-                "mapping_start_model": (self.pinhole_model if self.pinhole_start else
+                "mapping_start_model": (self.start_camera[0] if self.start_camera else
+                                        self.pinhole_model if self.pinhole_start else
                                         "RADIAL" if self.distortion_start is not None else None)}
 
 
@@ -444,10 +446,11 @@ def decide(calibrations: dict[int, CameraCalibration], opts: PipelineOptions) ->
 
 
 def selected_model_starts(decisions: dict[int, Decision], info: dict, groups: dict[int, list[int]],
-                          models: dict[int, str], mapping_refine: str) -> tuple[dict[int, Decision], dict[int, list[str]]]:
+                          cameras: dict[int, tuple], mapping_refine: str
+                          ) -> tuple[dict[int, Decision], dict[int, list[str]]]:
     """The decisions for a mapping with the camera model the fusion selected after mapping, where it differs from
     the model the mapping refined: the distortion terms BIC dropped, or a principal point the mapping held that
-    the centre test rejects.
+    the data put elsewhere.
 
     A free k during an incremental mapping shapes the structure it leaves, and so does a principal point held
     where the data reject it (the focal length and the depths absorb the offset; a last adjustment with it free
@@ -456,32 +459,44 @@ def selected_model_starts(decisions: dict[int, Decision], info: dict, groups: di
     Args:
         decisions: the mapping's decisions. info: the fusion's per-camera info of the model's cameras
             (``"distortion_dropped"``, ``"centre_test"``). groups: the lenses mapped as one camera
-            ({representative: member ids}). models: {model camera id: its model after the fusion} (SIMPLE_PINHOLE
-            or PINHOLE where the distortion was dropped: :data:`intrinsics_fusion.NO_DISTORTION`).
+            ({representative: member ids}). cameras: {model camera id: (its model, its parameters) after the fusion}
+            (SIMPLE_PINHOLE or PINHOLE where the distortion was dropped: :data:`intrinsics_fusion.NO_DISTORTION`).
         mapping_refine: what the mapping's bundle adjustment refined (:func:`_mapping_refine`; its switches are
             global).
 
     Returns:
         (the decisions, the changes {camera id: what changed}; both empty where nothing changes). Only cameras
-        the database keeps as COLMAP's (not written) and not in forward motion change:
+        the database keeps as COLMAP's (not written) change:
 
-        * ``"distortion dropped"``: the camera starts as its model camera's pinhole model (``pinhole_start``,
-          ``pinhole_model``; the focal length and principal point its start had);
-        * ``"principal point freed"``: the mapping held the principal point (``mapping_refine`` not "all") and
-          the centre test rejected the image centre (:func:`intrinsics_fusion.centre_test`): the camera's mapping
-          refines all its intrinsics; only where the mapping then refines them all (no other camera holds them).
+        * ``"distortion dropped"`` (not in forward motion): the camera starts as its model camera's pinhole model
+          (``pinhole_start``, ``pinhole_model``; the focal length and principal point its start had);
+        * ``"principal point freed"`` (not in forward motion): the mapping held the principal point
+          (``mapping_refine`` not "all") and the centre test rejected the image centre
+          (:func:`intrinsics_fusion.centre_test`): the camera's mapping refines all its intrinsics; only where
+          the mapping then refines them all (no other camera holds them);
+        * ``"principal point moved"`` (forward motion, whose mapping holds the principal point: refining it there
+          diverges): bundle adjustment's principal point and the F's agree and reject the held one
+          (:func:`intrinsics_fusion.principal_point_test`, ``supports_move``): the camera starts from the fused
+          camera (``start_camera``), its principal point held there.
     """
     out = dict(decisions)
     changes: dict[int, list[str]] = {}
     freed = []
     for rep, i in info.items():
-        model = models.get(int(rep))
+        model, params = cameras.get(int(rep), (None, None))
         dropped = bool(i.get("distortion_dropped")) and model in intrinsics_fusion.NO_DISTORTION.values()
         centre = i.get("centre_test")
         off_centre = mapping_refine != "all" and centre is not None and not centre.get("held", True)
+        moved = (mapping_refine != "all" and model is not None
+                 and bool((i.get("principal_point_test") or {}).get("supports_move")))
         for cid in groups.get(int(rep), [int(rep)]):
             d = decisions.get(cid)
-            if d is None or d.write or d.forward_motion:
+            if d is None or d.write:
+                continue
+            if d.forward_motion:
+                if moved:
+                    out[cid] = replace(d, start_camera=(model, [float(v) for v in params]))
+                    changes.setdefault(cid, []).append("principal point moved")
                 continue
             if dropped and not (d.pinhole_start and d.pinhole_model == model):
                 out[cid] = replace(out[cid], pinhole_start=True, pinhole_model=model, distortion_start=None)
@@ -814,6 +829,8 @@ def _start_models(copy: Path, decisions: dict[int, Decision]) -> None:
     a write per prior flag: each camera keeps the flag the copy stores, so that COLMAP's guess is not made a
     focal prior), from the stored (or view-graph) focal and principal point:
 
+    * ``start_camera`` (a re-mapping, :func:`selected_model_starts`): that model and those parameters.
+
     * ``pinhole_start`` (stored no distortion, the test rules it out): PINHOLE. The distortion term COLMAP's
       SIMPLE_RADIAL adds is a parameter the data do not ask for (measured: it costs accuracy on undistorted
       images, and let forward motion drift); PINHOLE rather than SIMPLE_PINHOLE even where the calibration kept
@@ -831,7 +848,10 @@ def _start_models(copy: Path, decisions: dict[int, Decision]) -> None:
     stored = database_write.read_cameras(copy)
     todo = {}
     for cid, d in decisions.items():
-        if d.write or cid not in stored or not (d.pinhole_start or d.distortion_start is not None):
+        if d.write or cid not in stored or not (d.pinhole_start or d.distortion_start is not None or d.start_camera):
+            continue
+        if d.start_camera:
+            todo[cid] = (str(d.start_camera[0]), [float(v) for v in d.start_camera[1]])
             continue
         model, params, width, height, _ = stored[cid]
         cam = pycolmap.Camera(model=model, width=width, height=height, params=params)

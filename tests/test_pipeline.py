@@ -157,7 +157,8 @@ def test_a_camera_with_too_few_pairs_is_left_to_colmap(synthetic_database_multi,
     # centre test rejects the centre and the mapping runs again with it refined
     remap = report["remapped_selected_model"]
     assert remap["changes"] == {"2": ["principal point freed"]} and remap["mapping_refine"] == ["default", "all"]
-    assert remap["kept"] and not remap["centre_tests"]["2"]["held"] and "mapping_selected_model" in report["timings"]
+    assert remap["kept"] and not remap["tests"]["2"]["centre_test"]["held"]
+    assert "mapping_selected_model" in report["timings"]
     assert database_write.read_cameras(s.database_path)[2] == stored2  # COLMAP's camera 2 untouched
     # --strict: not calibrated acts as not trusted (exit 2), nothing written
     before = database_fingerprint(s.database_path)
@@ -652,14 +653,15 @@ def test_a_dropped_distortion_starts_the_next_mapping_as_pinhole():
     drive = Decision(4, False, None, None, "default", "not trusted", start="colmap", forward_motion=True)
     decisions = {1: trusted, 2: left, 3: member, 4: drive}
     info = {1: {"distortion_dropped": True}, 2: {"distortion_dropped": True}, 4: {"distortion_dropped": True}}
-    models = {1: "SIMPLE_PINHOLE", 2: "SIMPLE_PINHOLE", 4: "SIMPLE_PINHOLE"}
+    models = {c: ("SIMPLE_PINHOLE", [630.0, 320.0, 240.0]) for c in (1, 2, 4)}
     out, changes = selected_model_starts(decisions, info, {2: [2, 3]}, models, "default")
     # a camera the database keeps as COLMAP's, and the lens members mapped as it, start as the model the fusion
     # selected; a written camera (its start is the calibration's) and forward motion are not re-started
     assert changes == {2: ["distortion dropped"], 3: ["distortion dropped"]}
     assert out[2].pinhole_start and out[2].pinhole_model == "SIMPLE_PINHOLE" and out[2].mapping_refine == "default"
     assert out[3].pinhole_start and out[1] is trusted and out[4] is drive and not left.pinhole_start
-    assert selected_model_starts(decisions, info, {}, {**models, 2: "OPENCV"}, "default")[1] == {}  # not a pinhole
+    opencv = ("OPENCV", [630.0, 630.0, 320.0, 240.0, 0, 0, 0, 0])
+    assert selected_model_starts(decisions, info, {}, {**models, 2: opencv}, "default")[1] == {}  # not a pinhole
     assert selected_model_starts(decisions, {2: {"distortion_dropped": False}}, {}, models, "default") == ({}, {})
     with pytest.raises(ScrewcalError, match="remap_selected_model must be True or False"):
         PipelineOptions(database="db.db", remap_selected_model=1).check()
@@ -671,22 +673,31 @@ def test_a_principal_point_held_where_the_centre_test_rejects_it_is_freed_in_the
     rejected = {"centre_test": {"chi2": 4778.0, "threshold": 9.21, "consistent": False, "held": False}}
     not_rejected = {"centre_test": {"chi2": 3.8, "threshold": 9.21, "consistent": True, "held": True}}
     left = Decision(1, False, None, None, "default", "not calibrated", start="view_graph")
-    out, changes = selected_model_starts({1: left}, {1: rejected}, {}, {1: "SIMPLE_RADIAL"}, "default")
+    radial = {1: ("SIMPLE_RADIAL", [630.0, 320.0, 240.0, 0.01])}
+    out, changes = selected_model_starts({1: left}, {1: rejected}, {}, radial, "default")
     assert changes == {1: ["principal point freed"]} and out[1].mapping_refine == "all" and not out[1].pinhole_start
     # both at once: one re-mapping with the selected model
     out, changes = selected_model_starts({1: left}, {1: {**rejected, "distortion_dropped": True}}, {},
-                                         {1: "SIMPLE_PINHOLE"}, "default")
+                                         {1: ("SIMPLE_PINHOLE", [630.0, 320.0, 240.0])}, "default")
     assert changes == {1: ["distortion dropped", "principal point freed"]}
     assert out[1].pinhole_start and out[1].mapping_refine == "all"
     # nothing to change: the centre not rejected, or the mapping already refined the principal point
-    assert selected_model_starts({1: left}, {1: not_rejected}, {}, {1: "SIMPLE_RADIAL"}, "default") == ({}, {})
-    assert selected_model_starts({1: left}, {1: rejected}, {}, {1: "SIMPLE_RADIAL"}, "all") == ({}, {})
+    assert selected_model_starts({1: left}, {1: not_rejected}, {}, radial, "default") == ({}, {})
+    assert selected_model_starts({1: left}, {1: rejected}, {}, radial, "all") == ({}, {})
     # another camera holds the principal point (the mapper's switches are global): freeing this one changes nothing
     held = Decision(2, True, "PINHOLE", [900.0, 900.0, 320.0, 240.0], "default", "trusted")
-    assert selected_model_starts({1: left, 2: held}, {1: rejected}, {}, {1: "SIMPLE_RADIAL"}, "default") == ({}, {})
-    # forward motion holds its principal point by its own rule
+    assert selected_model_starts({1: left, 2: held}, {1: rejected}, {}, radial, "default") == ({}, {})
+    # forward motion holds its principal point while mapping (refining it there diverges): not freed, but where
+    # bundle adjustment's and the F's agree on another place, the next mapping starts there, from the fused camera
     drive = Decision(1, False, None, None, "default", "not trusted", start="colmap", forward_motion=True)
-    assert selected_model_starts({1: drive}, {1: rejected}, {}, {1: "SIMPLE_RADIAL"}, "default") == ({}, {})
+    fused = {1: ("SIMPLE_PINHOLE", [713.0, 598.0, 174.0])}
+    assert selected_model_starts({1: drive}, {1: rejected}, {}, fused, "default") == ({}, {})
+    agree = {"principal_point_test": {"consistent": True, "supports_move": True}}
+    out, changes = selected_model_starts({1: drive}, {1: agree}, {}, fused, "default")
+    assert changes == {1: ["principal point moved"]} and out[1].start_camera == fused[1]
+    assert out[1].mapping_refine == "default" and out[1].summary()["mapping_start_model"] == "SIMPLE_PINHOLE"
+    disagree = {"principal_point_test": {"consistent": False, "supports_move": False}}
+    assert selected_model_starts({1: drive}, {1: disagree}, {}, fused, "default") == ({}, {})
 
 
 def test_a_camera_left_to_colmap_whose_k_bic_drops_is_mapped_again_without_it(synthetic_database_factory,
@@ -705,7 +716,7 @@ def test_a_camera_left_to_colmap_whose_k_bic_drops_is_mapped_again_without_it(sy
     report = json.loads((out / "report.json").read_text())
     remap = report["remapped_selected_model"]
     assert remap["cameras"] == [2] and remap["changes"]["2"][0] == "distortion dropped" and remap["kept"] and remap["registered"][1] == len(s.camera_of_image)
-    test = remap["distortion_tests"]["2"]
+    test = remap["tests"]["2"]["distortion_test"]
     assert test["dropped"] and test["chi2"] <= test["threshold"] and test["criterion"] == "BIC"
     assert report["cameras"]["2"]["model_after_mapping"] == "SIMPLE_PINHOLE"
     assert "mapping_selected_model" in report["timings"]
