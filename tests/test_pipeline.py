@@ -475,6 +475,24 @@ def test_untrusted_start_without_distortion_is_pinhole_from_the_stored_camera(sy
         assert bool(database_write.read_cameras(db)[cid][4]) is flag
 
 
+def test_a_remapping_starts_a_camera_from_the_fused_camera_keeping_its_prior_flag(synthetic_database):
+    from colmap_screwcal.stages import Decision, _start_models
+
+    db = synthetic_database.database_path
+    cid = synthetic_database.camera_ids[0]
+    before = database_write.read_cameras(db)[cid]
+    fused = ("SIMPLE_PINHOLE", [713.25, 598.23, 173.91])
+    _start_models(db, {cid: Decision(cid, False, None, None, "default", "not trusted", start="colmap",
+                                     forward_motion=True, pinhole_start=True, pinhole_model="SIMPLE_PINHOLE",
+                                     start_camera=fused)})
+    model, params, w, h, prior = database_write.read_cameras(db)[cid]
+    assert (model, list(params)) == fused and (w, h) == tuple(before[2:4]) and bool(prior) is bool(before[4])
+    # a written camera is the calibration's, whatever a decision's start_camera says
+    database_write.write_cameras(db, {cid: before[:2]}, backup=False)
+    _start_models(db, {cid: Decision(cid, True, "PINHOLE", [1, 1, 1, 1], "all", "trusted", start_camera=fused)})
+    assert database_write.read_cameras(db)[cid][:2] == before[:2]
+
+
 def test_untrusted_start_with_distortion_found_is_radial_at_the_stored_focal(synthetic_database):
     from colmap_screwcal import distortion
     from colmap_screwcal.stages import Decision, _start_models
