@@ -516,12 +516,22 @@ def selected_model_starts(decisions: dict[int, Decision], info: dict, groups: di
 
 def leave_to_colmap(camera_id: int, why: str, opts: PipelineOptions) -> Decision:
     """The decision for a camera that was not calibrated (``why``): the database keeps COLMAP's camera and the
-    mapping refines it as COLMAP's default does (under ``refine="auto"``; else the requested refinement)."""
+    mapping refines it as an untrusted camera's (under ``refine="auto"``: ``opts.untrusted_refine``; else the
+    requested refinement).
+
+    A camera nothing calibrated is an untrusted one with no calibration at all. Until the 20th session it was
+    mapped with COLMAP's default refinement, the principal point held at the centre; measured on the drone survey's
+    corner crop (nadir-flat-corner, principal point 274 px off-centre, no pair usable: every one plane-dominated),
+    the fusion's information bundle adjustment then took 322 s to free the principal point (the whole run 439–486
+    s), and the model was mapped again with it free (:func:`selected_model_starts`) to the result a first mapping
+    refining it gives."""
     auto = opts.refine == "auto"
     start = ("COLMAP's view-graph focal" if auto and opts.untrusted_start == "view_graph" else "COLMAP's camera")
-    refine = "default" if auto else opts.refine
+    refine = opts.untrusted_refine if auto else opts.refine
+    what = {"all": "bundle adjustment refining focal length, principal point and distortion",
+            "default": "COLMAP's default refinement"}
     action = (f"the database keeps COLMAP's camera; the mapping starts from {start} with "
-              + ("COLMAP's default refinement" if auto else f"refine={opts.refine}"))
+              + (what.get(refine, f"refine={refine}") if auto else f"refine={opts.refine}"))
     return Decision(camera_id, False, None, None, refine, f"not calibrated ({why}): {action}", action=action,
                     start=opts.untrusted_start if auto else "colmap")
 

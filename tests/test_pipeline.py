@@ -129,10 +129,15 @@ def test_a_camera_with_too_few_pairs_is_left_to_colmap(synthetic_database_multi,
     cals = stages.calibrate_database(s.database_path, PipelineOptions(database=s.database_path).check())
     assert set(cals) == {1} and set(cals.left_out) == {2} and "only 1 usable image pair" in cals.left_out[2]
     decisions = stages.decide(cals, PipelineOptions(database=s.database_path).check())
-    assert not decisions[2].write and decisions[2].mapping_refine == "default"
-    assert stages._mapping_refine(decisions) == "default"  # the mapper's switches are global: the cautious one
+    # a camera nothing calibrated is mapped as an untrusted one: bundle adjustment refines all its intrinsics
+    assert not decisions[2].write and decisions[2].mapping_refine == "all"
+    assert "refining focal length, principal point and distortion" in decisions[2].action
+    left_default = stages.decide(cals, PipelineOptions(database=s.database_path, untrusted_refine="default").check())
+    assert left_default[2].mapping_refine == "default" and "COLMAP's default refinement" in left_default[2].action
+    # the mapper's switches are global: the cautious one
+    assert stages._mapping_refine(left_default) == "default"
     held = stages.decide(cals, PipelineOptions(database=s.database_path, trusted_refine="none").check())
-    assert held[1].mapping_refine == "none" and stages._mapping_refine(held) == "default"  # camera 2 not held
+    assert held[1].mapping_refine == "none" and stages._mapping_refine(held) == "all"  # camera 2 not held
     assert stages._mapping_refine({1: held[1]}) == "none"
     pp_held = stages.decide(cals, PipelineOptions(database=s.database_path, trusted_refine="default").check())
     assert pp_held[1].mapping_refine == "default" and "principal point held" in pp_held[1].reason
@@ -153,8 +158,13 @@ def test_a_camera_with_too_few_pairs_is_left_to_colmap(synthetic_database_multi,
     assert "K_after_mapping" in report["cameras"]["2"]
     # camera 2's true fy/fx is 640/620: COLMAP's SIMPLE_RADIAL explains part of it with k, which BIC keeps
     assert not report["cameras"]["2"]["fusion"]["distortion_test"]["dropped"]
-    # its principal point (305, 251) is 15 px off the centre COLMAP's default refinement held while mapping: the
-    # centre test rejects the centre and the mapping runs again with it refined
+    assert report["mapping_refine"] == "all" and "remapped_selected_model" not in report
+    # with COLMAP's default refinement asked for, its principal point (305, 251), 15 px off the centre, is held
+    # there while mapping: the centre test rejects the centre and the mapping runs again with it refined
+    out_default = tmp_path / "out_default"
+    assert main(["--database", str(s.database_path), "--images", str(images), "--output", str(out_default), "-q",
+                 "--no-figure", "--untrusted-refine", "default"]) == 0
+    report = json.loads((out_default / "report.json").read_text())
     remap = report["remapped_selected_model"]
     assert remap["changes"] == {"2": ["principal point freed"]} and remap["mapping_refine"] == ["default", "all"]
     assert remap["kept"] and not remap["tests"]["2"]["centre_test"]["held"]
