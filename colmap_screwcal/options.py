@@ -83,13 +83,16 @@ class PipelineOptions:
     remap_selected_model: with refine "auto", where the model the fusion selects for a camera the database keeps
         as COLMAP's differs from the one its mapping refined, map once more with the selected model
         (:func:`stages.selected_model_starts`): distortion terms BIC dropped (:func:`intrinsics_fusion.distortion_test`:
-        the camera starts as SIMPLE_PINHOLE or PINHOLE), or a principal point the mapping held that the centre test
-        rejects (:func:`intrinsics_fusion.centre_test`: bundle adjustment refines it). A free k during an incremental
-        mapping shapes the structure it leaves (the "doming" of nadir surveys), and so does a principal point held
-        off its place. The re-mapped model is kept unless it registers fewer images (True). Measured
-        (docs/raw/remap_s19.md, the distortion alone): fountain-P11-zoom 1.84× → 1.46× the best COLMAP mode in
-        centres, herzjesu-P8-portrait 0.98× → 0.89×, nadir's rotations 0.63× → 0.53×; the mapping time doubles
-        where it runs.
+        the camera starts as SIMPLE_PINHOLE or PINHOLE); a principal point the mapping held that the centre test
+        rejects (:func:`intrinsics_fusion.centre_test`: bundle adjustment refines it); in forward motion, whose
+        mapping holds the principal point, one that bundle adjustment and the F's put elsewhere
+        (:func:`intrinsics_fusion.principal_point_test`: the camera starts from the fused one). A free k during an
+        incremental mapping shapes the structure it leaves (the "doming" of nadir surveys), and so does a principal
+        point held off its place. The re-mapped model is kept unless it registers fewer images (True). Measured
+        (docs/raw/remap_s19.md, docs/raw/selected_model_s20.md): fountain-P11-zoom 1.84× → 1.46× the best COLMAP
+        mode in centres, herzjesu-P8-portrait 0.98× / 1.03× → 0.86× / 0.99×, nadir's rotations 0.63× → 0.53×,
+        kitti-seq1-corner 1.95× / 0.62× → 1.85× / 0.56×, the synthetic street 0.95× / 0.88× → 0.83× / 1.01×;
+        nadir-flat 1.18× / 2.27× → 1.34× / 2.64×; the mapping time doubles where it runs.
     misplaced_share_factor: a registered image whose model explains less than this fraction of the model's median
         share of matched keypoints counts as not registered when the mapping plans are compared, so that the next
         plan runs (:func:`mapping.misplaced_images`, :func:`stages.map_database`; 1/3. Measured on the cached models
