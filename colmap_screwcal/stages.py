@@ -19,8 +19,10 @@ measures where it still does):
   only where a χ² test says the matches do not contradict it (:mod:`intrinsics_fusion`); the fused K is held
   fixed in a last bundle adjustment; distortion terms the Bayesian information criterion does not keep are
   dropped; a camera the database keeps as COLMAP's whose selected model differs from the one the mapping
-  refined (its terms dropped, or its principal point held where the data reject the centre) is mapped again
-  with the selected model (:func:`selected_model_starts`, ``remap_selected_model``).
+  refined (its terms dropped; its principal point held where the data reject the centre, or, in forward motion,
+  where bundle adjustment and the F's agree on another place) is mapped again with the selected model
+  (:func:`selected_model_starts`, ``remap_selected_model``);
+* a camera nothing calibrated is mapped as an untrusted one (:func:`leave_to_colmap`).
 """
 
 from __future__ import annotations
@@ -522,9 +524,11 @@ def leave_to_colmap(camera_id: int, why: str, opts: PipelineOptions) -> Decision
     A camera nothing calibrated is an untrusted one with no calibration at all. Until the 20th session it was
     mapped with COLMAP's default refinement, the principal point held at the centre; measured on the drone survey's
     corner crop (nadir-flat-corner, principal point 274 px off-centre, no pair usable: every one plane-dominated),
-    the fusion's information bundle adjustment then took 322 s to free the principal point (the whole run 439–486
-    s), and the model was mapped again with it free (:func:`selected_model_starts`) to the result a first mapping
-    refining it gives."""
+    the fusion's information bundle adjustment then took 322 s to free the principal point (the whole run 388–486
+    s) before the model was mapped again with it free (:func:`selected_model_starts`); refined from the first
+    mapping, the run takes 69 s, and the final focal length lies within one of bundle adjustment's σ_f of the slower
+    path's (0.32 % against 0.18 % off; centres 1.37× against 0.81× PINHOLE refine-all: the flat field turns that σ
+    into 1.7×; docs/raw/selected_model_s20.md)."""
     auto = opts.refine == "auto"
     start = ("COLMAP's view-graph focal" if auto and opts.untrusted_start == "view_graph" else "COLMAP's camera")
     refine = opts.untrusted_refine if auto else opts.refine
