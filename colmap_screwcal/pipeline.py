@@ -80,13 +80,18 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
     total = stages.database_image_count(paths.database)
     groups = stages.mapping_groups(cals) if opts.camera_grouping == "identical" else {}
 
-    def map_and_fuse(groups: dict, suffix: str = "", decisions: dict = decisions):
+    def map_and_fuse(groups: dict, suffix: str = "", decisions: dict = decisions, placed: dict | None = None):
+        # placed (a re-mapping): only the first mapping plan runs, and it receives the model's registered and
+        # well-placed images; a model that places an image against its matches is not fused (it is not kept)
         starts: dict = {}  # the cameras the kept model's mapping started from
         rec, mapper, refine = con.stage(
-            "mapping" + suffix, lambda: stages.map_database(paths, decisions, opts, groups=groups, starts=starts),
+            "mapping" + suffix, lambda: stages.map_database(paths, decisions, opts, groups=groups, starts=starts,
+                                                            first_plan_only=placed is not None, placed=placed),
             lambda r: f"{r[1]}: {r[0].num_reg_images()}/{total} images registered, {r[0].num_points3D()} points, "
                       f"mean reprojection error {r[0].compute_mean_reprojection_error():.3f} px", long=True)
         info = None
+        if placed is not None and placed["placed"] < placed["registered"]:
+            return rec, mapper, refine, info, starts
         if opts.refine == "auto":
             rec, info = con.stage("fusion" + suffix, lambda: stages.fuse_intrinsics(rec, cals, opts, mapper),
                                   lambda res: [(f"camera {cid}: {', '.join(i.get('used', []))} "
@@ -132,18 +137,25 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
         what = sorted({w for ws in changes.values() for w in ws})
         con.say(f"[mapping] {camera_groups.describe(list(changes))}: {' and '.join(what)} after mapping: mapped "
                 "again with the model selected")
-        again = map_and_fuse(groups, "_selected_model", decisions=remap)
-        kept = again[0].num_reg_images() >= rec.num_reg_images()
+        placed: dict = {}
+        try:
+            again = map_and_fuse(groups, "_selected_model", decisions=remap, placed=placed)
+        except ScrewcalError as exc:  # the re-mapping's one plan made no model: the previous one stands
+            again = None
+            con.say(f"[mapping] with the model selected: {exc}: the previous model is kept")
+        n_again = 0 if again is None else again[0].num_reg_images()
+        kept = again is not None and placed["placed"] == placed["registered"] and n_again >= rec.num_reg_images()
         report["remapped_selected_model"] = {
             "cameras": list(changes), "changes": {str(c): w for c, w in changes.items()}, "kept": kept,
-            "registered": [rec.num_reg_images(), again[0].num_reg_images()], "mapping_refine": [refine, again[2]],
+            "registered": [rec.num_reg_images(), n_again], "placed": placed.get("placed", 0),
+            "mapping_refine": [refine, None if again is None else again[2]],
             "tests": {str(c): {t: i[t] for t in ("distortion_test", "centre_test", "principal_point_test") if t in i}
                       for c, i in info.items() if any(m in changes for m in groups.get(int(c), [int(c)]))}}
         if kept:
             rec, mapper, refine, info, starts = again
-        else:
-            con.say(f"[mapping] with the model selected {again[0].num_reg_images()}/{total} images registered, "
-                    "fewer: the previous model is kept")
+        elif again is not None:
+            con.say(f"[mapping] with the model selected {n_again}/{total} images registered, "
+                    f"{placed['placed']} of them placed with their matches: the previous model is kept")
     report["mapping_refine"] = refine
     report["mapper_run"] = mapper
     # a lens mapped as one camera: its members' images refer to the representative in the model

@@ -729,7 +729,8 @@ def mapping_plans(decisions: dict[int, Decision], opts: PipelineOptions, mapper:
 
 def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOptions,
                  mapper: str | None = None, groups: dict[int, list[int]] | None = None,
-                 starts: dict | None = None) -> tuple["pycolmap.Reconstruction", str, str]:
+                 starts: dict | None = None, first_plan_only: bool = False,
+                 placed: dict | None = None) -> tuple["pycolmap.Reconstruction", str, str]:
     """pycolmap's mapper with the refinement the decisions ask for, on a private copy of the database; while
     images are left out, the next of :func:`mapping_plans` too, and the model that registers the most images is
     kept (the earlier one on a tie). An image a model places against most of its matches counts as left out
@@ -740,6 +741,10 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
     the lenses to map as one camera (:func:`mapping_groups`; the model then holds the group's smallest camera id
     for all its images). ``starts``: filled with {camera id: {"model", "params"}} of the cameras the kept model's
     mapping started from (screwcal's K, the view-graph focal, the distortion found, or the camera as stored).
+    ``first_plan_only``: only the first plan runs (a re-mapping: the model it refines exists, so a plan that
+    leaves images out is not rescued by the others, each a whole mapping). ``placed``: filled with
+    {"registered", "placed"} of the kept model (placed: registered less the images it places against their
+    matches).
 
     Returns:
         (the largest model, also written to ``output/sparse/0``; the name of the mapper that made it, with
@@ -750,7 +755,7 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
     work = paths.output / "_mapping_db"
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
-    plans = mapping_plans(decisions, opts, mapper)
+    plans = mapping_plans(decisions, opts, mapper)[:1 if first_plan_only else None]
     best, best_plan, total, best_good = None, plans[0], None, 0
     try:
         for k, plan in enumerate(plans):
@@ -781,6 +786,8 @@ def map_database(paths: Paths, decisions: dict[int, Decision], opts: PipelineOpt
             if best is not None and best_good >= total:
                 break
         name = best_plan.mapper + ("" if best_plan.start == "policy" else " (COLMAP default)")
+        if placed is not None:
+            placed.update(registered=int(best.num_reg_images()), placed=int(best_good))
         return best, name, best_plan.refine
     except sqlite3.Error as exc:
         raise ScrewcalError(f"cannot copy {paths.database} for mapping: {exc}") from None

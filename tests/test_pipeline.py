@@ -450,6 +450,14 @@ def test_map_database_tries_the_fallback_when_images_are_left_out(synthetic_data
             "stored cameras") in caplog.text
     assert mapper == "incremental" and rec.num_reg_images() == 5  # no more registered: the first model kept
     assert database_fingerprint(s.database_path) == before
+    # a re-mapping runs its first plan only, and says how many of the images it registered it placed
+    caplog.clear()
+    placed: dict = {}
+    with caplog.at_level(logging.INFO, logger="colmap_screwcal.stages"):
+        rec, mapper, _ = map_database(paths, drive, PipelineOptions(database=s.database_path, seed=0).check(),
+                                      first_plan_only=True, placed=placed)
+    assert "trying" not in caplog.text and mapper == "incremental"
+    assert placed == {"registered": 5, "placed": 5} and rec.num_reg_images() == 5
 
 
 def test_untrusted_start_without_distortion_is_pinhole_from_the_stored_camera(synthetic_database):
@@ -743,7 +751,8 @@ def test_a_camera_left_to_colmap_whose_k_bic_drops_is_mapped_again_without_it(sy
                  "--no-figure"]) == 0
     report = json.loads((out / "report.json").read_text())
     remap = report["remapped_selected_model"]
-    assert remap["cameras"] == [2] and remap["changes"]["2"][0] == "distortion dropped" and remap["kept"] and remap["registered"][1] == len(s.camera_of_image)
+    assert remap["cameras"] == [2] and remap["changes"]["2"][0] == "distortion dropped" and remap["kept"]
+    assert remap["placed"] == remap["registered"][1] and remap["registered"][1] == len(s.camera_of_image)
     test = remap["tests"]["2"]["distortion_test"]
     assert test["dropped"] and test["chi2"] <= test["threshold"] and test["criterion"] == "BIC"
     assert report["cameras"]["2"]["model_after_mapping"] == "SIMPLE_PINHOLE"
