@@ -91,8 +91,10 @@ class PipelineOptions:
         point held off its place. The re-mapped model is kept unless it registers fewer images (True). Measured
         (docs/raw/remap_s19.md, docs/raw/selected_model_s20.md): fountain-P11-zoom 1.84× → 1.46× the best COLMAP
         mode in centres, herzjesu-P8-portrait 0.98× / 1.03× → 0.86× / 0.99×, nadir's rotations 0.63× → 0.53×,
-        kitti-seq1-corner 1.95× / 0.62× → 1.85× / 0.56×, the synthetic street 0.95× / 0.88× → 0.83× / 1.01×;
-        nadir-flat 1.18× / 2.27× → 1.34× / 2.64×; the mapping time doubles where it runs.
+        kitti-seq1-corner 1.95× / 0.62× → 1.75× / 0.55×, the synthetic street 0.95× / 0.88× → 1.04× / 0.91× (its
+        re-mapping kept in one seed of three: the others misplaced a frame); nadir-flat 1.18× / 2.27× → 1.34× /
+        2.64×. A re-mapping runs its first mapping plan only and is kept only if it places every image it
+        registers; the mapping time doubles where it runs (the street: 2.97× COLMAP's default).
     misplaced_share_factor: a registered image whose model explains less than this fraction of the model's median
         share of matched keypoints counts as not registered when the mapping plans are compared, so that the next
         plan runs (:func:`mapping.misplaced_images`, :func:`stages.map_database`; 1/3. Measured on the cached models
