@@ -127,8 +127,8 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
         groups = {**groups, **clusters}
     # the model the fusion selected differs from the one the mapping refined (distortion dropped by BIC, or a
     # principal point held where the data put it elsewhere): map once more with the selected model (a free
-    # k or a misplaced principal point during the mapping shapes the structure it leaves); kept unless it registers
-    # fewer images
+    # k or a misplaced principal point during the mapping shapes the structure it leaves); one mapping plan, kept
+    # only if it places every image it registers and registers no fewer
     remap, changes = (stages.selected_model_starts(decisions, info, groups,
                                                    {int(c): (cam.model.name, list(cam.params))
                                                     for c, cam in rec.cameras.items()}, refine)

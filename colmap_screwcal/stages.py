@@ -460,9 +460,10 @@ def selected_model_starts(decisions: dict[int, Decision], info: dict, groups: di
 
     Args:
         decisions: the mapping's decisions. info: the fusion's per-camera info of the model's cameras
-            (``"distortion_dropped"``, ``"centre_test"``). groups: the lenses mapped as one camera
-            ({representative: member ids}). cameras: {model camera id: (its model, its parameters) after the fusion}
-            (SIMPLE_PINHOLE or PINHOLE where the distortion was dropped: :data:`intrinsics_fusion.NO_DISTORTION`).
+            (``"distortion_dropped"``, ``"centre_test"``, ``"principal_point_test"``). groups: the lenses mapped
+            as one camera ({representative: member ids}). cameras: {model camera id: (its model, its parameters)
+            after the fusion} (SIMPLE_PINHOLE or PINHOLE where the distortion was dropped:
+            :data:`intrinsics_fusion.NO_DISTORTION`).
         mapping_refine: what the mapping's bundle adjustment refined (:func:`_mapping_refine`; its switches are
             global).
 
