@@ -50,6 +50,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--method", default="screwcal")
     ap.add_argument("--c", type=float, default=CAUCHY_95, help="Cauchy scale in residual stds")
+    ap.add_argument("--params", action="store_true", help="also print each adjustment's camera parameters")
     args = ap.parse_args(argv)
     print("| scene | least squares: centre / rot ° / f | Cauchy c·σ̂: centre / rot ° / f | σ̂ px | p99 / max point error px |"
           " best COLMAP mode (seed) centre / rot ° |")
@@ -77,6 +78,9 @@ def main(argv=None) -> int:
             f = float(np.mean([cams[0].params[i] for i in cams[0].focal_length_idxs()]))
             out.append(f"{pe['median_center_error']:.4g} / {pe['median_rotation_error_deg']:.4g} / "
                        f"{100 * (f - f_gt) / f_gt:+.2f} %")
+            if args.params:
+                print(f"{scene}: {'Cauchy' if len(out) == 2 else 'least squares'} camera "
+                      f"{np.round(cams[0].params, 2).tolist()}", flush=True)
         best = []
         for m in ("colmap_default", "colmap_pinhole_all", "viewgraph_global"):
             for c in args.cache:
