@@ -57,6 +57,14 @@ class FusionOptions:
     regulariser_sigma: σ, as a fraction of max(w, h), of the very broad prior that keeps directions no source
         observes finite in the consistency tests (default 1.0; centred on bundle adjustment's own estimate, it
         does not move it).
+    min_track_length: the fusion's bundle adjustments use the points seen in at least this many images (default
+        3, as COLMAP's global mapper, ``track_min_num_views_per_track``); the shorter tracks are held out of them and
+        re-solved afterwards with the result's cameras and poses held (:func:`hold_out_short_tracks`). A two-view
+        point has one degree of redundancy, the distance of its match from the epipolar line: a mismatch along
+        the line is invisible, one across it within the verification's threshold pulls the two poses, and no third
+        view can expose it. Measured on the 21st session's cached final models (scripts/probe_short_tracks.py):
+        fountain-P11-zoom (a narrow-field crop, 82 two-view points of 2 226) 0.0089 m / 0.295° → 0.0036 m / 0.252°;
+        elsewhere within a few percent either way. 2 keeps every point (the fusion before the 21st session).
     min_change_sigma: the last bundle adjustment is skipped when the fused K is within this many of bundle
         adjustment's standard deviations of its own K in every entry (default 0.05).
     stop_within_sigma: t > 0 stops the fusion's bundle adjustments once a step lowers the cost by less than t²/dof
@@ -103,6 +111,7 @@ class FusionOptions:
     """
 
     alpha: float = 0.01
+    min_track_length: int = 3
     centre_prior_sigma: float = 0.05
     regulariser_sigma: float = 1.0
     min_change_sigma: float = 0.05
@@ -115,6 +124,9 @@ class FusionOptions:
     def check(self) -> "FusionOptions":
         if not 0 < self.alpha < 1:
             raise ScrewcalError(f"FusionOptions.alpha must lie in (0, 1), got {self.alpha}")
+        v = self.min_track_length
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 2:
+            raise ScrewcalError(f"FusionOptions.min_track_length must be an integer >= 2, got {v!r}")
         for name in ("centre_prior_sigma", "regulariser_sigma", "min_change_sigma"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -404,6 +416,63 @@ def with_pinhole(camera: "pycolmap.Camera", x) -> np.ndarray:
     return params
 
 
+def hold_out_short_tracks(rec: "pycolmap.Reconstruction", min_track_length: int
+                          ) -> tuple["pycolmap.Reconstruction", list, dict]:
+    """A copy of ``rec`` without the points seen in fewer than ``min_track_length`` images
+    (FusionOptions.min_track_length).
+
+    Nothing is held out where that would leave a registered image with fewer observations than it loses, or with
+    none: such an image's pose rests on its short tracks (the ends of a sequence, a view that overlaps one other),
+    and the adjustment without them would be its extrapolation, not a better estimate.
+
+    Returns:
+        (work, held, stats): work the copy (``rec`` itself is not modified), held the [(xyz (3,), track,
+        color)] of the points held out, stats {"min_track_length", "held_out", "points", "reason"?}.
+    """
+    work = pycolmap.Reconstruction(rec)
+    short = [pid for pid, p in rec.points3D.items() if p.track.length() < int(min_track_length)]
+    stats = {"min_track_length": int(min_track_length), "held_out": 0, "points": int(rec.num_points3D())}
+    if not short:
+        return work, [], stats
+    lost: dict[int, int] = {}
+    for pid in short:
+        for el in rec.points3D[pid].track.elements:
+            lost[int(el.image_id)] = lost.get(int(el.image_id), 0) + 1
+    for image_id, n in lost.items():
+        kept = int(rec.images[image_id].num_points3D) - n
+        if kept < max(n, 1):
+            stats["reason"] = (f"kept: image {image_id} would keep {kept} observations and lose {n} "
+                               f"(tracks shorter than {min_track_length})")
+            return work, [], stats
+    held = []
+    for pid in short:
+        p = rec.points3D[pid]
+        track = pycolmap.Track([pycolmap.TrackElement(int(e.image_id), int(e.point2D_idx))
+                                for e in p.track.elements])
+        held.append((np.array(p.xyz, float), track, np.array(p.color)))
+        work.delete_point3D(pid)
+    stats["held_out"] = len(held)
+    return work, held, stats
+
+
+def restore_short_tracks(final: "pycolmap.Reconstruction", held: list, *, num_threads: int = 2) -> int:
+    """Put the points :func:`hold_out_short_tracks` held out back into ``final`` (in place) and re-solve them
+    with every camera and pose held (a points-only bundle adjustment: each point is triangulated anew by least
+    squares from its observations under the final cameras). Returns the number of points restored."""
+    if not held:
+        return 0
+    for xyz, track, color in held:
+        final.add_point3D(xyz, track, color)
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_focal_length = opts.refine_principal_point = opts.refine_extra_params = False
+    opts.refine_rig_from_world = False
+    opts.refine_sensor_from_rig = False
+    opts.ceres.solver_options.num_threads = int(num_threads)
+    opts.ceres.solver_options.parameter_tolerance = STEP_TOLERANCE
+    pycolmap.create_default_ceres_bundle_adjuster(opts, _ba_config(final), final).solve()
+    return len(held)
+
+
 def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,
                         num_threads: int = 2, keep_unchanged: bool = False,
                         principal_point_checks: dict | None = None, aspect_cameras=None):
@@ -436,12 +505,30 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         every other camera held; where :func:`distortion_test` drops a camera's distortion terms (with
         ``FusionOptions.test_distortion``, not for the cameras of ``principal_point_checks``; the result goes to
         the camera's info as "distortion_test", and "distortion_dropped"), that camera as its pinhole special case
-        (:func:`without_distortion`) in the same last bundle adjustment, its focal length free.
+        (:func:`without_distortion`) in the same last bundle adjustment, its focal length free. Every adjustment
+        runs without the tracks shorter than ``FusionOptions.min_track_length`` (:func:`hold_out_short_tracks`);
+        they are re-solved in the result with its cameras and poses held (:func:`restore_short_tracks`), and
+        each camera's info gets "short_tracks" (how many were held out, of how many points).
     """
     opt = (options or FusionOptions()).check()
+    work, held_out, track_stats = hold_out_short_tracks(rec, opt.min_track_length)
+    final, info = _fuse(rec, work, screwcal, opt, num_threads, keep_unchanged, principal_point_checks,
+                        aspect_cameras)
+    if final is None:  # keep_unchanged and nothing changed: the mapping's own reconstruction, every point in it
+        final = pycolmap.Reconstruction(rec)
+    else:
+        restore_short_tracks(final, held_out, num_threads=num_threads)
+    for cid in info:
+        info[cid]["short_tracks"] = dict(track_stats)
+    return final, info
+
+
+def _fuse(rec, work, screwcal, opt, num_threads, keep_unchanged, principal_point_checks, aspect_cameras):
+    """fuse_reconstruction on ``work`` (``rec`` without its short tracks); (None, info) where ``keep_unchanged``
+    and nothing changes."""
     same: dict = {}
     extras: dict = {}
-    adjusted, sigma2, ba_obs = information_bundle_adjustment(rec, num_threads=num_threads,
+    adjusted, sigma2, ba_obs = information_bundle_adjustment(work, num_threads=num_threads,
                                                              stop_within_sigma=opt.stop_within_sigma, stats=same,
                                                              distortion=extras)
     info: dict[int, dict] = {}
@@ -521,7 +608,7 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
                 f"{NO_DISTORTION[cam.model.name]}, focal length re-adjusted")
     readjust = set(centred) | set(dropped)
     if not new_params and not readjust:
-        return (pycolmap.Reconstruction(rec) if keep_unchanged else adjusted), info
+        return (None if keep_unchanged else adjusted), info
     final = pycolmap.Reconstruction(adjusted)
     for cid, params in {**new_params, **centred}.items():
         final.cameras[cid].params = params
