@@ -433,3 +433,86 @@ def test_a_principal_point_the_data_do_not_move_off_the_centre_is_held_there(syn
         assert test["chi2"] > 10 * test["threshold"]
         np.testing.assert_allclose(K[:2, 2], true_pp, atol=2.0)  # 0.5 px keypoint noise
         np.testing.assert_allclose(K[:2, 2], [info[cid]["K_fused"]["cx"], info[cid]["K_fused"]["cy"]], atol=1e-6)
+
+
+def _with_two_view_tracks(s, n: int, shift_px: float = 0.0, seed: int = 3):
+    """A copy of the synthetic reconstruction whose first ``n`` points keep their first two observations only;
+    with ``shift_px`` the second one's keypoint moves that far (a random direction, seeded): a mismatch no third
+    view can expose. Returns (rec, the shortened point ids)."""
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    rng = np.random.default_rng(seed)
+    pids = sorted(rec.points3D)[:n]
+    for pid in pids:
+        els = [(int(e.image_id), int(e.point2D_idx)) for e in rec.points3D[pid].track.elements]
+        for image_id, idx in els[2:]:
+            rec.delete_observation(image_id, idx)
+        if shift_px:
+            image_id, idx = els[1]
+            p2d = rec.image(image_id).points2D[idx]
+            a = rng.uniform(0, 2 * np.pi)
+            p2d.xy = np.asarray(p2d.xy) + shift_px * np.array([np.cos(a), np.sin(a)])
+    return rec, pids
+
+
+def test_short_tracks_are_held_out_of_a_copy_and_counted(synthetic_database):
+    rec, pids = _with_two_view_tracks(synthetic_database, 20)
+    work, held, stats = fz.hold_out_short_tracks(rec, 3)
+    assert stats == {"min_track_length": 3, "held_out": 20, "points": 150}
+    assert work.num_points3D() == 130 and not set(pids) & set(work.points3D)
+    assert rec.num_points3D() == 150  # the input keeps them
+    assert sorted(len(t.elements) for _, t, _ in held) == [2] * 20
+    work2, held2, stats2 = fz.hold_out_short_tracks(rec, 2)  # 2: every point stays
+    assert work2.num_points3D() == 150 and held2 == [] and stats2["held_out"] == 0
+
+
+def test_nothing_is_held_out_where_an_image_rests_on_its_short_tracks(synthetic_database):
+    rec = pycolmap.Reconstruction(synthetic_database.reconstruction)
+    first = min(rec.reg_image_ids())
+    # every point keeps the first image and one other: the first image's pose rests on two-view tracks only
+    for pid in sorted(rec.points3D)[:100]:
+        els = [(int(e.image_id), int(e.point2D_idx)) for e in rec.points3D[pid].track.elements]
+        for image_id, idx in [e for e in els if e[0] != first][1:]:
+            rec.delete_observation(image_id, idx)
+    work, held, stats = fz.hold_out_short_tracks(rec, 3)
+    assert held == [] and work.num_points3D() == 150
+    assert f"image {first}" in stats["reason"]
+
+
+def test_two_view_mismatches_do_not_bend_the_fusion_and_their_points_come_back(synthetic_database):
+    """Noise-free keypoints but for 25 two-view points whose second keypoint is 4 px off: with the two-view
+    tracks in its adjustments the fusion's focal length moves off the truth; held out (the default), it is
+    exact, and the held-out points are back in the result, re-triangulated under its cameras."""
+    s = synthetic_database
+    cid = s.camera_ids[0]
+    K_true = np.asarray(s.K[cid], float)
+    rec, pids = _with_two_view_tracks(s, 25, shift_px=4.0)
+    every, _ = fz.fuse_reconstruction(rec, {cid: None}, options=fz.FusionOptions(min_track_length=2))
+    final, info = fz.fuse_reconstruction(rec, {cid: None})
+    err_every = np.abs(np.asarray(every.cameras[cid].calibration_matrix()) - K_true).max()
+    err_final = np.abs(np.asarray(final.cameras[cid].calibration_matrix()) - K_true).max()
+    assert err_final < 1e-4 * K_true[0, 0] and err_every > 10 * err_final, (err_every, err_final)
+    assert info[cid]["short_tracks"] == {"min_track_length": 3, "held_out": 25, "points": 150}
+    assert final.num_points3D() == 150
+    lengths = sorted(p.track.length() for p in final.points3D.values())
+    assert lengths == [2] * 25 + [6] * 125
+
+
+def test_a_restored_point_is_triangulated_anew_under_the_final_cameras(synthetic_database):
+    s = synthetic_database
+    rec, pids = _with_two_view_tracks(s, 10)
+    truth = {tuple(sorted((int(e.image_id), int(e.point2D_idx)) for e in rec.points3D[p].track.elements)):
+             np.array(rec.points3D[p].xyz) for p in pids}
+    work, held, _ = fz.hold_out_short_tracks(rec, 3)
+    held = [(xyz + 0.05, track, color) for xyz, track, color in held]  # stale positions
+    assert fz.restore_short_tracks(work, held) == 10
+    for p in work.points3D.values():
+        key = tuple(sorted((int(e.image_id), int(e.point2D_idx)) for e in p.track.elements))
+        if key in truth:
+            np.testing.assert_allclose(p.xyz, truth.pop(key), atol=1e-6)
+    assert not truth  # every restored point was found with its track
+
+
+@pytest.mark.parametrize("value", [1, 2.5, True, "3"])
+def test_the_minimum_track_length_is_an_integer_of_at_least_two(value):
+    with pytest.raises(ScrewcalError, match="min_track_length"):
+        fz.FusionOptions(min_track_length=value).check()
