@@ -416,10 +416,10 @@ def with_pinhole(camera: "pycolmap.Camera", x) -> np.ndarray:
     return params
 
 
-def hold_out_short_tracks(rec: "pycolmap.Reconstruction", min_track_length: int
+def hold_out_short_tracks(rec: "pycolmap.Reconstruction", min_track_length: int, cameras=None
                           ) -> tuple["pycolmap.Reconstruction", list, dict]:
     """A copy of ``rec`` without the points seen in fewer than ``min_track_length`` images
-    (FusionOptions.min_track_length).
+    (FusionOptions.min_track_length); with ``cameras`` (camera ids), only the points seen by those cameras alone.
 
     Nothing is held out where that would leave a registered image with fewer observations than it loses, or with
     none: such an image's pose rests on its short tracks (the ends of a sequence, a view that overlaps one other),
@@ -430,7 +430,10 @@ def hold_out_short_tracks(rec: "pycolmap.Reconstruction", min_track_length: int
         color)] of the points held out, stats {"min_track_length", "held_out", "points", "reason"?}.
     """
     work = pycolmap.Reconstruction(rec)
-    short = [pid for pid, p in rec.points3D.items() if p.track.length() < int(min_track_length)]
+    allowed = None if cameras is None else {int(c) for c in cameras}
+    short = [pid for pid, p in rec.points3D.items() if p.track.length() < int(min_track_length)
+             and (allowed is None or all(int(rec.images[e.image_id].camera_id) in allowed
+                                         for e in p.track.elements))]
     stats = {"min_track_length": int(min_track_length), "held_out": 0, "points": int(rec.num_points3D())}
     if not short:
         return work, [], stats
@@ -475,7 +478,8 @@ def restore_short_tracks(final: "pycolmap.Reconstruction", held: list, *, num_th
 
 def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, options: FusionOptions | None = None,
                         num_threads: int = 2, keep_unchanged: bool = False,
-                        principal_point_checks: dict | None = None, aspect_cameras=None):
+                        principal_point_checks: dict | None = None, aspect_cameras=None,
+                        short_track_cameras=None):
     """All the evidence on each camera's K, after mapping.
 
     Args:
@@ -492,6 +496,8 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
             not change the fusion).
         aspect_cameras: the cameras :func:`aspect_test` may free (None: all; with
             ``FusionOptions.test_aspect`` False, none); the result goes to their info as "aspect_test".
+        short_track_cameras: the cameras whose short tracks the adjustments leave out
+            (:func:`hold_out_short_tracks`; None: all).
 
     Returns:
         (final reconstruction, {camera_id: dict with the bundle-adjustment K, the tests, the sources used and
@@ -511,7 +517,7 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         each camera's info gets "short_tracks" (how many were held out, of how many points).
     """
     opt = (options or FusionOptions()).check()
-    work, held_out, track_stats = hold_out_short_tracks(rec, opt.min_track_length)
+    work, held_out, track_stats = hold_out_short_tracks(rec, opt.min_track_length, short_track_cameras)
     final, info = _fuse(rec, work, screwcal, opt, num_threads, keep_unchanged, principal_point_checks,
                         aspect_cameras)
     if final is None:  # keep_unchanged and nothing changed: the mapping's own reconstruction, every point in it

@@ -901,6 +901,14 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     for cid, cc in calibrations.items():
         ok = np.all(np.isfinite(cc.covariance)) and cc.focal_rel_std > 0
         screwcal[cid] = None if cc.critical or not ok else intrinsics_fusion.screwcal_observation(cc.K, cc.covariance)
+    # The fusion's adjustments leave out the two-view tracks (FusionOptions.min_track_length) of the cameras whose
+    # calibration is an observation of K, not of the others: in a critical configuration (or with nothing
+    # calibrated) bundle adjustment's K rests on a handful of observations, and leaving some out redraws the
+    # estimate within its σ rather than improving it. Measured on the synthetic orbit (optical axes through one
+    # point, cy's σ 12 px): one two-view point with a 6σ residual holds cy 8.5 px (0.7σ) from where the other
+    # 3 458 points put it, and the rotations follow (0.148° with it, 0.300° without; 9 random points of the
+    # longer tracks left out instead: 0.068-0.160°); orbit-long 0.034-0.062° → 0.069°. Where screwcal's K is an
+    # observation the short tracks' contamination is what moves the poses (docs/raw/short_tracks_s21.md).
     # after the global mapper (its final bundle adjustment has a robust loss; pycolmap's default has none) an
     # unchanged K keeps the mapper's reconstruction: measured, re-adjusting raised the median centre error by
     # 19 % on the synthetic street and 13 % on kitti-seq1 (−7 % in a third run); after the incremental mapper,
@@ -928,7 +936,9 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
                                                         num_threads=opts.num_threads,
                                                         keep_unchanged=mapper == "global" and not forward,
                                                         principal_point_checks=checks,
-                                                        aspect_cameras=[] if forward else None)
+                                                        aspect_cameras=[] if forward else None,
+                                                        short_track_cameras=[c for c, o in screwcal.items()
+                                                                             if o is not None])
     # Where the principal point moves, it moves to the information-weighted mean of bundle adjustment's and the
     # F's (principal_point_test's "fused"), held there while focal length and distortion are re-adjusted: both
     # are independent estimates, and either alone throws the other's information away. Measured (6 drives, 3

@@ -463,6 +463,9 @@ def test_short_tracks_are_held_out_of_a_copy_and_counted(synthetic_database):
     assert sorted(len(t.elements) for _, t, _ in held) == [2] * 20
     work2, held2, stats2 = fz.hold_out_short_tracks(rec, 2)  # 2: every point stays
     assert work2.num_points3D() == 150 and held2 == [] and stats2["held_out"] == 0
+    cid = synthetic_database.camera_ids[0]
+    assert len(fz.hold_out_short_tracks(rec, 3, cameras=[cid])[1]) == 20
+    assert fz.hold_out_short_tracks(rec, 3, cameras=[])[1] == []  # a camera not listed keeps its short tracks
 
 
 def test_nothing_is_held_out_where_an_image_rests_on_its_short_tracks(synthetic_database):
