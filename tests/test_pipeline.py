@@ -759,3 +759,27 @@ def test_a_camera_left_to_colmap_whose_k_bic_drops_is_mapped_again_without_it(sy
     assert "mapping_selected_model" in report["timings"]
     K = np.array(report["cameras"]["2"]["K_after_mapping"])
     np.testing.assert_allclose([K[0, 0], K[1, 1]], [630.0, 630.0], rtol=0.01)
+
+
+def test_the_fusion_leaves_out_two_view_tracks_only_where_the_calibration_observes_K(synthetic_database):
+    """FusionOptions.min_track_length acts on the cameras whose calibration is an observation of K; where the F's
+    name a critical configuration (a "degenerate: …" reason), every track stays in the adjustments."""
+    from colmap_screwcal.camera_calibration import calibrate_camera
+
+    s = synthetic_database
+    read = colmap_io.read_database(s.database_path)
+    cid = s.camera_ids[0]
+    cc = calibrate_camera(read.pairs[cid], read.cameras[cid])
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    for pid in sorted(rec.points3D)[:20]:  # 20 points cut to their first two views
+        for image_id, idx in [(int(e.image_id), int(e.point2D_idx)) for e in rec.points3D[pid].track.elements][2:]:
+            rec.delete_observation(image_id, idx)
+    reasons = [r for r in cc.trust_reasons if not r.startswith("degenerate")]
+    observing = dataclasses.replace(cc, K=s.K[cid].copy(), covariance=np.eye(5), focal_rel_std=0.001,
+                                    trust_reasons=reasons)
+    critical = dataclasses.replace(observing, trust_reasons=reasons + ["degenerate: optical axes meet"])
+    assert not observing.critical and critical.critical
+    final, info = stages.fuse_intrinsics(rec, {cid: observing}, PipelineOptions())
+    assert info[cid]["short_tracks"]["held_out"] == 20 and final.num_points3D() == rec.num_points3D()
+    _, info = stages.fuse_intrinsics(rec, {cid: critical}, PipelineOptions())
+    assert info[cid]["short_tracks"]["held_out"] == 0
