@@ -59,12 +59,15 @@ class FusionOptions:
         does not move it).
     min_track_length: the fusion's bundle adjustments use the points seen in at least this many images (default
         3, as COLMAP's global mapper, ``track_min_num_views_per_track``); the shorter tracks are held out of them and
-        re-solved afterwards with the result's cameras and poses held (:func:`hold_out_short_tracks`). A two-view
-        point has one degree of redundancy, the distance of its match from the epipolar line: a mismatch along
-        the line is invisible, one across it within the verification's threshold pulls the two poses, and no third
-        view can expose it. Measured on the 21st session's cached final models (scripts/probe_short_tracks.py):
-        fountain-P11-zoom (a narrow-field crop, 82 two-view points of 2 226) 0.0089 m / 0.295° → 0.0036 m / 0.252°;
-        elsewhere within a few percent either way. 2 keeps every point (the fusion before the 21st session).
+        re-solved afterwards with the result's cameras and poses held (:func:`hold_out_short_tracks`; which cameras:
+        ``fuse_reconstruction(short_track_cameras=…)``). A two-view point has one degree of redundancy, the
+        distance of its match from the epipolar line: a mismatch along the line is invisible, one across it
+        within the verification's threshold pulls the two poses, and no third view can expose it. Measured
+        (21st session, scripts/probe_short_tracks.py): the two-view points' residual variance per dof is 1.4-179×
+        the longer tracks' (median 8×) on 19 of the 21 benchmark models that have any (F test, p ≤ 2e-6); leaving
+        them out, fountain-P11-zoom 1.68 / 1.34 → 0.96 / 1.13 and herzjesu-P8-zoom 1.78 / 2.77 → 0.82 / 0.95 the
+        best COLMAP mode, the facade 1.08 / 1.10 → 1.05 / 1.09 (docs/raw/short_tracks_s21.md). 2 keeps every
+        point (the fusion before the 21st session).
     min_change_sigma: the last bundle adjustment is skipped when the fused K is within this many of bundle
         adjustment's standard deviations of its own K in every entry (default 0.05).
     stop_within_sigma: t > 0 stops the fusion's bundle adjustments once a step lowers the cost by less than t²/dof
