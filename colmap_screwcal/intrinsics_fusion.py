@@ -467,15 +467,16 @@ def restore_short_tracks(final: "pycolmap.Reconstruction", held: list, *, num_th
     squares from its observations under the final cameras). Returns the number of points restored."""
     if not held:
         return 0
-    for xyz, track, color in held:
-        final.add_point3D(xyz, track, color)
+    config = pycolmap.BundleAdjustmentConfig()
+    for xyz, track, color in held:  # variable points only: the images they are seen in enter with poses held
+        config.add_variable_point(final.add_point3D(xyz, track, color))
     opts = pycolmap.BundleAdjustmentOptions()
     opts.refine_focal_length = opts.refine_principal_point = opts.refine_extra_params = False
     opts.refine_rig_from_world = False
     opts.refine_sensor_from_rig = False
     opts.ceres.solver_options.num_threads = int(num_threads)
     opts.ceres.solver_options.parameter_tolerance = STEP_TOLERANCE
-    pycolmap.create_default_ceres_bundle_adjuster(opts, _ba_config(final), final).solve()
+    pycolmap.create_default_ceres_bundle_adjuster(opts, config, final).solve()
     return len(held)
 
 

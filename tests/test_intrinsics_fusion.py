@@ -507,7 +507,13 @@ def test_a_restored_point_is_triangulated_anew_under_the_final_cameras(synthetic
              np.array(rec.points3D[p].xyz) for p in pids}
     work, held, _ = fz.hold_out_short_tracks(rec, 3)
     held = [(xyz + 0.05, track, color) for xyz, track, color in held]  # stale positions
+    poses = {i: np.array(work.images[i].cam_from_world().matrix()) for i in work.reg_image_ids()}
+    cams = {c: np.array(cam.params) for c, cam in work.cameras.items()}
     assert fz.restore_short_tracks(work, held) == 10
+    for i, P in poses.items():  # cameras and poses held
+        np.testing.assert_array_equal(np.array(work.images[i].cam_from_world().matrix()), P)
+    for c, params in cams.items():
+        np.testing.assert_array_equal(np.array(work.cameras[c].params), params)
     for p in work.points3D.values():
         key = tuple(sorted((int(e.image_id), int(e.point2D_idx)) for e in p.track.elements))
         if key in truth:
