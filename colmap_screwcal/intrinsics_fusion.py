@@ -68,11 +68,6 @@ class FusionOptions:
         them out, fountain-P11-zoom 1.68 / 1.34 → 0.96 / 1.13 and herzjesu-P8-zoom 1.78 / 2.77 → 0.82 / 0.95 the
         best COLMAP mode, the facade 1.08 / 1.10 → 1.05 / 1.09 (docs/raw/short_tracks_s21.md). 2 keeps every
         point (the fusion before the 21st session).
-    robust_scale: c > 0: where every camera's calibration is an observation of K (the cameras the short-track
-        hold-out acts on), the fusion's result gets a last adjustment with a Cauchy loss of scale c·σ̂ (σ̂ the
-        information bundle adjustment's residual std per coordinate; default 2.3849, the Cauchy constant of 95 %
-        efficiency under Gaussian noise), the intrinsics as free as the fusion left them
-        (:func:`robust_adjust`); 0: none.
     min_change_sigma: the last bundle adjustment is skipped when the fused K is within this many of bundle
         adjustment's standard deviations of its own K in every entry (default 0.05).
     stop_within_sigma: t > 0 stops the fusion's bundle adjustments once a step lowers the cost by less than t²/dof
@@ -120,7 +115,6 @@ class FusionOptions:
 
     alpha: float = 0.01
     min_track_length: int = 3
-    robust_scale: float = 2.3849
     centre_prior_sigma: float = 0.05
     regulariser_sigma: float = 1.0
     min_change_sigma: float = 0.05
@@ -133,9 +127,6 @@ class FusionOptions:
     def check(self) -> "FusionOptions":
         if not 0 < self.alpha < 1:
             raise ScrewcalError(f"FusionOptions.alpha must lie in (0, 1), got {self.alpha}")
-        v = self.robust_scale
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v >= 0):
-            raise ScrewcalError(f"FusionOptions.robust_scale must be a number >= 0, got {v!r}")
         v = self.min_track_length
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 2:
             raise ScrewcalError(f"FusionOptions.min_track_length must be an integer >= 2, got {v!r}")
@@ -470,29 +461,6 @@ def hold_out_short_tracks(rec: "pycolmap.Reconstruction", min_track_length: int,
     return work, held, stats
 
 
-def robust_adjust(rec: "pycolmap.Reconstruction", sigma: float, scale: float, *, refine_focal: bool,
-                  refine_principal_point: bool, num_threads: int = 2) -> dict:
-    """A bundle adjustment of ``rec`` in place with a Cauchy loss of scale ``scale``·``sigma`` px (distortion free;
-    focal length and principal point as the switches say), run to convergence as the fusion's others.
-
-    Returns:
-        {"loss": "CAUCHY", "scale_px", "iterations", "converged"}.
-    """
-    opts = pycolmap.BundleAdjustmentOptions()
-    opts.refine_focal_length = bool(refine_focal)
-    opts.refine_principal_point = bool(refine_principal_point)
-    opts.refine_extra_params = True
-    opts.ceres.solver_options.num_threads = int(num_threads)
-    opts.ceres.solver_options.parameter_tolerance = STEP_TOLERANCE
-    opts.ceres.solver_options.max_num_iterations = MAX_ITERATIONS
-    opts.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
-    opts.ceres.loss_function_scale = float(scale) * float(sigma)
-    cs = pycolmap.create_default_ceres_bundle_adjuster(opts, _ba_config(rec), rec).solve().ceres_summary
-    return {"loss": "CAUCHY", "scale_px": float(scale) * float(sigma),
-            "iterations": int(cs.num_successful_steps) + int(cs.num_unsuccessful_steps),
-            "converged": cs.termination_type.name == "CONVERGENCE"}
-
-
 def restore_short_tracks(final: "pycolmap.Reconstruction", held: list, *, num_threads: int = 2) -> int:
     """Put the points :func:`hold_out_short_tracks` held out back into ``final`` (in place) and re-solve them
     with every camera and pose held (a points-only bundle adjustment: each point is triangulated anew by least
@@ -559,16 +527,6 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
     if final is None:  # keep_unchanged and nothing changed: the mapping's own reconstruction, every point in it
         final = pycolmap.Reconstruction(rec)
     else:
-        cams = [int(c) for c in final.cameras]
-        observing = short_track_cameras is None or set(cams) <= {int(c) for c in short_track_cameras}
-        sigma2 = [v["sigma2_px2"] for v in info.values() if "sigma2_px2" in v]
-        if opt.robust_scale > 0 and observing and sigma2:
-            held_K = any(info.get(c, {}).get("held_fixed") for c in cams)
-            held_pp = held_K or any(info.get(c, {}).get("centre_held") for c in cams)
-            robust = robust_adjust(final, float(np.sqrt(sigma2[0])), opt.robust_scale, refine_focal=not held_K,
-                                   refine_principal_point=not held_pp, num_threads=num_threads)
-            for c in cams:
-                info.setdefault(c, {})["robust_adjustment"] = robust
         restore_short_tracks(final, held_out, num_threads=num_threads)
     for cid in info:
         info[cid]["short_tracks"] = dict(track_stats)

@@ -422,8 +422,7 @@ def test_a_principal_point_the_data_do_not_move_off_the_centre_is_held_there(syn
         params = np.asarray(cam.params, float)
         params[list(cam.principal_point_idxs())] = centre
         cam.params = params
-    # the centre test alone: no robust last adjustment, which re-estimates a free principal point
-    final, info = fz.fuse_reconstruction(rec, {cid: None}, options=fz.FusionOptions(robust_scale=0.0))
+    final, info = fz.fuse_reconstruction(rec, {cid: None})
     test = info[cid]["centre_test"]
     K = final.cameras[cid].calibration_matrix()
     assert test["held"] is at_centre and info[cid].get("centre_held", False) is at_centre
@@ -526,39 +525,3 @@ def test_a_restored_point_is_triangulated_anew_under_the_final_cameras(synthetic
 def test_the_minimum_track_length_is_an_integer_of_at_least_two(value):
     with pytest.raises(ScrewcalError, match="min_track_length"):
         fz.FusionOptions(min_track_length=value).check()
-
-
-def test_the_robust_last_adjustment_is_not_pulled_by_gross_outliers(synthetic_database):
-    """0.3 px keypoint noise and 20 observations moved 20 px: least squares bends the focal length, the Cauchy
-    adjustment at c·σ̂ ends several times closer to the truth; with robust_scale 0 none runs."""
-    s = synthetic_database
-    cid = s.camera_ids[0]
-    rec = pycolmap.Reconstruction(s.reconstruction)
-    rng = np.random.default_rng(5)
-    _add_keypoint_noise(rec, 0.3, 11)
-    for pid in sorted(rec.points3D)[:20]:
-        el = rec.points3D[pid].track.elements[0]
-        p2d = rec.image(el.image_id).points2D[el.point2D_idx]
-        a = rng.uniform(0, 2 * np.pi)
-        p2d.xy = np.asarray(p2d.xy) + 20.0 * np.array([np.cos(a), np.sin(a)])
-    K_true = np.asarray(s.K[cid], float)
-    ls, info_ls = fz.fuse_reconstruction(rec, {cid: None}, options=fz.FusionOptions(robust_scale=0.0))
-    robust, info = fz.fuse_reconstruction(rec, {cid: None})
-    def focal_error(r):
-        return np.abs(np.diag(np.asarray(r.cameras[cid].calibration_matrix()))[:2] - np.diag(K_true)[:2]).max()
-
-    err_ls, err_robust = focal_error(ls), focal_error(robust)
-    assert err_robust < 0.35 * err_ls, (err_ls, err_robust)
-    r = info[cid]["robust_adjustment"]
-    assert r["loss"] == "CAUCHY" and r["converged"]
-    np.testing.assert_allclose(r["scale_px"], 2.3849 * np.sqrt(info[cid]["sigma2_px2"]))
-    assert "robust_adjustment" not in info_ls[cid]
-
-
-def test_no_robust_adjustment_where_a_camera_is_outside_the_observing_ones(synthetic_database):
-    s = synthetic_database
-    cid = s.camera_ids[0]
-    _, info = fz.fuse_reconstruction(pycolmap.Reconstruction(s.reconstruction), {cid: None}, short_track_cameras=[])
-    assert "robust_adjustment" not in info[cid]
-    with pytest.raises(ScrewcalError, match="robust_scale"):
-        fz.FusionOptions(robust_scale=-1.0).check()
