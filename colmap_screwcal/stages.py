@@ -907,7 +907,7 @@ def fuse_intrinsics(rec: "pycolmap.Reconstruction", calibrations: dict[int, Came
     # estimate within its σ rather than improving it. Measured on the synthetic orbit (optical axes through one
     # point, cy's σ 12 px): one two-view point with a 6σ residual holds cy 8.5 px (0.7σ) from where the other
     # 3 458 points put it, and the rotations follow (0.148° with it, 0.300° without; 9 random points of the
-    # longer tracks left out instead: 0.068-0.160°); orbit-long 0.034-0.062° → 0.069°. Where screwcal's K is an
+    # longer tracks left out instead: 0.128-0.214°); orbit-long 0.034-0.062° → 0.069°. Where screwcal's K is an
     # observation the short tracks' contamination is what moves the poses (docs/raw/short_tracks_s21.md).
     # after the global mapper (its final bundle adjustment has a robust loss; pycolmap's default has none) an
     # unchanged K keeps the mapper's reconstruction: measured, re-adjusting raised the median centre error by
