@@ -34,6 +34,7 @@ def main(argv=None) -> int:
     from probe_robust_loss import CAUCHY_95, _ba
 
     from colmap_screwcal import database_write, intrinsics_fusion, mapping
+    from colmap_screwcal.research.bench_methods import gt_from_json
     from colmap_screwcal.research.evaluation import pose_errors
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -45,7 +46,7 @@ def main(argv=None) -> int:
     ap.add_argument("--c", type=float, default=CAUCHY_95, help="Cauchy scale in residual stds")
     args = ap.parse_args(argv)
     spec = json.loads((args.cache / "runs" / args.scene / "screwcal" / "seed0.spec.json").read_text())
-    gt = {k: (np.asarray(v[0], float), np.asarray(v[1], float), tuple(v[2])) for k, v in spec["gt"].items()}
+    gt = gt_from_json(spec["gt"])
     images = Path(spec["scene"]["image_dir"])
     with tempfile.TemporaryDirectory() as tmp:
         db = Path(tmp) / "database.db"

@@ -42,6 +42,7 @@ def _ba(rec, loss: str = "TRIVIAL", scale: float = 1.0):
 def main(argv=None) -> int:
     pycolmap.logging.logtostderr = True
     pycolmap.logging.minloglevel = 2
+    from colmap_screwcal.research.bench_methods import gt_from_json
     from colmap_screwcal.research.evaluation import pose_errors
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -62,7 +63,7 @@ def main(argv=None) -> int:
             print(f"| {scene} | no cached model | | | | |")
             continue
         spec = json.loads((run / f"seed{args.seed}.spec.json").read_text())
-        gt = {k: (np.asarray(v[0], float), np.asarray(v[1], float), tuple(v[2])) for k, v in spec["gt"].items()}
+        gt = gt_from_json(spec["gt"])
         f_gt = float(spec["scene"]["K_gt"][0][0])
         base = pycolmap.Reconstruction(str(run / f"seed{args.seed}" / "out" / "sparse" / "0"))
         errs = np.array([p.error for p in base.points3D.values()])

@@ -9,8 +9,9 @@ For each benchmark scene cached by scripts/bench_policy.py (``--cache``), a meth
   compared with that of the longer tracks (2L − 3 dof each): F = s²(two-view) / s²(longer), with the F
   distribution's upper tail p (the two populations share one noise model under H0);
 - the model is adjusted to convergence twice, intrinsics as in ``--refine`` (default: focal length and distortion,
-  the principal point held as the model has it): with every point, and without the two-view points
-  (intrinsics_fusion.hold_out_short_tracks); pose errors against the ground truth in the run's spec.
+  the principal point held as the model has it): with every point, and with the two-view points deleted (what
+  intrinsics_fusion.hold_out_short_tracks leaves out, without its guard for an image resting on them); pose errors
+  against the ground truth in the run's spec.
 
 With ``--influence``, each two-view point is also left out alone, and as many random points of the longer tracks
 are left out four times (seeded): how much one observation moves a weakly determined principal point.
@@ -66,6 +67,7 @@ def main(argv=None) -> int:
     pycolmap.logging.logtostderr = True
     pycolmap.logging.minloglevel = 2
     from colmap_screwcal import intrinsics_fusion as fz
+    from colmap_screwcal.research.bench_methods import gt_from_json
     from colmap_screwcal.research.evaluation import pose_errors
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -99,7 +101,7 @@ def main(argv=None) -> int:
             continue
         run, d = found
         spec = json.loads((run / f"seed{args.seed}.spec.json").read_text())
-        gt = {k: (np.asarray(v[0], float), np.asarray(v[1], float), tuple(v[2])) for k, v in spec["gt"].items()}
+        gt = gt_from_json(spec["gt"])
         base = pycolmap.Reconstruction(str(d))
         n2, s0, s1, F, p = _variance_ratio(base)
         short = [pid for pid, q in base.points3D.items() if q.track.length() == 2]
