@@ -226,6 +226,25 @@ def distort_keypoints(database_path, model) -> None:
                 db.update_keypoints(im.image_id, kp.astype(np.float32))
 
 
+def with_two_view_tracks(s, n: int, shift_px: float = 0.0, seed: int = 3):
+    """A copy of a SyntheticDatabase's reconstruction whose first ``n`` points keep their first two observations
+    only; with ``shift_px`` the second one's keypoint moves that far (a random direction, seeded): a mismatch no
+    third view can expose. Returns (rec, the shortened point ids)."""
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    rng = np.random.default_rng(seed)
+    pids = sorted(rec.points3D)[:n]
+    for pid in pids:
+        els = [(int(e.image_id), int(e.point2D_idx)) for e in rec.points3D[pid].track.elements]
+        for image_id, idx in els[2:]:
+            rec.delete_observation(image_id, idx)
+        if shift_px:
+            image_id, idx = els[1]
+            p2d = rec.image(image_id).points2D[idx]
+            a = rng.uniform(0, 2 * np.pi)
+            p2d.xy = np.asarray(p2d.xy) + shift_px * np.array([np.cos(a), np.sin(a)])
+    return rec, pids
+
+
 @pytest.fixture
 def synthetic_database(tmp_path) -> SyntheticDatabase:
     """One camera (true K = DEFAULT_TRUE_K[1]), 6 images, 640×480, 150 points; stored K = default guess."""

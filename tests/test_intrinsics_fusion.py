@@ -8,6 +8,7 @@ import pytest
 
 from colmap_screwcal import intrinsics_fusion as fz
 from colmap_screwcal.errors import ScrewcalError
+from conftest import with_two_view_tracks
 
 
 def _obs(name, z, cov, H=None):
@@ -435,27 +436,8 @@ def test_a_principal_point_the_data_do_not_move_off_the_centre_is_held_there(syn
         np.testing.assert_allclose(K[:2, 2], [info[cid]["K_fused"]["cx"], info[cid]["K_fused"]["cy"]], atol=1e-6)
 
 
-def _with_two_view_tracks(s, n: int, shift_px: float = 0.0, seed: int = 3):
-    """A copy of the synthetic reconstruction whose first ``n`` points keep their first two observations only;
-    with ``shift_px`` the second one's keypoint moves that far (a random direction, seeded): a mismatch no third
-    view can expose. Returns (rec, the shortened point ids)."""
-    rec = pycolmap.Reconstruction(s.reconstruction)
-    rng = np.random.default_rng(seed)
-    pids = sorted(rec.points3D)[:n]
-    for pid in pids:
-        els = [(int(e.image_id), int(e.point2D_idx)) for e in rec.points3D[pid].track.elements]
-        for image_id, idx in els[2:]:
-            rec.delete_observation(image_id, idx)
-        if shift_px:
-            image_id, idx = els[1]
-            p2d = rec.image(image_id).points2D[idx]
-            a = rng.uniform(0, 2 * np.pi)
-            p2d.xy = np.asarray(p2d.xy) + shift_px * np.array([np.cos(a), np.sin(a)])
-    return rec, pids
-
-
 def test_short_tracks_are_held_out_of_a_copy_and_counted(synthetic_database):
-    rec, pids = _with_two_view_tracks(synthetic_database, 20)
+    rec, pids = with_two_view_tracks(synthetic_database, 20)
     work, held, stats = fz.hold_out_short_tracks(rec, 3)
     assert stats == {"min_track_length": 3, "held_out": 20, "points": 150}
     assert work.num_points3D() == 130 and not set(pids) & set(work.points3D)
@@ -488,7 +470,7 @@ def test_two_view_mismatches_do_not_bend_the_fusion_and_their_points_come_back(s
     s = synthetic_database
     cid = s.camera_ids[0]
     K_true = np.asarray(s.K[cid], float)
-    rec, pids = _with_two_view_tracks(s, 25, shift_px=4.0)
+    rec, pids = with_two_view_tracks(s, 25, shift_px=4.0)
     every, _ = fz.fuse_reconstruction(rec, {cid: None}, options=fz.FusionOptions(min_track_length=2))
     final, info = fz.fuse_reconstruction(rec, {cid: None})
     err_every = np.abs(np.asarray(every.cameras[cid].calibration_matrix()) - K_true).max()
@@ -502,7 +484,7 @@ def test_two_view_mismatches_do_not_bend_the_fusion_and_their_points_come_back(s
 
 def test_a_restored_point_is_triangulated_anew_under_the_final_cameras(synthetic_database):
     s = synthetic_database
-    rec, pids = _with_two_view_tracks(s, 10)
+    rec, pids = with_two_view_tracks(s, 10)
     truth = {tuple(sorted((int(e.image_id), int(e.point2D_idx)) for e in rec.points3D[p].track.elements)):
              np.array(rec.points3D[p].xyz) for p in pids}
     work, held, _ = fz.hold_out_short_tracks(rec, 3)

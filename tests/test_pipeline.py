@@ -19,7 +19,7 @@ from colmap_screwcal.errors import ScrewcalError
 from colmap_screwcal.options import PipelineOptions
 from colmap_screwcal.research.evaluation import read_strecha_ground_truth
 
-from conftest import DEFAULT_TRUE_K, distort_keypoints
+from conftest import DEFAULT_TRUE_K, distort_keypoints, with_two_view_tracks
 
 
 def _rel(K, Kt, width):
@@ -770,10 +770,7 @@ def test_the_fusion_leaves_out_two_view_tracks_only_where_the_calibration_observ
     read = colmap_io.read_database(s.database_path)
     cid = s.camera_ids[0]
     cc = calibrate_camera(read.pairs[cid], read.cameras[cid])
-    rec = pycolmap.Reconstruction(s.reconstruction)
-    for pid in sorted(rec.points3D)[:20]:  # 20 points cut to their first two views
-        for image_id, idx in [(int(e.image_id), int(e.point2D_idx)) for e in rec.points3D[pid].track.elements][2:]:
-            rec.delete_observation(image_id, idx)
+    rec, _ = with_two_view_tracks(s, 20)  # 20 points cut to their first two views
     reasons = [r for r in cc.trust_reasons if not r.startswith("degenerate")]
     observing = dataclasses.replace(cc, K=s.K[cid].copy(), covariance=np.eye(5), focal_rel_std=0.001,
                                     trust_reasons=reasons)
