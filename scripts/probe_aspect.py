@@ -49,6 +49,7 @@ def probe(cache: Path, scenes: list[str], out: Path, without_distortion: bool = 
           method: str = "screwcal", radial: bool = False) -> None:
     import pycolmap
     from colmap_screwcal.console import quiet_pycolmap
+    from colmap_screwcal.research.bench_methods import gt_from_json
     from colmap_screwcal.research.evaluation import pose_errors
 
     quiet_pycolmap()
@@ -61,7 +62,7 @@ def probe(cache: Path, scenes: list[str], out: Path, without_distortion: bool = 
                     continue
                 sparse = found[0].parent
                 spec = json.loads(spec_path.read_text())
-                gt = {k: (np.array(v[0]), np.array(v[1]), v[2]) for k, v in spec["gt"].items()}
+                gt = gt_from_json(spec["gt"])
                 rec = pycolmap.Reconstruction(str(sparse))
                 if len(rec.cameras) != 1:
                     continue

@@ -29,13 +29,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def main(argv=None) -> int:
-    pycolmap.logging.logtostderr = True
-    pycolmap.logging.minloglevel = 2
     from probe_robust_loss import CAUCHY_95, _ba
 
     from colmap_screwcal import database_write, intrinsics_fusion, mapping
+    from colmap_screwcal.console import quiet_pycolmap
     from colmap_screwcal.research.bench_methods import gt_from_json
     from colmap_screwcal.research.evaluation import pose_errors
+
+    quiet_pycolmap()
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cache", type=Path, required=True)

@@ -31,11 +31,12 @@ def main(argv: list[str] | None = None) -> int:
 
     from colmap_screwcal import database_write, mapping
     from colmap_screwcal.console import quiet_pycolmap
+    from colmap_screwcal.research.bench_methods import gt_from_json
     from colmap_screwcal.research.evaluation import pose_errors
 
     quiet_pycolmap()
     spec = json.loads((args.cache / "runs" / args.scene / "screwcal" / "seed0.spec.json").read_text())
-    gt = {k: (np.array(v[0]), np.array(v[1]), v[2]) for k, v in spec["gt"].items()}
+    gt = gt_from_json(spec["gt"])
     images = Path(spec["scene"]["image_dir"])
     with tempfile.TemporaryDirectory() as tmp:
         for f in args.focals:

@@ -37,6 +37,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from colmap_screwcal.console import quiet_pycolmap
     from colmap_screwcal.intrinsics_fusion import bundle_adjust
+    from colmap_screwcal.research.bench_methods import gt_from_json
     from colmap_screwcal.research.evaluation import pose_errors
 
     quiet_pycolmap()
@@ -44,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         for seed in args.seeds:
             run = args.cache / "runs" / scene / args.method / f"seed{seed}"
             spec = json.loads(run.with_suffix(".spec.json").read_text())
-            gt = {k: (np.array(v[0]), np.array(v[1]), v[2]) for k, v in spec["gt"].items()}
+            gt = gt_from_json(spec["gt"])
             rec = pycolmap.Reconstruction(str(run / "out" / "sparse" / "0"))
 
             def errs(r):

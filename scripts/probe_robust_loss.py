@@ -40,10 +40,11 @@ def _ba(rec, loss: str = "TRIVIAL", scale: float = 1.0):
 
 
 def main(argv=None) -> int:
-    pycolmap.logging.logtostderr = True
-    pycolmap.logging.minloglevel = 2
+    from colmap_screwcal.console import quiet_pycolmap
     from colmap_screwcal.research.bench_methods import gt_from_json
     from colmap_screwcal.research.evaluation import pose_errors
+
+    quiet_pycolmap()
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cache", type=Path, nargs="+", required=True)

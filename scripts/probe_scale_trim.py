@@ -36,6 +36,7 @@ from scipy.special import chdtri
 pycolmap.logging.logtostderr = True
 pycolmap.logging.minloglevel = 2
 from colmap_screwcal.intrinsics_fusion import bundle_adjust  # noqa: E402
+from colmap_screwcal.research.bench_methods import gt_from_json  # noqa: E402
 from colmap_screwcal.research.evaluation import pose_errors  # noqa: E402
 
 QUANTILE = float(chdtri(2, 0.01))  # χ²(2) 99 %
@@ -104,7 +105,7 @@ def main(argv):
     for run in [a for a in argv if a not in ("--resid", "--held")]:
         spec = json.load(open(run + ".spec.json"))
         report = json.load(open(run + "/out/report.json"))
-        gt = {n: (np.array(v[0]), np.array(v[1]), v[2]) for n, v in spec["gt"].items()}
+        gt = gt_from_json(spec["gt"])
         fusion = [c.get("fusion") or {} for c in report["cameras"].values()]
         centre = any(f.get("centre_held") for f in fusion)
         held = any(f.get("held_fixed") for f in fusion) and not centre

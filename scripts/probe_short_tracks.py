@@ -64,11 +64,12 @@ def _variance_ratio(rec) -> tuple[int, float, float, float, float]:
 
 
 def main(argv=None) -> int:
-    pycolmap.logging.logtostderr = True
-    pycolmap.logging.minloglevel = 2
     from colmap_screwcal import intrinsics_fusion as fz
+    from colmap_screwcal.console import quiet_pycolmap
     from colmap_screwcal.research.bench_methods import gt_from_json
     from colmap_screwcal.research.evaluation import pose_errors
+
+    quiet_pycolmap()
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cache", type=Path, nargs="+", required=True)
