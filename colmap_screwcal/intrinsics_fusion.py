@@ -522,8 +522,7 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
     """
     opt = (options or FusionOptions()).check()
     work, held_out, track_stats = hold_out_short_tracks(rec, opt.min_track_length, short_track_cameras)
-    final, info = _fuse(rec, work, screwcal, opt, num_threads, keep_unchanged, principal_point_checks,
-                        aspect_cameras)
+    final, info = _fuse(work, screwcal, opt, num_threads, keep_unchanged, principal_point_checks, aspect_cameras)
     if final is None:  # keep_unchanged and nothing changed: the mapping's own reconstruction, every point in it
         final = pycolmap.Reconstruction(rec)
     else:
@@ -533,9 +532,9 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
     return final, info
 
 
-def _fuse(rec, work, screwcal, opt, num_threads, keep_unchanged, principal_point_checks, aspect_cameras):
-    """fuse_reconstruction on ``work`` (``rec`` without its short tracks); (None, info) where ``keep_unchanged``
-    and nothing changes."""
+def _fuse(work, screwcal, opt, num_threads, keep_unchanged, principal_point_checks, aspect_cameras):
+    """fuse_reconstruction on ``work`` (the mapped reconstruction without its short tracks, its cameras as
+    mapped); (None, info) where ``keep_unchanged`` and nothing changes."""
     same: dict = {}
     extras: dict = {}
     adjusted, sigma2, ba_obs = information_bundle_adjustment(work, num_threads=num_threads,
@@ -569,7 +568,7 @@ def _fuse(rec, work, screwcal, opt, num_threads, keep_unchanged, principal_point
                      "bundle_adjustment_solver": {"iterations": same["iterations"], "converged": same["converged"]}}
         if principal_point_checks and cid in principal_point_checks:
             pp, pp_cov = principal_point_checks[cid]
-            held = [float(rec.cameras[cid].params[i]) for i in rec.cameras[cid].principal_point_idxs()]
+            held = [float(work.cameras[cid].params[i]) for i in work.cameras[cid].principal_point_idxs()]
             info[cid]["principal_point_test"] = principal_point_test(ref, pp, pp_cov, opt.alpha, held=held)
         if float(change.max()) > opt.min_change_sigma:
             new_params[cid] = with_pinhole(cam, res.x)
