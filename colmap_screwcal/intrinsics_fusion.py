@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pycolmap
-from scipy.special import chdtrc, chdtri  # χ²(k) survival function and (1 − α) quantile, without scipy.stats' 0.3 s import
+from scipy.special import chdtrc, chdtri, gammaln  # χ²(k) survival function and (1 − α) quantile, without scipy.stats' 0.3 s import
 
 from .errors import ScrewcalError
 
@@ -89,6 +89,14 @@ class FusionOptions:
         ~1 % on the Strecha scenes), bundle adjustment can: measured on herzjesu-P8-four (4 photographs, true
         fy/fx 1.0017), holding fx = fy tripled the rotation error against COLMAP's PINHOLE refine-all
         (0.056° against 0.0185°); with the aspect freed 0.0185°.
+    aspect_test_steps: at most this many Gauss–Newton steps the aspect test's alternative models (PINHOLE, and
+        RADIAL where the aspect passes) take from the mapped model's optimum, until one changes the statistic
+        2 ΔC / σ̂² by less than 1 (default 3; 0: each runs to convergence, the likelihood ratio). Rao's score
+        statistic is the first step's cost drop on the linearised problem, ½ gᵀ(JᵀJ)⁻¹g: it needs no second
+        optimum. Where a step is refused (the linearisation fails along a nearly free direction) or the steps still
+        change the statistic, the likelihood ratio decides; a model the test frees is run to convergence either
+        way, its reconstruction the result. Measured (22nd session, scripts/probe_aspect_score.py, 31 benchmark
+        models, docs/raw/aspect_score_s22.md): the same decisions as the likelihood ratio, in a fraction of its time.
     test_centre: whether the fused principal point is tested against COLMAP's model, the image centre
         (:func:`centre_test`, default True): where the χ² test at level ``alpha`` (2 dof, the fused covariance)
         does not reject the centre, the principal point is held there and the focal length and distortion
@@ -121,6 +129,7 @@ class FusionOptions:
     stop_within_sigma: float = 0.0
     centre_prior_after_mapping: bool = False
     test_aspect: bool = True
+    aspect_test_steps: int = 3
     test_centre: bool = True
     test_distortion: bool = True
 
@@ -130,6 +139,9 @@ class FusionOptions:
         v = self.min_track_length
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 2:
             raise ScrewcalError(f"FusionOptions.min_track_length must be an integer >= 2, got {v!r}")
+        v = self.aspect_test_steps
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise ScrewcalError(f"FusionOptions.aspect_test_steps must be an integer >= 0, got {v!r}")
         for name in ("centre_prior_sigma", "regulariser_sigma", "min_change_sigma"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -298,11 +310,15 @@ MAX_ITERATIONS = 2000
 def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_principal_point: bool,
                   refine_extra: bool, num_threads: int = 2, covariance: bool = False,
                   stop_within_sigma: float = 0.0, stats: dict | None = None,
-                  step_tolerance: float = STEP_TOLERANCE, constant_cameras=()):
+                  step_tolerance: float = STEP_TOLERANCE, constant_cameras=(), max_iterations: int | None = None,
+                  gauss_newton: bool = False):
     """One global bundle adjustment of ``rec`` in place (pycolmap's Ceres adjuster, COLMAP's defaults but the
     parameter tolerance ``step_tolerance``, :data:`STEP_TOLERANCE`; with ``stop_within_sigma`` t > 0, Ceres'
     function tolerance t²/dof: see FusionOptions.stop_within_sigma). ``constant_cameras``: camera ids whose
-    intrinsics are all held, whatever the refine switches say.
+    intrinsics are all held, whatever the refine switches say. ``max_iterations``: the solver's cap (None:
+    :data:`MAX_ITERATIONS`). ``gauss_newton``: undamped steps (the gauge fixed as for the covariance, and
+    Levenberg–Marquardt's trust region started at its maximum, 1e16, so that its damping vanishes): one step
+    reaches the optimum of the linearised problem.
 
     Returns:
         (sigma2, covariances): the residual variance per coordinate, px², and with ``covariance`` the
@@ -318,7 +334,13 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
     opts.refine_extra_params = bool(refine_extra)
     opts.ceres.solver_options.num_threads = int(num_threads)
     opts.ceres.solver_options.parameter_tolerance = float(step_tolerance)
-    opts.ceres.solver_options.max_num_iterations = MAX_ITERATIONS
+    if max_iterations is None:
+        max_iterations = MAX_ITERATIONS
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
+        raise ScrewcalError(f"max_iterations must be a positive integer, got {max_iterations!r}")
+    opts.ceres.solver_options.max_num_iterations = int(max_iterations)
+    if gauss_newton:
+        opts.ceres.solver_options.initial_trust_region_radius = opts.ceres.solver_options.max_trust_region_radius
     if stop_within_sigma > 0:
         obs = sum(p.track.length() for p in rec.points3D.values())
         dof = 2 * obs - 3 * rec.num_points3D() - 6 * rec.num_reg_images()
@@ -326,7 +348,7 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
     config = _ba_config(rec)
     for cid in constant_cameras:
         config.set_constant_cam_intrinsics(int(cid))
-    if covariance:
+    if covariance or gauss_newton:
         # the intrinsics' covariance is gauge-invariant; a fixed gauge makes the Schur system regular. The gauge
         # must fix the 7 similarity dof and no more: TWO_CAMS_FROM_WORLD (one pose, one translation coordinate of a
         # second; COLMAP's mapper's gauge) does. THREE_POINTS holds 9 point coordinates, 2 constraints too many:
@@ -342,6 +364,7 @@ def bundle_adjust(rec: "pycolmap.Reconstruction", *, refine_focal: bool, refine_
     if stats is not None:
         stats.update(cost=float(cs.final_cost), dof=dof,
                      iterations=int(cs.num_successful_steps) + int(cs.num_unsuccessful_steps),
+                     successful_steps=int(cs.num_successful_steps),
                      converged=cs.termination_type.name == "CONVERGENCE")
     covs: dict[int, tuple[np.ndarray, list[int]]] = {}
     if covariance:
@@ -574,7 +597,7 @@ def _fuse(work, screwcal, opt, num_threads, keep_unchanged, principal_point_chec
             new_params[cid] = with_pinhole(cam, res.x)
     ids = list(adjusted.cameras if aspect_cameras is None else aspect_cameras) if opt.test_aspect else []
     free, test = aspect_test(adjusted, same, ids, alpha=opt.alpha, num_threads=num_threads,
-                             stop_within_sigma=opt.stop_within_sigma)
+                             stop_within_sigma=opt.stop_within_sigma, steps=opt.aspect_test_steps)
     for cid in (test or {}).get("cameras", []):
         info.setdefault(cid, {})["aspect_test"] = test
         if free is not None:
@@ -634,14 +657,33 @@ def _fuse(work, screwcal, opt, num_threads, keep_unchanged, principal_point_chec
     return final, info
 
 
+def log_chi2_tail(x: float, k: int) -> float:
+    """ln P(χ²(k) > x): the tail probability as a logarithm, so that two far tails still compare (the probability
+    itself underflows to 0 beyond x ≈ 1400; there, the asymptotic Q(a, y) ≈ y^(a−1) e^(−y) / Γ(a) · (1 + (a−1)/y)
+    with a = k/2, y = x/2)."""
+    x = max(float(x), 0.0)
+    p = float(chdtrc(k, x))
+    if p > 1e-280:
+        return float(np.log(p))
+    a, y = 0.5 * k, 0.5 * x
+    return float((a - 1.0) * np.log(y) - y - gammaln(a) + np.log1p((a - 1.0) / y))
+
+
 def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, alpha: float,
-                num_threads: int = 2, stop_within_sigma: float = 0.0):
+                num_threads: int = 2, stop_within_sigma: float = 0.0, steps: int = 3):
     """Whether bundle adjustment asks for fx ≠ fy in cameras mapped with one focal length (SIMPLE_PINHOLE).
 
-    A likelihood ratio: the cost of ``adjusted`` (bundle-adjusted with every intrinsic free; ``same`` its
-    :func:`bundle_adjust` stats) against that of a bundle adjustment with those cameras as PINHOLE (fx, fy
-    apart, started at fx = fy): 2 ΔC / σ̂² on one degree of freedom per camera against the χ² (1 − alpha)
-    quantile, σ̂² the freer model's residual variance. COLMAP has no radial model with two focal lengths but
+    The cost of ``adjusted`` (bundle-adjusted with every intrinsic free; ``same`` its :func:`bundle_adjust`
+    stats) against that of a bundle adjustment with those cameras as PINHOLE (fx, fy apart, started at fx = fy):
+    2 ΔC / σ̂² on one degree of freedom per camera against the χ² (1 − alpha) quantile. With ``steps`` ≥ 1 the
+    alternative takes up to that many Gauss–Newton steps (:func:`bundle_adjust`'s ``gauss_newton``), until one
+    changes the statistic by less than 1, and σ̂² is ``adjusted``'s residual variance: Rao's score statistic (the
+    first step's drop on the linearised problem, ½ gᵀ(JᵀJ)⁻¹g with g the gradient at the mapped model's optimum),
+    which needs no second optimum. Where a step is refused, or the steps still change the statistic, that
+    alternative runs to convergence and σ̂² is the freer model's: the likelihood ratio, as with ``steps`` = 0 (the
+    radial alternative then too, so that the two statistics compare). Where the score frees the aspect, the
+    PINHOLE model is run to convergence for the result and its likelihood ratio reported ("likelihood_ratio").
+    The two tests are asymptotically the same. COLMAP has no radial model with two focal lengths but
     OPENCV, which adds tangential terms too, so a camera with distortion is not tested (measured, converting
     SIMPLE_RADIAL / RADIAL to OPENCV where the test fired: dtu-scan37's rotation error 0.157° → 0.249°,
     kitti-seq1's 0.037° → 0.055°).
@@ -664,10 +706,13 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
         same: its :func:`bundle_adjust` stats ({"cost", "dof"}).
         camera_ids: the cameras that may be tested; those not SIMPLE_PINHOLE are skipped.
         alpha: the test's level. num_threads, stop_within_sigma: as :func:`bundle_adjust`'s.
+        steps: at most this many Gauss–Newton steps of the alternatives (FusionOptions.aspect_test_steps; 0: to
+            convergence).
 
     Returns:
         (the PINHOLE reconstruction where the test frees the aspect, else None; the test as {"cameras",
-        "chi2", "threshold", "dof", "freed", "fy_over_fx": {camera_id: ratio}, and where the aspect's ratio
+        "chi2", "threshold", "dof", "statistic" ("score" or "likelihood ratio"), "freed",
+        "fy_over_fx": {camera_id: ratio} (after the alternative's steps, or at convergence where freed), and where the aspect's ratio
         passed, "radial": {"chi2", "dof", "k": {camera_id: [k1, k2]}} and "radial_explains_more"}, or None where
         no camera is tested).
     """
@@ -675,37 +720,52 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
                  and adjusted.cameras[int(c)].model.name == "SIMPLE_PINHOLE")
     if not ids or "cost" not in same:
         return None, None
-    free = pycolmap.Reconstruction(adjusted)
-    for cid in ids:
-        cam = free.cameras[cid]
-        f, cx, cy = (float(v) for v in cam.params)
-        free.cameras[cid] = pycolmap.Camera(camera_id=cid, model="PINHOLE", width=cam.width, height=cam.height,
-                                            params=[f, f, cx, cy])
-    stats: dict = {}
-    sigma2, _ = bundle_adjust(free, refine_focal=True, refine_principal_point=True, refine_extra=True,
-                              num_threads=num_threads, stop_within_sigma=stop_within_sigma, stats=stats)
-    stat = 2.0 * (same["cost"] - stats["cost"]) / max(sigma2, 1e-300)
-    threshold = float(chdtri(len(ids), alpha))
-    ratios = {cid: float(free.cameras[cid].params[1] / free.cameras[cid].params[0]) for cid in ids}
-    test = {"cameras": ids, "chi2": float(stat), "threshold": threshold, "dof": len(ids),
-            "freed": bool(stat > threshold), "fy_over_fx": ratios}
-    if test["freed"]:
-        radial = pycolmap.Reconstruction(adjusted)
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
+        raise ScrewcalError(f"aspect_test steps must be an integer >= 0, got {steps!r}")
+    sigma2_mapped = 2.0 * same["cost"] / max(same.get("dof", 1), 1)
+
+    def alternative(model: str, params_of, n_steps: int):
+        rec = pycolmap.Reconstruction(adjusted)
         for cid in ids:
-            cam = radial.cameras[cid]
-            f, cx, cy = (float(v) for v in cam.params)
-            radial.cameras[cid] = pycolmap.Camera(camera_id=cid, model="RADIAL", width=cam.width,
-                                                  height=cam.height, params=[f, cx, cy, 0.0, 0.0])
-        rstats: dict = {}
-        rsigma2, _ = bundle_adjust(radial, refine_focal=True, refine_principal_point=True, refine_extra=True,
-                                   num_threads=num_threads, stop_within_sigma=stop_within_sigma, stats=rstats)
-        rstat = 2.0 * (same["cost"] - rstats["cost"]) / max(rsigma2, 1e-300)
+            cam = rec.cameras[cid]
+            rec.cameras[cid] = pycolmap.Camera(camera_id=cid, model=model, width=cam.width, height=cam.height,
+                                               params=params_of(*(float(v) for v in cam.params)))
+        stats: dict = {"cost": same["cost"]}
+        for _ in range(n_steps):
+            before = stats["cost"]
+            bundle_adjust(rec, refine_focal=True, refine_principal_point=True, refine_extra=True,
+                          num_threads=num_threads, stats=stats, max_iterations=1, gauss_newton=True)
+            if stats["successful_steps"] < 2:  # Ceres counts its start as one: the step was refused
+                break
+            if 2.0 * (before - stats["cost"]) / max(sigma2_mapped, 1e-300) < 1.0:
+                return rec, 2.0 * (same["cost"] - stats["cost"]) / max(sigma2_mapped, 1e-300), "score"
+        # a refused step (the linearisation fails along a nearly free direction: measured, the principal point of
+        # the narrow crops, the orbits, herzjesu-P8-topleft) or steps that still change the statistic: the
+        # likelihood ratio decides, from where the steps left the model
+        sigma2, _ = bundle_adjust(rec, refine_focal=True, refine_principal_point=True, refine_extra=True,
+                                  num_threads=num_threads, stop_within_sigma=stop_within_sigma, stats=stats)
+        return rec, 2.0 * (same["cost"] - stats["cost"]) / max(sigma2, 1e-300), "likelihood ratio"
+
+    free, stat, kind = alternative("PINHOLE", lambda f, cx, cy: [f, f, cx, cy], int(steps))
+    threshold = float(chdtri(len(ids), alpha))
+    test = {"cameras": ids, "chi2": float(stat), "threshold": threshold, "dof": len(ids),
+            "statistic": kind, "freed": bool(stat > threshold)}
+    if test["freed"]:
+        # the same statistic for both alternatives, so that their tails compare
+        radial, rstat, rkind = alternative("RADIAL", lambda f, cx, cy: [f, cx, cy, 0.0, 0.0],
+                                           int(steps) if kind == "score" else 0)
         rdof = 2 * len(ids)
-        more = bool(chdtrc(rdof, max(rstat, 0.0)) < chdtrc(len(ids), max(stat, 0.0)))
-        test["radial"] = {"chi2": float(rstat), "dof": rdof,
+        more = bool(log_chi2_tail(rstat, rdof) < log_chi2_tail(stat, len(ids)))
+        test["radial"] = {"chi2": float(rstat), "dof": rdof, "statistic": rkind,
                           "k": {cid: [float(v) for v in radial.cameras[cid].params[3:5]] for cid in ids}}
         test["radial_explains_more"] = more
         test["freed"] = not more
+    if test["freed"] and kind == "score":  # the result: the freed model at its optimum
+        fstats: dict = {}
+        fsigma2, _ = bundle_adjust(free, refine_focal=True, refine_principal_point=True, refine_extra=True,
+                                   num_threads=num_threads, stop_within_sigma=stop_within_sigma, stats=fstats)
+        test["likelihood_ratio"] = float(2.0 * (same["cost"] - fstats["cost"]) / max(fsigma2, 1e-300))
+    test["fy_over_fx"] = {cid: float(free.cameras[cid].params[1] / free.cameras[cid].params[0]) for cid in ids}
     return (free if test["freed"] else None), test
 
 

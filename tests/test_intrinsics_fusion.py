@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pycolmap
 import pytest
+from scipy.special import chdtrc, log_ndtr
 
 from colmap_screwcal import intrinsics_fusion as fz
 from colmap_screwcal.errors import ScrewcalError
@@ -246,6 +247,50 @@ def test_the_aspect_test_keeps_fx_fy_equal_where_radial_distortion_explains_the_
     t2 = info2[cid2]["aspect_test"]
     assert t2["freed"] and not t2["radial_explains_more"] and t2["radial"]["chi2"] < t2["chi2"]
     assert final2.cameras[cid2].model.name == "PINHOLE"
+
+
+def test_the_aspect_tests_score_statistic_from_gauss_newton_steps_agrees_with_its_likelihood_ratio(synthetic_database_factory):
+    # Rao's score statistic (FusionOptions.aspect_test_steps = 3) against the likelihood ratio (0). A small true
+    # aspect (fy/fx = 0.998, near the threshold where the decision is taken): the two statistics within 5 %. A large
+    # one (0.967): the score's σ̂² is the single-focal model's, inflated by the misfit, so its statistic is the
+    # smaller, both free the aspect, and the freed model is run to convergence either way (the same focal lengths).
+    # A true fx = fy: kept by both.
+    def both(rec, cid):
+        runs = {n: fz.fuse_reconstruction(rec, {cid: None}, options=fz.FusionOptions(aspect_test_steps=n))
+                for n in (0, 3)}
+        lr, score = runs[0][1][cid]["aspect_test"], runs[3][1][cid]["aspect_test"]
+        assert lr["statistic"] == "likelihood ratio" and score["statistic"] == "score"
+        return runs, lr, score
+
+    K = np.array([[900.0, 0.0, 331.0], [0.0, 898.2, 236.0], [0.0, 0.0, 1.0]])
+    rec, cid = _single_focal_copy(synthetic_database_factory(seed=1, true_K={1: K}), 0.5, 3)
+    _, lr, score = both(rec, cid)
+    assert lr["freed"] == score["freed"] and score["chi2"] == pytest.approx(lr["chi2"], rel=0.05)
+    rec, cid = _single_focal_copy(synthetic_database_factory(seed=1), 0.5, 3)
+    runs, lr, score = both(rec, cid)
+    assert lr["freed"] and score["freed"] and lr["threshold"] < score["chi2"] < lr["chi2"]
+    assert score["likelihood_ratio"] == pytest.approx(lr["chi2"], rel=1e-3)
+    np.testing.assert_allclose(runs[3][0].cameras[cid].params, runs[0][0].cameras[cid].params, rtol=1e-6)
+    K = np.array([[900.0, 0.0, 331.0], [0.0, 900.0, 236.0], [0.0, 0.0, 1.0]])
+    rec1, cid1 = _single_focal_copy(synthetic_database_factory(seed=1, true_K={1: K}), 0.5, 3)
+    for n in (0, 3):
+        final, info = fz.fuse_reconstruction(rec1, {cid1: None}, options=fz.FusionOptions(aspect_test_steps=n))
+        assert not info[cid1]["aspect_test"]["freed"] and final.cameras[cid1].model.name == "SIMPLE_PINHOLE"
+
+
+@pytest.mark.parametrize("value", [-1, 1.5, True])
+def test_the_aspect_tests_steps_are_an_integer_of_at_least_zero(value):
+    with pytest.raises(ScrewcalError, match="aspect_test_steps"):
+        fz.FusionOptions(aspect_test_steps=value).check()
+
+
+@pytest.mark.parametrize("x,k", [(3.0, 1), (50.0, 2), (900.0, 3), (1500.0, 1), (5702.0, 2), (1e6, 2), (3e4, 1)])
+def test_the_chi2_tail_is_compared_as_a_logarithm_beyond_the_underflow(x, k):
+    # exact forms: k = 2, P = exp(−x/2); k = 1, P = erfc(√(x/2)) = 2 Φ(−√x)
+    exact = -x / 2 if k == 2 else float(np.log(2.0) + log_ndtr(-np.sqrt(x))) if k == 1 else float(np.log(chdtrc(k, x)))
+    assert fz.log_chi2_tail(x, k) == pytest.approx(exact, rel=1e-3)
+    # the aspect test's case: a radial χ² of 10⁶ on 2 dof is the smaller tail than an aspect χ² of 5702 on 1
+    assert fz.log_chi2_tail(1e6, 2) < fz.log_chi2_tail(5702.0, 1)
 
 
 def test_the_aspect_test_skips_cameras_with_distortion(synthetic_database):
