@@ -9,8 +9,8 @@ For each benchmark scene cached by scripts/bench_policy.py (``--cache``), a meth
 (``runs/SCENE/METHOD/seedN/out/sparse/0``) is read, every camera set to SIMPLE_PINHOLE (its pinhole part: a camera
 with distortion becomes a misfit the test sees, which is also what the probe is for), its two-view tracks held out
 as the fusion does, and bundle-adjusted with every intrinsic free (intrinsics_fusion.information_bundle_adjustment);
-then aspect_test runs with each ``--steps`` value. Printed per scene: the statistics, the decisions and the
-seconds each test took.
+then aspect_test runs with each ``--steps`` value. Printed per scene: the statistics (LR: the likelihood ratio,
+score: the score statistic), the decisions and the seconds each test took.
 
 Example:
   python scripts/probe_aspect_score.py --cache /work/bench_cache --scenes fountain-P11 herzjesu-P8 --steps 0 3
@@ -81,7 +81,8 @@ def main(argv=None) -> int:
             dt = time.perf_counter() - t
             thr = f"{test['threshold']:.3g} ({test['dof']} dof)"
             radial = f"{test['radial']['chi2']:.4g}" if "radial" in test else "–"
-            cells.append(f"{test['chi2']:.4g} / {radial} / {'yes' if test['freed'] else 'no'} / {dt:.2f}")
+            kind = "LR" if test["statistic"] == "likelihood ratio" else "score"
+            cells.append(f"{test['chi2']:.4g} ({kind}) / {radial} / {'yes' if test['freed'] else 'no'} / {dt:.2f}")
         print(f"| {scene} | {', '.join(sorted(set(models)))} | {thr} | " + " | ".join(cells) + " |", flush=True)
     return 0
 
