@@ -730,14 +730,18 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
             cam = rec.cameras[cid]
             rec.cameras[cid] = pycolmap.Camera(camera_id=cid, model=model, width=cam.width, height=cam.height,
                                                params=params_of(*(float(v) for v in cam.params)))
-        stats: dict = {"cost": same["cost"]}
-        for _ in range(n_steps):
-            before = stats["cost"]
-            bundle_adjust(rec, refine_focal=True, refine_principal_point=True, refine_extra=True,
-                          num_threads=num_threads, stats=stats, max_iterations=1, gauss_newton=True)
-            if stats["successful_steps"] < 2:  # Ceres counts its start as one: the step was refused
-                break
-            if 2.0 * (before - stats["cost"]) / max(sigma2_mapped, 1e-300) < 1.0:
+        stats: dict = {}
+        if n_steps:
+            # Ceres ends once a step would lower the cost by less than cost/dof = σ̂²/2 (the statistic by < 1), that
+            # step not taken; no step tolerance, which would end before a step as short as a fitting model's score
+            kw = dict(refine_focal=True, refine_principal_point=True, refine_extra=True, num_threads=num_threads,
+                      stats=stats, gauss_newton=True, step_tolerance=0.0)
+            bundle_adjust(rec, max_iterations=n_steps, stop_within_sigma=1.0, **kw)
+            settled = stats["converged"] and stats["iterations"] == stats["successful_steps"]  # none refused
+            if settled and stats["successful_steps"] == 1:  # Ceres counts its start: the first step not taken
+                bundle_adjust(rec, max_iterations=1, **kw)  # ... so take it alone: the statistic, below ~1
+                settled = stats["successful_steps"] == 2
+            if settled:
                 return rec, 2.0 * (same["cost"] - stats["cost"]) / max(sigma2_mapped, 1e-300), "score"
         # a refused step (the linearisation fails along a nearly free direction: measured, the principal point of
         # the narrow crops, the orbits, herzjesu-P8-topleft) or steps that still change the statistic: the
