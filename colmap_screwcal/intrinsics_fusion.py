@@ -35,7 +35,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pycolmap
-from scipy.special import chdtrc, chdtri, gammaln  # χ²(k) survival function and (1 − α) quantile, without scipy.stats' 0.3 s import
+# χ²(k) survival function and (1 − α) quantile, without scipy.stats' 0.3 s import
+from scipy.special import chdtrc, chdtri, gammaln
 
 from .errors import ScrewcalError
 
@@ -659,8 +660,8 @@ def _fuse(work, screwcal, opt, num_threads, keep_unchanged, principal_point_chec
 
 def log_chi2_tail(x: float, k: int) -> float:
     """ln P(χ²(k) > x): the tail probability as a logarithm, so that two far tails still compare (the probability
-    itself underflows to 0 beyond x ≈ 1400; there, the asymptotic Q(a, y) ≈ y^(a−1) e^(−y) / Γ(a) · (1 + (a−1)/y)
-    with a = k/2, y = x/2)."""
+    itself underflows to 0 beyond x ≈ 1400; there, the asymptotic
+    Q(a, y) ≈ y^(a−1) e^(−y) / Γ(a) · (1 + (a−1)/y) with a = k/2, y = x/2)."""
     x = max(float(x), 0.0)
     p = float(chdtrc(k, x))
     if p > 1e-280:
@@ -678,7 +679,7 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
     2 ΔC / σ̂² on one degree of freedom per camera against the χ² (1 − alpha) quantile. With ``steps`` ≥ 1 the
     alternative takes up to that many Gauss–Newton steps (:func:`bundle_adjust`'s ``gauss_newton``), until one
     changes the statistic by less than 1, and σ̂² is ``adjusted``'s residual variance: Rao's score statistic (the
-    first step's drop on the linearised problem, ½ gᵀ(JᵀJ)⁻¹g with g the gradient at the mapped model's optimum),
+    first step's drop on the linearised problem, ½ gᵀ(JᵀJ)⁻¹g, g the gradient at the mapped model's optimum),
     which needs no second optimum. Where a step is refused, or the steps still change the statistic, that
     alternative runs to convergence and σ̂² is the freer model's: the likelihood ratio, as with ``steps`` = 0 (the
     radial alternative then too, so that the two statistics compare). Where the score frees the aspect, the
@@ -712,9 +713,9 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
     Returns:
         (the PINHOLE reconstruction where the test frees the aspect, else None; the test as {"cameras",
         "chi2", "threshold", "dof", "statistic" ("score" or "likelihood ratio"), "freed",
-        "fy_over_fx": {camera_id: ratio} (after the alternative's steps, or at convergence where freed), and where the aspect's ratio
-        passed, "radial": {"chi2", "dof", "k": {camera_id: [k1, k2]}} and "radial_explains_more"}, or None where
-        no camera is tested).
+        "fy_over_fx": {camera_id: ratio} (after the alternative's steps, or at convergence where freed), and
+        where the aspect's ratio passed, "radial": {"chi2", "dof", "statistic", "k": {camera_id: [k1, k2]}} and
+        "radial_explains_more"; where the score freed it, "likelihood_ratio"}, or None where no camera is tested).
     """
     ids = sorted(int(c) for c in camera_ids if int(c) in adjusted.cameras
                  and adjusted.cameras[int(c)].model.name == "SIMPLE_PINHOLE")

@@ -2,12 +2,12 @@
 """Probe: leaving out the observations beyond a family-wise outlier bound, on cached final models (22nd session).
 
 Under the least-squares model every observation's squared reprojection error over σ̂² is χ²(2); the bound at which
-*any* of n observations exceeds it with probability α is the χ²(2) quantile at 1 − α/n, −2 ln(α/n) (Bonferroni):
-5.0–5.7σ̂ on the benchmark models, against the 16th session's per-observation 99 % quantile (3.0σ̂, 2–3 % of the
-observations). For each benchmark scene cached by scripts/bench_policy.py (``--cache``), the screwcal run's final
-model (``runs/SCENE/screwcal/seedN/out/sparse/0``) is adjusted to convergence with every intrinsic free
-(intrinsics_fusion.bundle_adjust), the observations beyond the bound deleted, and the model adjusted again; pose
-errors of both against the ground truth in the run's spec.
+*any* of n observations exceeds it with probability α is the χ²(2) quantile at 1 − α/n, −2 ln(α/n)
+(Bonferroni): 5.0–5.7σ̂ on the benchmark models, against the 16th session's per-observation 99 % quantile
+(3.0σ̂, 2–3 % of the observations). For each benchmark scene cached by scripts/bench_policy.py (``--cache``),
+the screwcal run's final model (``runs/SCENE/screwcal/seedN/out/sparse/0``) is adjusted to convergence with
+every intrinsic free (intrinsics_fusion.bundle_adjust), the observations beyond the bound deleted, and the
+model adjusted again; pose errors of both against the ground truth in the run's spec.
 
 Example:
   python scripts/probe_outlier_bound.py --cache /work/bench_cache /work/bench_cache2 --scenes facade herzjesu-P8-zoom
@@ -75,7 +75,8 @@ def main(argv=None) -> int:
         fz.bundle_adjust(trimmed, refine_focal=True, refine_principal_point=True, refine_extra=True)
         a, b = pose_errors(ls, gt), pose_errors(trimmed, gt)
         print(f"| {scene} | {a['median_center_error']:.4g} / {a['median_rotation_error_deg']:.4g} | "
-              f"{b['median_center_error']:.4g} / {b['median_rotation_error_deg']:.4g} | {len(beyond)} ({len(errors)}) | "
+              f"{b['median_center_error']:.4g} / {b['median_rotation_error_deg']:.4g} | "
+              f"{len(beyond)} ({len(errors)}) | "
               f"{np.sqrt(bound):.2f} | {np.sqrt(sigma2):.3f} |", flush=True)
     return 0
 

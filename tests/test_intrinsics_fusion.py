@@ -249,7 +249,7 @@ def test_the_aspect_test_keeps_fx_fy_equal_where_radial_distortion_explains_the_
     assert final2.cameras[cid2].model.name == "PINHOLE"
 
 
-def test_the_aspect_tests_score_statistic_from_gauss_newton_steps_agrees_with_its_likelihood_ratio(synthetic_database_factory):
+def test_the_aspect_tests_score_statistic_agrees_with_its_likelihood_ratio(synthetic_database_factory):
     # Rao's score statistic (FusionOptions.aspect_test_steps = 3) against the likelihood ratio (0). A small true
     # aspect (fy/fx = 0.998, near the threshold where the decision is taken): the two statistics within 5 %. A large
     # one (0.967): the score's σ̂² is the single-focal model's, inflated by the misfit, so its statistic is the
