@@ -271,6 +271,36 @@ def test_fountain_p11(shared_data, tmp_path):
     assert np.all(np.abs(e1[2:]) < 0.01), msg
 
 
+@pytest.mark.slow
+def test_the_aspect_test_falls_back_to_the_likelihood_ratio_on_a_narrow_crop(shared_data, tmp_path):
+    """herzjesu-P8's 1024×768 centre crop (field of view 21°): the principal point is nearly free, and the
+    Gauss–Newton step of the aspect test's PINHOLE alternative raises the cost and is refused (measured on three
+    databases of it, 22nd session). The likelihood ratio decides there, with the value the test has without steps."""
+    from colmap_screwcal import intrinsics_fusion as fz
+    from colmap_screwcal.research.evaluation import crop_strecha
+
+    images, K_gt, size = crop_strecha(shared_data / "herzjesu-P8", tmp_path / "crop", "zoom")
+    db = tmp_path / "zoom.db"
+    features.build_database(images, db)
+    report = pipeline.run(PipelineOptions(database=db, images=images, output=tmp_path / "out", verbosity=0,
+                                          figure=False))
+    test = report["cameras"]["1"]["fusion"]["aspect_test"]
+    assert test["statistic"] == "likelihood ratio" and not test["freed"], test
+    # the same on the final model read back as one focal length: the steps' fallback equals the test without them
+    rec = pycolmap.Reconstruction(str(tmp_path / "out" / "sparse" / "0"))
+    cam = rec.cameras[1]
+    f = [float(cam.params[i]) for i in cam.focal_length_idxs()]
+    cx, cy = (float(cam.params[i]) for i in cam.principal_point_idxs())
+    rec.cameras[1] = pycolmap.Camera(camera_id=1, model="SIMPLE_PINHOLE", width=cam.width, height=cam.height,
+                                     params=[float(np.mean(f)), cx, cy])
+    work, _, _ = fz.hold_out_short_tracks(rec, 3)
+    same: dict = {}
+    adjusted, _, _ = fz.information_bundle_adjustment(work, stats=same)
+    tests = {n: fz.aspect_test(adjusted, same, [1], alpha=0.01, steps=n)[1] for n in (3, 0)}
+    assert tests[3]["statistic"] == tests[0]["statistic"] == "likelihood ratio"
+    assert tests[3]["chi2"] == pytest.approx(tests[0]["chi2"], rel=1e-6, abs=1e-6)
+
+
 def test_synthetic_database_global_mapper(synthetic_database, tmp_path):
     s = synthetic_database
     images = tmp_path / "images"
