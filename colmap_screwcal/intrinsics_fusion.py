@@ -137,12 +137,10 @@ class FusionOptions:
     def check(self) -> "FusionOptions":
         if not 0 < self.alpha < 1:
             raise ScrewcalError(f"FusionOptions.alpha must lie in (0, 1), got {self.alpha}")
-        v = self.min_track_length
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 2:
-            raise ScrewcalError(f"FusionOptions.min_track_length must be an integer >= 2, got {v!r}")
-        v = self.aspect_test_steps
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-            raise ScrewcalError(f"FusionOptions.aspect_test_steps must be an integer >= 0, got {v!r}")
+        for name, low in (("min_track_length", 2), ("aspect_test_steps", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                raise ScrewcalError(f"FusionOptions.{name} must be an integer >= {low}, got {v!r}")
         for name in ("centre_prior_sigma", "regulariser_sigma", "min_change_sigma"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -725,6 +723,11 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
         raise ScrewcalError(f"aspect_test steps must be an integer >= 0, got {steps!r}")
     sigma2_mapped = 2.0 * same["cost"] / max(same.get("dof", 1), 1)
 
+    def likelihood_ratio(rec, stats: dict) -> float:  # the alternative adjusted to convergence, in place
+        sigma2, _ = bundle_adjust(rec, refine_focal=True, refine_principal_point=True, refine_extra=True,
+                                  num_threads=num_threads, stop_within_sigma=stop_within_sigma, stats=stats)
+        return 2.0 * (same["cost"] - stats["cost"]) / max(sigma2, 1e-300)
+
     def alternative(model: str, params_of, n_steps: int):
         rec = pycolmap.Reconstruction(adjusted)
         for cid in ids:
@@ -747,9 +750,7 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
         # a refused step (the linearisation fails along a nearly free direction: measured, the principal point of
         # the narrow crops, the orbits, herzjesu-P8-topleft) or steps that still change the statistic: the
         # likelihood ratio decides, from where the steps left the model
-        sigma2, _ = bundle_adjust(rec, refine_focal=True, refine_principal_point=True, refine_extra=True,
-                                  num_threads=num_threads, stop_within_sigma=stop_within_sigma, stats=stats)
-        return rec, 2.0 * (same["cost"] - stats["cost"]) / max(sigma2, 1e-300), "likelihood ratio"
+        return rec, likelihood_ratio(rec, stats), "likelihood ratio"
 
     free, stat, kind = alternative("PINHOLE", lambda f, cx, cy: [f, f, cx, cy], int(steps))
     threshold = float(chdtri(len(ids), alpha))
@@ -766,10 +767,7 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
         test["radial_explains_more"] = more
         test["freed"] = not more
     if test["freed"] and kind == "score":  # the result: the freed model at its optimum
-        fstats: dict = {}
-        fsigma2, _ = bundle_adjust(free, refine_focal=True, refine_principal_point=True, refine_extra=True,
-                                   num_threads=num_threads, stop_within_sigma=stop_within_sigma, stats=fstats)
-        test["likelihood_ratio"] = float(2.0 * (same["cost"] - fstats["cost"]) / max(fsigma2, 1e-300))
+        test["likelihood_ratio"] = float(likelihood_ratio(free, {}))
     test["fy_over_fx"] = {cid: float(free.cameras[cid].params[1] / free.cameras[cid].params[0]) for cid in ids}
     return (free if test["freed"] else None), test
 
