@@ -26,17 +26,7 @@ import pycolmap
 
 from colmap_screwcal import intrinsics_fusion as fz
 from colmap_screwcal.console import quiet_pycolmap
-
-
-def _model(caches, scene: str, method: str, seed: int) -> Path | None:
-    for c in caches:
-        d = c / "runs" / scene / method / f"seed{seed}" / "out" / "sparse" / "0"
-        if d.is_dir():
-            return d
-        d = c / "runs" / scene / method / f"seed{seed}" / "sparse" / "0"
-        if d.is_dir():
-            return d
-    return None
+from colmap_screwcal.research.bench_methods import cached_model
 
 
 def _as_single_focal(rec: "pycolmap.Reconstruction") -> list[str]:
@@ -65,11 +55,11 @@ def main(argv=None) -> int:
     print(f"| scene | models as read | threshold | {cols} |")
     print("|---|---|---|" + "---|" * len(args.steps))
     for scene in args.scenes:
-        d = _model(args.cache, scene, args.method, args.seed)
-        if d is None:
+        found = cached_model(args.cache, scene, args.method, args.seed)
+        if found is None:
             print(f"| {scene} | no model | |" + " |" * len(args.steps))
             continue
-        rec = pycolmap.Reconstruction(str(d))
+        rec = pycolmap.Reconstruction(str(found[1]))
         models = _as_single_focal(rec)
         work, _, _ = fz.hold_out_short_tracks(rec, fz.FusionOptions().min_track_length)
         same: dict = {}

@@ -24,7 +24,7 @@ import pycolmap
 
 from colmap_screwcal import intrinsics_fusion as fz
 from colmap_screwcal.console import quiet_pycolmap
-from colmap_screwcal.research.bench_methods import gt_from_json
+from colmap_screwcal.research.bench_methods import cached_model, gt_from_json
 from colmap_screwcal.research.evaluation import pose_errors
 
 
@@ -57,13 +57,13 @@ def main(argv=None) -> int:
           " bound (σ̂) | σ̂ px |")
     print("|---|---|---|---|---|---|")
     for scene in args.scenes:
-        run = next((c / "runs" / scene / "screwcal" for c in args.cache
-                    if (c / "runs" / scene / "screwcal" / f"seed{args.seed}" / "out" / "sparse" / "0").is_dir()), None)
-        if run is None:
+        found = cached_model(args.cache, scene, "screwcal", args.seed)
+        if found is None:
             print(f"| {scene} | no cached model | | | | |")
             continue
+        run, model = found
         gt = gt_from_json(json.loads((run / f"seed{args.seed}.spec.json").read_text())["gt"])
-        ls = pycolmap.Reconstruction(str(run / f"seed{args.seed}" / "out" / "sparse" / "0"))
+        ls = pycolmap.Reconstruction(str(model))
         sigma2, _ = fz.bundle_adjust(ls, refine_focal=True, refine_principal_point=True, refine_extra=True)
         errors = squared_errors(ls)
         bound = -2.0 * np.log(args.alpha / len(errors))

@@ -32,16 +32,6 @@ import pycolmap
 from scipy.stats import f as f_distribution
 
 
-def _model_dir(caches, scene: str, method: str, seed: int) -> tuple[Path, Path] | None:
-    """(the method's run folder, the model folder of the seed's run) in the first cache that has it."""
-    for c in caches:
-        run = c / "runs" / scene / method
-        for sub in ("out/sparse/0", "sparse/0"):
-            if (run / f"seed{seed}" / sub).is_dir():
-                return run, run / f"seed{seed}" / sub
-    return None
-
-
 def _variance_ratio(rec) -> tuple[int, float, float, float, float]:
     """(two-view points, s² two-view, s² longer, F, p) over squared reprojection residuals per dof."""
     rss, dof, n2 = [0.0, 0.0], [0, 0], 0
@@ -66,7 +56,7 @@ def _variance_ratio(rec) -> tuple[int, float, float, float, float]:
 def main(argv=None) -> int:
     from colmap_screwcal import intrinsics_fusion as fz
     from colmap_screwcal.console import quiet_pycolmap
-    from colmap_screwcal.research.bench_methods import gt_from_json
+    from colmap_screwcal.research.bench_methods import cached_model, gt_from_json
     from colmap_screwcal.research.evaluation import pose_errors
 
     quiet_pycolmap()
@@ -96,7 +86,7 @@ def main(argv=None) -> int:
           " without two-view: centre / rot ° |")
     print("|---|---|---|---|---|---|---|")
     for scene in args.scenes:
-        found = _model_dir(args.cache, scene, args.method, args.seed)
+        found = cached_model(args.cache, scene, args.method, args.seed)
         if found is None:
             print(f"| {scene} | no cached model | | | | | |")
             continue

@@ -777,6 +777,18 @@ def gt_from_json(d: dict) -> dict:
     return {n: (np.asarray(v[0], float), np.asarray(v[1], float), tuple(v[2])) for n, v in d.items()}
 
 
+def cached_model(caches, scene: str, method: str, seed: int) -> tuple[Path, Path] | None:
+    """(the method's run folder, the model folder of the seed's run) in the first of ``caches`` (bench_policy.py
+    caches) that has it: ``runs/SCENE/METHOD/seedN/out/sparse/0`` (screwcal-colmap's) or ``.../sparse/0``
+    (COLMAP's modes); None where none has it."""
+    for c in caches:
+        run = Path(c) / "runs" / scene / method
+        for sub in ("out/sparse/0", "sparse/0"):
+            if (run / f"seed{seed}" / sub).is_dir():
+                return run, run / f"seed{seed}" / sub
+    return None
+
+
 def gt_to_json(gt: dict) -> dict:
     return {n: [np.asarray(R).tolist(), np.asarray(C).tolist(), list(s)] for n, (R, C, s) in gt.items()}
 
