@@ -228,6 +228,13 @@ def test_crop_K_bookkeeping():
         crop_K(K_STRECHA, "topleft", (1000, 800))
     # "corner": the same 2/3 x 3/4 top-left window at any size
     assert crop_window("corner", size) == crop_window("topleft", size)
+    # the out-of-sample crops of the 23rd session: the principal point moves with the window's origin
+    for kind, window in (("bottomright", (1024, 512, 2048, 1536)), ("strip", (0, 717, 3072, 819)),
+                         ("right", (1229, 0, 1843, 2048))):
+        assert crop_window(kind, size) == window + (1.0,)
+        K, s = crop_K(K_STRECHA, kind, size)
+        assert s == window[2:]
+        np.testing.assert_allclose(K[:2, 2], K_STRECHA[:2, 2] - np.array(window[:2]))
     K, s = crop_K(K_STRECHA, "corner", (1536, 1024))
     assert s == (1024, 768)
     np.testing.assert_allclose(K, K_STRECHA)  # a top-left crop keeps K in pixels

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import ScrewcalError
 
-CROP_KINDS = ("full", "topleft", "corner", "zoom", "half")
+CROP_KINDS = ("full", "topleft", "corner", "zoom", "half", "bottomright", "strip", "right")
 _IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".JPG", ".JPEG", ".PNG")
 
 GroundTruth = Dict[str, Tuple[np.ndarray, np.ndarray, Tuple[int, int]]]
@@ -127,6 +127,15 @@ def crop_window(kind: str, image_size: Sequence[int]) -> Tuple[int, int, int, in
         if W < w or H < h:
             raise ScrewcalError(f"image {W}x{H} is smaller than the {w}x{h} zoom crop")
         return (W - w) // 2, (H - h) // 2, w, h, 1.0
+    if kind == "bottomright":  # the bottom-right 2/3 w x 3/4 h: "corner" mirrored, principal point off the other way
+        w, h = int(round(2 * W / 3)), int(round(3 * H / 4))
+        return W - w, H - h, w, h, 1.0
+    if kind == "strip":  # a full-width band of 2/5 of the height centred 11/20 down: a banner (3.75:1 for 3:2)
+        h = int(round(2 * H / 5))
+        return 0, int(round(11 * H / 20)) - h // 2, W, h, 1.0
+    if kind == "right":  # the right 3/5 at full height: a near-square frame, principal point 1/5 of W off-centre
+        w = int(round(3 * W / 5))
+        return W - w, 0, w, H, 1.0
     if kind == "half":
         if W % 2 or H % 2:
             raise ScrewcalError(f"the half crop needs even image sizes, got {W}x{H}")
