@@ -26,7 +26,8 @@ is tested against the image centre (:func:`centre_test`, χ², 2 dof): where the
 the principal point is held there and the focal length and distortion re-adjusted (``FusionOptions.test_centre``).
 And a camera's distortion terms are selected by the Bayesian information criterion (:func:`distortion_test`): where
 bundle adjustment's estimate of them does not beat their BIC penalty, the camera is re-adjusted without them
-(``FusionOptions.test_distortion``).
+(``FusionOptions.test_distortion``); where it keeps a SIMPLE_RADIAL camera's k1, the next term, k2, is put to the
+same criterion (:func:`radial_term_test`, ``FusionOptions.test_radial_term``).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ from .errors import ScrewcalError
 
 __all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "information_bundle_adjustment",
            "consistency_test", "principal_point_test", "aspect_test", "centre_test", "distortion_test",
-           "without_distortion", "camera_residuals", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
+           "without_distortion", "radial_term_test", "camera_residuals", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
 
 _X_NAMES = ("fx", "fy", "cx", "cy")
 
@@ -120,6 +121,11 @@ class FusionOptions:
         dropped elsewhere: nadir (χ² 0.016; rotations +13 %), a portrait camera of herzjesu-P8 (1.32; centres +7 %),
         fountain-P11-zoom (3.4–5.8 against 9.8; centres +10 %); herzjesu-P8-zoom keeps its k at 8.9–10.4 against
         8.8 (docs/raw/bic_distortion_s19.md).
+    test_radial_term: whether a SIMPLE_RADIAL camera whose k1 BIC kept is tested for the next radial term, k2
+        (:func:`radial_term_test`, default True: the same criterion one model up, SIMPLE_PINHOLE ⊂ SIMPLE_RADIAL ⊂
+        RADIAL); where the likelihood ratio beats ln n the camera is re-adjusted as RADIAL, its focal length and
+        distortion free. Such cameras are the ones the database keeps as COLMAP's (untrusted, mapped from its
+        SIMPLE_RADIAL) and lenses whose F's found one term.
     """
 
     alpha: float = 0.01
@@ -133,6 +139,7 @@ class FusionOptions:
     aspect_test_steps: int = 3
     test_centre: bool = True
     test_distortion: bool = True
+    test_radial_term: bool = True
 
     def check(self) -> "FusionOptions":
         if not 0 < self.alpha < 1:
@@ -637,7 +644,21 @@ def _fuse(work, screwcal, opt, num_threads, keep_unchanged, principal_point_chec
                 f"{np.round(extras[cid][0], 5).tolist()} do not beat BIC's penalty (Wald chi2 = {test['chi2']:.3g} "
                 f"<= {test['dof']} ln {test['residuals']} = {test['threshold']:.3g}): camera as "
                 f"{NO_DISTORTION[cam.model.name]}, focal length re-adjusted")
-    readjust = set(centred) | set(dropped)
+    added = []
+    for cid in fused if opt.test_radial_term else ():
+        if cid in dropped or "distortion_test" not in info[cid] \
+                or adjusted.cameras[cid].model.name not in MORE_RADIAL:
+            continue  # tested only where BIC kept the first term (not in forward motion, as distortion_test)
+        _, test = radial_term_test(adjusted, same, cid, num_threads=num_threads,
+                                   stop_within_sigma=opt.stop_within_sigma)
+        info[cid]["radial_term_test"] = test
+        if test["added"]:
+            added.append(cid)
+            info[cid]["radial_term_status"] = (
+                f"k2 added: RADIAL's k = {np.round(test['k'], 5).tolist()} beat BIC's penalty for the second term "
+                f"(likelihood ratio {test['chi2']:.3g} > ln {test['residuals']} = {test['threshold']:.3g}): camera "
+                "as RADIAL, focal length and distortion re-adjusted")
+    readjust = set(centred) | set(dropped) | set(added)
     if not new_params and not readjust:
         return (None if keep_unchanged else adjusted), info
     final = pycolmap.Reconstruction(adjusted)
@@ -647,6 +668,11 @@ def _fuse(work, screwcal, opt, num_threads, keep_unchanged, principal_point_chec
     for cid in dropped:
         final.cameras[cid] = without_distortion(final.cameras[cid])
         info[cid]["distortion_dropped"] = True
+    for cid in added:  # the fused pinhole part, k1 as adjusted, k2 from 0
+        cam = final.cameras[cid]
+        final.cameras[cid] = pycolmap.Camera(camera_id=cid, model=MORE_RADIAL[cam.model.name], width=cam.width,
+                                             height=cam.height, params=[float(v) for v in cam.params] + [0.0])
+        info[cid]["radial_term_added"] = True
     # the fused pinhole parameters held, distortion free; where a camera's principal point is held at the centre
     # or its distortion dropped, its focal length (and distortion) are re-adjusted and every other camera is held
     # as the fusion left it
@@ -770,6 +796,54 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
         test["likelihood_ratio"] = float(likelihood_ratio(free, {}))
     test["fy_over_fx"] = {cid: float(free.cameras[cid].params[1] / free.cameras[cid].params[0]) for cid in ids}
     return (free if test["freed"] else None), test
+
+
+#: The model with one more radial term (SIMPLE_RADIAL's k1 → RADIAL's k1, k2), where COLMAP has one with the same
+#: focal length and principal point.
+MORE_RADIAL = {"SIMPLE_RADIAL": "RADIAL"}
+
+
+def radial_term_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_id: int, *, num_threads: int = 2,
+                     stop_within_sigma: float = 0.0):
+    """Whether a camera whose k1 BIC kept asks for the next radial term k2: the same criterion, one term up.
+
+    The model selection is nested, SIMPLE_PINHOLE ⊂ SIMPLE_RADIAL ⊂ RADIAL; :func:`distortion_test` decides the
+    first step, this the second. The camera as RADIAL (k2 = 0 to start) is bundle-adjusted to convergence with
+    every intrinsic free, every other camera as mapped, and −2 ln L's drop, the likelihood ratio 2 ΔC / σ̂² (σ̂²
+    the freer model's residual variance), is compared with BIC's penalty for one term, ln n (n: the camera's
+    residuals). A k1 alone fitted to a lens that has k2 too is biased (the two terms have opposite signs over
+    most of the image on the Strecha photographs, "undistorted" but carrying k1 ≈ −0.005, k2 ≈ +0.007, and on
+    DTU's, k1 ≈ −0.02, k2 ≈ +0.48), and so are the poses it leaves (measured: herzjesu-P8's bottom-right crop,
+    rotation error 0.120° with k1 alone, 0.098° with k1 and k2, 0.088° without either; docs/raw/radial_term_s24.md).
+
+    Args:
+        adjusted: the information bundle adjustment's reconstruction (not modified); ``camera_id`` SIMPLE_RADIAL.
+        same: its :func:`bundle_adjust` stats ({"cost", "dof"}).
+        num_threads, stop_within_sigma: as :func:`bundle_adjust`'s.
+
+    Returns:
+        (the alternative's reconstruction, {"chi2", "threshold" (ln n), "dof" (1), "residuals" (n), "criterion":
+        "BIC", "k": [k1, k2] (the alternative's), "added"}).
+
+    Raises:
+        ScrewcalError: a camera whose model has no radial successor (:data:`MORE_RADIAL`).
+    """
+    cam = adjusted.cameras[int(camera_id)]
+    if cam.model.name not in MORE_RADIAL or "cost" not in same:
+        raise ScrewcalError(f"camera {camera_id}: model {cam.model.name} has no radial term to add")
+    alt = pycolmap.Reconstruction(adjusted)
+    alt.cameras[int(camera_id)] = pycolmap.Camera(camera_id=int(camera_id), model=MORE_RADIAL[cam.model.name],
+                                                  width=cam.width, height=cam.height,
+                                                  params=[float(v) for v in cam.params] + [0.0])
+    stats: dict = {}
+    sigma2, _ = bundle_adjust(alt, refine_focal=True, refine_principal_point=True, refine_extra=True,
+                              num_threads=num_threads, stop_within_sigma=stop_within_sigma, stats=stats)
+    n = camera_residuals(adjusted, camera_id)
+    stat = 2.0 * (same["cost"] - stats["cost"]) / max(sigma2, 1e-300)
+    threshold = float(np.log(max(n, 2)))
+    k = [float(v) for v in alt.cameras[int(camera_id)].params[3:5]]
+    return alt, {"chi2": float(stat), "threshold": threshold, "dof": 1, "residuals": int(n), "criterion": "BIC",
+                 "k": k, "added": bool(np.isfinite(stat) and stat > threshold)}
 
 
 #: The model a camera has without its distortion terms (COLMAP's models whose distortion-free special case is a

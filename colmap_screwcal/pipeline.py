@@ -69,6 +69,14 @@ def _distortion_note(test: dict | None) -> str:
             f"{test['threshold']:.3g})")
 
 
+def _radial_term_note(test: dict | None) -> str:
+    """The fusion line's note on intrinsics_fusion.radial_term_test, where it added k2."""
+    if not test or not test.get("added"):
+        return ""
+    return (f"; k2 added (BIC: likelihood ratio {test['chi2']:.3g} > ln {test['residuals']} = "
+            f"{test['threshold']:.3g}): RADIAL")
+
+
 def _K_line(K) -> str:
     K = np.asarray(K, float)
     return f"fx={K[0, 0]:.2f} fy={K[1, 1]:.2f} cx={K[0, 2]:.2f} cy={K[1, 2]:.2f}"
@@ -99,6 +107,7 @@ def _map(con: Console, paths, cals, decisions, opts, report) -> None:
                                                 ).rstrip() + _aspect_note(i.get("aspect_test"), cid)
                                               + _centre_note(i.get("centre_test"))
                                               + _distortion_note(i.get("distortion_test"))
+                                              + _radial_term_note(i.get("radial_term_test"))
                                                for cid, i in res[1].items()])
         return rec, mapper, refine, info, starts
 

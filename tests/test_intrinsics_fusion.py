@@ -25,13 +25,15 @@ def _add_keypoint_noise(rec, sigma_px: float, seed: int) -> None:
             p.xy = np.asarray(p.xy) + rng.normal(0.0, sigma_px, 2)
 
 
-def _distort_keypoints_radially(rec, K, k1: float) -> None:
-    """Every keypoint of ``rec`` moved by radial distortion k1 on K's focal-normalised coordinates (in place)."""
+def _distort_keypoints_radially(rec, K, k1: float, k2: float = 0.0) -> None:
+    """Every keypoint of ``rec`` moved by radial distortion k1, k2 on K's focal-normalised coordinates (in
+    place)."""
     f = np.array([K[0, 0], K[1, 1]])
     for image_id in rec.reg_image_ids():
         for p in rec.image(image_id).points2D:
             x = (np.asarray(p.xy) - K[:2, 2]) / f
-            p.xy = K[:2, 2] + f * x * (1 + k1 * (x @ x))
+            r2 = x @ x
+            p.xy = K[:2, 2] + f * x * (1 + k1 * r2 + k2 * r2 * r2)
 
 
 def _noisy_off_focal_copy(s):
@@ -341,13 +343,13 @@ def test_a_camera_without_distortion_is_its_models_pinhole_special_case():
             fz.without_distortion(pycolmap.Camera(camera_id=1, model=model, width=640, height=480, params=params))
 
 
-def _radial_copy(s, K, noise_px: float, seed: int, k1: float = 0.0):
-    """s.reconstruction seen through K (fx = fy) with its keypoints radially distorted by k1 and Gaussian noise,
-    its camera SIMPLE_RADIAL at the true values but k = 0 (COLMAP's default start)."""
+def _radial_copy(s, K, noise_px: float, seed: int, k1: float = 0.0, k2: float = 0.0):
+    """s.reconstruction seen through K (fx = fy) with its keypoints radially distorted by k1, k2 and Gaussian
+    noise, its camera SIMPLE_RADIAL at the true values but k = 0 (COLMAP's default start)."""
     rec = pycolmap.Reconstruction(s.reconstruction)
     cid = s.camera_ids[0]
-    if k1:
-        _distort_keypoints_radially(rec, K, k1)
+    if k1 or k2:
+        _distort_keypoints_radially(rec, K, k1, k2)
     _add_keypoint_noise(rec, noise_px, seed)
     cam = rec.cameras[cid]
     rec.cameras[cid] = pycolmap.Camera(camera_id=cid, model="SIMPLE_RADIAL", width=cam.width, height=cam.height,
@@ -374,6 +376,34 @@ def test_a_distortion_the_data_cannot_tell_from_zero_is_dropped_and_a_real_one_k
     # switched off: the model as mapped
     final2, info2 = fz.fuse_reconstruction(rec, {cid: None}, options=fz.FusionOptions(test_distortion=False))
     assert "distortion_test" not in info2[cid] and final2.cameras[cid].model.name == "SIMPLE_RADIAL"
+
+
+def test_a_second_radial_term_is_added_where_the_lens_has_one_and_only_there(synthetic_database_factory):
+    K = np.array([[900.0, 0.0, 331.0], [0.0, 900.0, 236.0], [0.0, 0.0, 1.0]])
+    s = synthetic_database_factory(seed=1, true_K={1: K})
+    # a lens with k1 alone: BIC keeps k1, the k2 it is offered does not beat ln n
+    rec, cid = _radial_copy(s, K, 0.5, 3, k1=0.05)
+    final, info = fz.fuse_reconstruction(rec, {cid: None})
+    test = info[cid]["radial_term_test"]
+    assert not test["added"] and test["chi2"] <= test["threshold"] == pytest.approx(np.log(test["residuals"]))
+    assert test["dof"] == 1 and test["criterion"] == "BIC" and final.cameras[cid].model.name == "SIMPLE_RADIAL"
+    # a lens with k1 and k2 of opposite signs (the photographs' kind): k2 added, both estimated
+    rec2, cid2 = _radial_copy(s, K, 0.5, 3, k1=-0.05, k2=0.3)
+    final2, info2 = fz.fuse_reconstruction(rec2, {cid2: None})
+    test2 = info2[cid2]["radial_term_test"]
+    assert test2["added"] and test2["chi2"] > test2["threshold"] and info2[cid2]["radial_term_added"]
+    cam = final2.cameras[cid2]
+    assert cam.model.name == "RADIAL" and "k2 added" in info2[cid2]["radial_term_status"]
+    assert abs(cam.params[3] + 0.05) < 0.01 and abs(cam.params[4] - 0.3) < 0.06
+    assert abs(cam.params[0] / 900.0 - 1) < 2e-3
+    # a pinhole camera: k1 dropped, no second term offered; and the test switched off: as mapped
+    rec3, cid3 = _radial_copy(s, K, 0.5, 3)
+    _, info3 = fz.fuse_reconstruction(rec3, {cid3: None})
+    assert info3[cid3]["distortion_test"]["dropped"] and "radial_term_test" not in info3[cid3]
+    final4, info4 = fz.fuse_reconstruction(rec2, {cid2: None}, options=fz.FusionOptions(test_radial_term=False))
+    assert "radial_term_test" not in info4[cid2] and final4.cameras[cid2].model.name == "SIMPLE_RADIAL"
+    with pytest.raises(ScrewcalError, match="no radial term to add"):
+        fz.radial_term_test(final2, {"cost": 1.0}, cid2)
 
 
 def test_the_step_tolerance_reaches_the_same_optimum_as_colmaps_zero_tolerance(synthetic_database):
