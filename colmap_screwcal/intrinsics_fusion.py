@@ -123,8 +123,8 @@ class FusionOptions:
         8.8 (docs/raw/bic_distortion_s19.md).
     test_radial_term: whether a SIMPLE_RADIAL camera whose k1 BIC kept is tested for the next radial term, k2
         (:func:`radial_term_test`, default True: the same criterion one model up, SIMPLE_PINHOLE ⊂ SIMPLE_RADIAL ⊂
-        RADIAL); where the likelihood ratio beats ln n the camera is re-adjusted as RADIAL, its focal length and
-        distortion free. Such cameras are the ones the database keeps as COLMAP's (untrusted, mapped from its
+        RADIAL); where the likelihood ratio beats ln n the fusion runs again with the camera as RADIAL (its
+        information bundle adjustment, screwcal's K, the tests). Such cameras are the ones the database keeps as COLMAP's (untrusted, mapped from its
         SIMPLE_RADIAL) and lenses whose F's found one term.
     """
 
@@ -544,7 +544,10 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
         every other camera held; where :func:`distortion_test` drops a camera's distortion terms (with
         ``FusionOptions.test_distortion``, not for the cameras of ``principal_point_checks``; the result goes to
         the camera's info as "distortion_test", and "distortion_dropped"), that camera as its pinhole special case
-        (:func:`without_distortion`) in the same last bundle adjustment, its focal length free. Every adjustment
+        (:func:`without_distortion`) in the same last bundle adjustment, its focal length free; where
+        :func:`radial_term_test` adds k2 to a SIMPLE_RADIAL camera whose k1 was kept (with
+        ``FusionOptions.test_radial_term``; "radial_term_test", "radial_term_added" in its info), all of this
+        again with that camera as RADIAL. Every adjustment
         runs without the tracks shorter than ``FusionOptions.min_track_length`` (:func:`hold_out_short_tracks`);
         they are re-solved in the result with its cameras and poses held (:func:`restore_short_tracks`), and
         each camera's info gets "short_tracks" (how many were held out, of how many points).
@@ -561,9 +564,11 @@ def fuse_reconstruction(rec: "pycolmap.Reconstruction", screwcal: dict, *, optio
     return final, info
 
 
-def _fuse(work, screwcal, opt, num_threads, keep_unchanged, principal_point_checks, aspect_cameras):
+def _fuse(work, screwcal, opt, num_threads, keep_unchanged, principal_point_checks, aspect_cameras,
+          offer_radial_term: bool = True):
     """fuse_reconstruction on ``work`` (the mapped reconstruction without its short tracks, its cameras as
-    mapped); (None, info) where ``keep_unchanged`` and nothing changes."""
+    mapped); (None, info) where ``keep_unchanged`` and nothing changes. Where :func:`radial_term_test` adds k2 to
+    a camera (``offer_radial_term``), the result of the same on the reconstruction with that camera as RADIAL."""
     same: dict = {}
     extras: dict = {}
     adjusted, sigma2, ba_obs = information_bundle_adjustment(work, num_threads=num_threads,
@@ -644,21 +649,39 @@ def _fuse(work, screwcal, opt, num_threads, keep_unchanged, principal_point_chec
                 f"{np.round(extras[cid][0], 5).tolist()} do not beat BIC's penalty (Wald chi2 = {test['chi2']:.3g} "
                 f"<= {test['dof']} ln {test['residuals']} = {test['threshold']:.3g}): camera as "
                 f"{NO_DISTORTION[cam.model.name]}, focal length re-adjusted")
-    added = []
-    for cid in fused if opt.test_radial_term else ():
+    alternatives = {}
+    for cid in fused if (opt.test_radial_term and offer_radial_term) else ():
         if cid in dropped or "distortion_test" not in info[cid] \
                 or adjusted.cameras[cid].model.name not in MORE_RADIAL:
             continue  # tested only where BIC kept the first term (not in forward motion, as distortion_test)
-        _, test = radial_term_test(adjusted, same, cid, num_threads=num_threads,
-                                   stop_within_sigma=opt.stop_within_sigma)
+        alt, test = radial_term_test(adjusted, same, cid, num_threads=num_threads,
+                                     stop_within_sigma=opt.stop_within_sigma)
         info[cid]["radial_term_test"] = test
         if test["added"]:
-            added.append(cid)
+            alternatives[cid] = alt
             info[cid]["radial_term_status"] = (
                 f"k2 added: RADIAL's k = {np.round(test['k'], 5).tolist()} beat BIC's penalty for the second term "
                 f"(likelihood ratio {test['chi2']:.3g} > ln {test['residuals']} = {test['threshold']:.3g}): camera "
-                "as RADIAL, focal length and distortion re-adjusted")
-    readjust = set(centred) | set(dropped) | set(added)
+                "as RADIAL, the fusion run again on it")
+    if alternatives:
+        # the selected model is the one fused: the information bundle adjustment, screwcal's K and the tests run
+        # again with these cameras as RADIAL (from the first alternative's optimum, the others' intrinsics set)
+        first = min(alternatives)
+        again = pycolmap.Reconstruction(alternatives[first])
+        for cid, alt in alternatives.items():
+            cam = alt.cameras[cid]
+            again.cameras[cid] = pycolmap.Camera(camera_id=cid, model=cam.model.name, width=cam.width,
+                                                 height=cam.height, params=[float(v) for v in cam.params])
+        final, info_again = _fuse(again, screwcal, opt, num_threads, False, principal_point_checks, aspect_cameras,
+                                  offer_radial_term=False)
+        for cid, i in info.items():
+            for key in ("radial_term_test", "radial_term_status"):
+                if key in i:
+                    info_again.setdefault(cid, {})[key] = i[key]
+            if cid in alternatives:
+                info_again[cid]["radial_term_added"] = True
+        return final, info_again
+    readjust = set(centred) | set(dropped)
     if not new_params and not readjust:
         return (None if keep_unchanged else adjusted), info
     final = pycolmap.Reconstruction(adjusted)
@@ -668,11 +691,6 @@ def _fuse(work, screwcal, opt, num_threads, keep_unchanged, principal_point_chec
     for cid in dropped:
         final.cameras[cid] = without_distortion(final.cameras[cid])
         info[cid]["distortion_dropped"] = True
-    for cid in added:  # the fused pinhole part, k1 as adjusted, k2 from 0
-        cam = final.cameras[cid]
-        final.cameras[cid] = pycolmap.Camera(camera_id=cid, model=MORE_RADIAL[cam.model.name], width=cam.width,
-                                             height=cam.height, params=[float(v) for v in cam.params] + [0.0])
-        info[cid]["radial_term_added"] = True
     # the fused pinhole parameters held, distortion free; where a camera's principal point is held at the centre
     # or its distortion dropped, its focal length (and distortion) are re-adjusted and every other camera is held
     # as the fusion left it
