@@ -649,29 +649,25 @@ def _fuse(work, screwcal, opt, num_threads, keep_unchanged, principal_point_chec
                 f"{np.round(extras[cid][0], 5).tolist()} do not beat BIC's penalty (Wald chi2 = {test['chi2']:.3g} "
                 f"<= {test['dof']} ln {test['residuals']} = {test['threshold']:.3g}): camera as "
                 f"{NO_DISTORTION[cam.model.name]}, focal length re-adjusted")
+    eligible = [cid for cid in fused if opt.test_radial_term and offer_radial_term and cid not in dropped
+                and "distortion_test" in info[cid] and adjusted.cameras[cid].model.name in MORE_RADIAL]
+    # tested only where BIC kept the first term (not in forward motion, as distortion_test), all in one adjustment
     alternatives = {}
-    for cid in fused if (opt.test_radial_term and offer_radial_term) else ():
-        if cid in dropped or "distortion_test" not in info[cid] \
-                or adjusted.cameras[cid].model.name not in MORE_RADIAL:
-            continue  # tested only where BIC kept the first term (not in forward motion, as distortion_test)
-        alt, test = radial_term_test(adjusted, same, cid, num_threads=num_threads,
+    if eligible:
+        alt, test = radial_term_test(adjusted, same, eligible, num_threads=num_threads,
                                      stop_within_sigma=opt.stop_within_sigma)
-        info[cid]["radial_term_test"] = test
-        if test["added"]:
-            alternatives[cid] = alt
-            info[cid]["radial_term_status"] = (
-                f"k2 added: RADIAL's k = {np.round(test['k'], 5).tolist()} beat BIC's penalty for the second term "
-                f"(likelihood ratio {test['chi2']:.3g} > ln {test['residuals']} = {test['threshold']:.3g}): camera "
-                "as RADIAL, the fusion run again on it")
+        for cid in eligible:
+            info[cid]["radial_term_test"] = test
+            if test["added"]:
+                alternatives[cid] = alt
+                info[cid]["radial_term_status"] = (
+                    f"k2 added: RADIAL's k = {np.round(test['k'][cid], 5).tolist()} beat BIC's penalty for the "
+                    f"second term (likelihood ratio {test['chi2']:.3g} > {test['threshold']:.3g}, {test['dof']} "
+                    "camera(s)): camera as RADIAL, the fusion run again on it")
     if alternatives:
         # the selected model is the one fused: the information bundle adjustment, screwcal's K and the tests run
-        # again with these cameras as RADIAL (from the first alternative's optimum, the others' intrinsics set)
-        first = min(alternatives)
-        again = pycolmap.Reconstruction(alternatives[first])
-        for cid, alt in alternatives.items():
-            cam = alt.cameras[cid]
-            again.cameras[cid] = pycolmap.Camera(camera_id=cid, model=cam.model.name, width=cam.width,
-                                                 height=cam.height, params=[float(v) for v in cam.params])
+        # again with these cameras as RADIAL, from the alternative's optimum
+        again = pycolmap.Reconstruction(alternatives[min(alternatives)])  # one alternative for all of them
         final, info_again = _fuse(again, screwcal, opt, num_threads, False, principal_point_checks, aspect_cameras,
                                   offer_radial_term=False)
         for cid, i in info.items():
@@ -821,47 +817,53 @@ def aspect_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, 
 MORE_RADIAL = {"SIMPLE_RADIAL": "RADIAL"}
 
 
-def radial_term_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_id: int, *, num_threads: int = 2,
+def radial_term_test(adjusted: "pycolmap.Reconstruction", same: dict, camera_ids, *, num_threads: int = 2,
                      stop_within_sigma: float = 0.0):
-    """Whether a camera whose k1 BIC kept asks for the next radial term k2: the same criterion, one term up.
+    """Whether cameras whose k1 BIC kept ask for the next radial term k2: the same criterion, one term up.
 
     The model selection is nested, SIMPLE_PINHOLE ⊂ SIMPLE_RADIAL ⊂ RADIAL; :func:`distortion_test` decides the
-    first step, this the second. The camera as RADIAL (k2 = 0 to start) is bundle-adjusted to convergence with
-    every intrinsic free, every other camera as mapped, and −2 ln L's drop, the likelihood ratio 2 ΔC / σ̂² (σ̂²
-    the freer model's residual variance), is compared with BIC's penalty for one term, ln n (n: the camera's
-    residuals). A k1 alone fitted to a lens that has k2 too is biased (the two terms have opposite signs over
-    most of the image on the Strecha photographs, "undistorted" but carrying k1 ≈ −0.005, k2 ≈ +0.007, and on
-    DTU's, k1 ≈ −0.02, k2 ≈ +0.48), and so are the poses it leaves (measured: herzjesu-P8's bottom-right crop,
-    rotation error 0.120° with k1 alone, 0.098° with k1 and k2, 0.088° without either; docs/raw/radial_term_s24.md).
+    first step, this the second. The cameras as RADIAL (k2 = 0 to start) are bundle-adjusted to convergence in one
+    adjustment, every intrinsic free, every other camera as mapped, and −2 ln L's drop, the likelihood ratio
+    2 ΔC / σ̂² (σ̂² the freer model's residual variance), is compared with BIC's penalty for one term per camera,
+    Σ ln n (n: a camera's residuals): one adjustment however many cameras are tested (as :func:`aspect_test`), and
+    for one camera exactly its own test. A k1 alone fitted to a lens that has k2 too is biased (the two terms have
+    opposite signs over most of the image on the Strecha photographs, "undistorted" but carrying k1 ≈ −0.005,
+    k2 ≈ +0.007, and on DTU's, k1 ≈ −0.02, k2 ≈ +0.48), and so are the poses it leaves (measured: herzjesu-P8's
+    bottom-right crop, rotation error 0.120° with k1 alone, 0.098° with k1 and k2, 0.088° without either;
+    docs/raw/radial_term_s24.md).
 
     Args:
-        adjusted: the information bundle adjustment's reconstruction (not modified); ``camera_id`` SIMPLE_RADIAL.
+        adjusted: the information bundle adjustment's reconstruction (not modified); ``camera_ids`` SIMPLE_RADIAL.
         same: its :func:`bundle_adjust` stats ({"cost", "dof"}).
         num_threads, stop_within_sigma: as :func:`bundle_adjust`'s.
 
     Returns:
-        (the alternative's reconstruction, {"chi2", "threshold" (ln n), "dof" (1), "residuals" (n), "criterion":
-        "BIC", "k": [k1, k2] (the alternative's), "added"}).
+        (the alternative's reconstruction, {"cameras", "chi2", "threshold" (Σ ln n), "dof" (one per camera),
+        "residuals" (Σ n), "criterion": "BIC", "k": {camera_id: [k1, k2]} (the alternative's), "added"}).
 
     Raises:
-        ScrewcalError: a camera whose model has no radial successor (:data:`MORE_RADIAL`).
+        ScrewcalError: no camera, or one whose model has no radial successor (:data:`MORE_RADIAL`).
     """
-    cam = adjusted.cameras[int(camera_id)]
-    if cam.model.name not in MORE_RADIAL or "cost" not in same:
-        raise ScrewcalError(f"camera {camera_id}: model {cam.model.name} has no radial term to add")
+    ids = sorted(int(c) for c in camera_ids)
+    if not ids or "cost" not in same:
+        raise ScrewcalError("radial_term_test needs at least one camera and the mapped model's cost")
     alt = pycolmap.Reconstruction(adjusted)
-    alt.cameras[int(camera_id)] = pycolmap.Camera(camera_id=int(camera_id), model=MORE_RADIAL[cam.model.name],
-                                                  width=cam.width, height=cam.height,
-                                                  params=[float(v) for v in cam.params] + [0.0])
+    for cid in ids:
+        cam = adjusted.cameras[cid]
+        if cam.model.name not in MORE_RADIAL:
+            raise ScrewcalError(f"camera {cid}: model {cam.model.name} has no radial term to add")
+        alt.cameras[cid] = pycolmap.Camera(camera_id=cid, model=MORE_RADIAL[cam.model.name], width=cam.width,
+                                           height=cam.height, params=[float(v) for v in cam.params] + [0.0])
     stats: dict = {}
     sigma2, _ = bundle_adjust(alt, refine_focal=True, refine_principal_point=True, refine_extra=True,
                               num_threads=num_threads, stop_within_sigma=stop_within_sigma, stats=stats)
-    n = camera_residuals(adjusted, camera_id)
+    n = [camera_residuals(adjusted, cid) for cid in ids]
     stat = 2.0 * (same["cost"] - stats["cost"]) / max(sigma2, 1e-300)
-    threshold = float(np.log(max(n, 2)))
-    k = [float(v) for v in alt.cameras[int(camera_id)].params[3:5]]
-    return alt, {"chi2": float(stat), "threshold": threshold, "dof": 1, "residuals": int(n), "criterion": "BIC",
-                 "k": k, "added": bool(np.isfinite(stat) and stat > threshold)}
+    threshold = float(sum(np.log(max(v, 2)) for v in n))
+    k = {cid: [float(v) for v in alt.cameras[cid].params[3:5]] for cid in ids}
+    return alt, {"cameras": ids, "chi2": float(stat), "threshold": threshold, "dof": len(ids),
+                 "residuals": int(sum(n)), "criterion": "BIC", "k": k,
+                 "added": bool(np.isfinite(stat) and stat > threshold)}
 
 
 #: The model a camera has without its distortion terms (COLMAP's models whose distortion-free special case is a

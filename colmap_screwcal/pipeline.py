@@ -73,8 +73,8 @@ def _radial_term_note(test: dict | None) -> str:
     """The fusion line's note on intrinsics_fusion.radial_term_test, where it added k2."""
     if not test or not test.get("added"):
         return ""
-    return (f"; k2 added (BIC: likelihood ratio {test['chi2']:.3g} > ln {test['residuals']} = "
-            f"{test['threshold']:.3g}): RADIAL")
+    return (f"; k2 added (BIC: likelihood ratio {test['chi2']:.3g} > {test['threshold']:.3g}, "
+            f"{test['dof']} camera(s)): RADIAL")
 
 
 def _K_line(K) -> str:

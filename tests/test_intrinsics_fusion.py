@@ -386,7 +386,8 @@ def test_a_second_radial_term_is_added_where_the_lens_has_one_and_only_there(syn
     final, info = fz.fuse_reconstruction(rec, {cid: None})
     test = info[cid]["radial_term_test"]
     assert not test["added"] and test["chi2"] <= test["threshold"] == pytest.approx(np.log(test["residuals"]))
-    assert test["dof"] == 1 and test["criterion"] == "BIC" and final.cameras[cid].model.name == "SIMPLE_RADIAL"
+    assert test["dof"] == 1 and test["cameras"] == [cid] and test["criterion"] == "BIC"
+    assert final.cameras[cid].model.name == "SIMPLE_RADIAL"
     # a lens with k1 and k2 of opposite signs (the photographs' kind): k2 added, both estimated
     rec2, cid2 = _radial_copy(s, K, 0.5, 3, k1=-0.05, k2=0.3)
     final2, info2 = fz.fuse_reconstruction(rec2, {cid2: None})
@@ -403,7 +404,31 @@ def test_a_second_radial_term_is_added_where_the_lens_has_one_and_only_there(syn
     final4, info4 = fz.fuse_reconstruction(rec2, {cid2: None}, options=fz.FusionOptions(test_radial_term=False))
     assert "radial_term_test" not in info4[cid2] and final4.cameras[cid2].model.name == "SIMPLE_RADIAL"
     with pytest.raises(ScrewcalError, match="no radial term to add"):
-        fz.radial_term_test(final2, {"cost": 1.0}, cid2)
+        fz.radial_term_test(final2, {"cost": 1.0}, [cid2])
+    with pytest.raises(ScrewcalError, match="at least one camera"):
+        fz.radial_term_test(rec2, {"cost": 1.0}, [])
+
+
+def test_the_radial_term_test_adjusts_every_camera_it_tests_in_one_adjustment(synthetic_database_factory):
+    K = np.array([[900.0, 0.0, 331.0], [0.0, 900.0, 236.0], [0.0, 0.0, 1.0]])
+    s = synthetic_database_factory(seed=2, num_cameras=2, true_K={1: K, 2: K})
+    rec = pycolmap.Reconstruction(s.reconstruction)
+    _distort_keypoints_radially(rec, K, 0.05, 0.3)  # same signs: k1 alone is kept on these 1800 residuals
+    _add_keypoint_noise(rec, 0.5, 4)
+    for cid in s.camera_ids:
+        cam = rec.cameras[cid]
+        rec.cameras[cid] = pycolmap.Camera(camera_id=cid, model="SIMPLE_RADIAL", width=cam.width,
+                                           height=cam.height, params=[900.0, 331.0, 236.0, 0.0])
+    same: dict = {}
+    fz.bundle_adjust(rec, refine_focal=True, refine_principal_point=True, refine_extra=True, stats=same)
+    alt, test = fz.radial_term_test(rec, same, s.camera_ids)
+    n = [fz.camera_residuals(rec, c) for c in s.camera_ids]
+    assert test["cameras"] == sorted(s.camera_ids) and test["dof"] == 2 and test["residuals"] == sum(n)
+    assert test["threshold"] == pytest.approx(sum(np.log(v) for v in n)) and test["added"]
+    for cid in s.camera_ids:
+        assert alt.cameras[cid].model.name == "RADIAL" and abs(test["k"][cid][1] - 0.3) < 0.06
+    final, info = fz.fuse_reconstruction(rec, {c: None for c in s.camera_ids})
+    assert all(final.cameras[c].model.name == "RADIAL" and info[c]["radial_term_added"] for c in s.camera_ids)
 
 
 def test_the_step_tolerance_reaches_the_same_optimum_as_colmaps_zero_tolerance(synthetic_database):
