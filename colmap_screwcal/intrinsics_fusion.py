@@ -43,7 +43,8 @@ from .errors import ScrewcalError
 
 __all__ = ["FusionOptions", "GaussianObservation", "FusionResult", "fuse", "information_bundle_adjustment",
            "consistency_test", "principal_point_test", "aspect_test", "centre_test", "distortion_test",
-           "without_distortion", "radial_term_test", "camera_residuals", "bundle_adjust", "pinhole_of_params", "with_pinhole"]
+           "without_distortion", "radial_term_test", "camera_residuals", "bundle_adjust", "pinhole_of_params",
+           "with_pinhole"]
 
 _X_NAMES = ("fx", "fy", "cx", "cy")
 
@@ -123,9 +124,10 @@ class FusionOptions:
         8.8 (docs/raw/bic_distortion_s19.md).
     test_radial_term: whether a SIMPLE_RADIAL camera whose k1 BIC kept is tested for the next radial term, k2
         (:func:`radial_term_test`, default True: the same criterion one model up, SIMPLE_PINHOLE ⊂ SIMPLE_RADIAL ⊂
-        RADIAL); where the likelihood ratio beats ln n the fusion runs again with the camera as RADIAL (its
-        information bundle adjustment, screwcal's K, the tests). Such cameras are the ones the database keeps as COLMAP's (untrusted, mapped from its
-        SIMPLE_RADIAL) and lenses whose F's found one term.
+        RADIAL; the cameras so tested in one adjustment, against Σ ln n); where the likelihood ratio beats it the
+        fusion runs again with the cameras as RADIAL (its information bundle adjustment, screwcal's K, the tests).
+        Such cameras are the ones the database keeps as COLMAP's (untrusted, mapped from its SIMPLE_RADIAL) and
+        lenses whose F's found one term.
     """
 
     alpha: float = 0.01
@@ -652,31 +654,23 @@ def _fuse(work, screwcal, opt, num_threads, keep_unchanged, principal_point_chec
     eligible = [cid for cid in fused if opt.test_radial_term and offer_radial_term and cid not in dropped
                 and "distortion_test" in info[cid] and adjusted.cameras[cid].model.name in MORE_RADIAL]
     # tested only where BIC kept the first term (not in forward motion, as distortion_test), all in one adjustment
-    alternatives = {}
     if eligible:
         alt, test = radial_term_test(adjusted, same, eligible, num_threads=num_threads,
                                      stop_within_sigma=opt.stop_within_sigma)
         for cid in eligible:
             info[cid]["radial_term_test"] = test
-            if test["added"]:
-                alternatives[cid] = alt
-                info[cid]["radial_term_status"] = (
-                    f"k2 added: RADIAL's k = {np.round(test['k'][cid], 5).tolist()} beat BIC's penalty for the "
-                    f"second term (likelihood ratio {test['chi2']:.3g} > {test['threshold']:.3g}, {test['dof']} "
-                    "camera(s)): camera as RADIAL, the fusion run again on it")
-    if alternatives:
-        # the selected model is the one fused: the information bundle adjustment, screwcal's K and the tests run
-        # again with these cameras as RADIAL, from the alternative's optimum
-        again = pycolmap.Reconstruction(alternatives[min(alternatives)])  # one alternative for all of them
-        final, info_again = _fuse(again, screwcal, opt, num_threads, False, principal_point_checks, aspect_cameras,
-                                  offer_radial_term=False)
-        for cid, i in info.items():
-            for key in ("radial_term_test", "radial_term_status"):
-                if key in i:
-                    info_again.setdefault(cid, {})[key] = i[key]
-            if cid in alternatives:
-                info_again[cid]["radial_term_added"] = True
-        return final, info_again
+        if test["added"]:
+            # the selected model is the one fused: the information bundle adjustment, screwcal's K and the tests
+            # run again with these cameras as RADIAL, from the alternative's optimum
+            final, info_again = _fuse(alt, screwcal, opt, num_threads, False, principal_point_checks,
+                                      aspect_cameras, offer_radial_term=False)
+            for cid in eligible:
+                info_again.setdefault(cid, {}).update(
+                    radial_term_test=test, radial_term_added=True, radial_term_status=(
+                        f"k2 added: RADIAL's k = {np.round(test['k'][cid], 5).tolist()} beat BIC's penalty for "
+                        f"the second term (likelihood ratio {test['chi2']:.3g} > {test['threshold']:.3g}, "
+                        f"{test['dof']} camera(s)): camera as RADIAL, the fusion run again on it"))
+            return final, info_again
     readjust = set(centred) | set(dropped)
     if not new_params and not readjust:
         return (None if keep_unchanged else adjusted), info

@@ -77,7 +77,10 @@ def main(argv=None) -> int:
             print(f"  as {model:14s} centre {e['median_center_error']:.5g} rotation "
                   f"{e['median_rotation_error_deg']:.4f}°  params {np.round(np.asarray(c.params), 5).tolist()}")
         n = camera_residuals(rec, cam.camera_id)
-        lr = lambda a, b: 2 * (cost[a][0] - cost[b][0]) / cost[b][1]  # noqa: E731
+
+        def lr(a: str, b: str) -> float:  # 2 ΔC / σ̂², σ̂² the freer model's
+            return 2 * (cost[a][0] - cost[b][0]) / cost[b][1]
+
         print(f"  likelihood ratios: k1 {lr('SIMPLE_PINHOLE', 'SIMPLE_RADIAL'):.1f}, "
               f"k2 {lr('SIMPLE_RADIAL', 'RADIAL'):.1f}; BIC's ln n = {np.log(n):.1f} (n = {n})")
     return 0
