@@ -283,7 +283,7 @@ def test_the_aspect_test_falls_back_to_the_likelihood_ratio_on_a_narrow_crop(sha
     db = tmp_path / "zoom.db"
     features.build_database(images, db)
     report = pipeline.run(PipelineOptions(database=db, images=images, output=tmp_path / "out", verbosity=0,
-                                          figure=False))
+                                          figure=False, num_threads=1))
     test = report["cameras"]["1"]["fusion"]["aspect_test"]
     assert test["statistic"] == "likelihood ratio" and not test["freed"], test
     # the same on the final model read back as one focal length: the steps' fallback equals the test without them
