@@ -282,6 +282,9 @@ def test_the_aspect_test_falls_back_to_the_likelihood_ratio_on_a_narrow_crop(sha
     images, K_gt, size = crop_strecha(shared_data / "herzjesu-P8", tmp_path / "crop", "zoom")
     db = tmp_path / "zoom.db"
     features.build_database(images, db)
+    # one thread: with two the mapping differs run to run, k1's BIC statistic straddles its threshold (7.2–8.6
+    # against 8.8 where it passed), and where k1 was kept the camera ended with distortion and no aspect test
+    # (measured at 146e703: one run in four)
     report = pipeline.run(PipelineOptions(database=db, images=images, output=tmp_path / "out", verbosity=0,
                                           figure=False, num_threads=1))
     test = report["cameras"]["1"]["fusion"]["aspect_test"]
